@@ -1,0 +1,214 @@
+"""Scenario geometry: the pattern curve, the band, the free space, the start slots.
+
+All in the scenario's world frame (metres). Built on shapely (GEOS): robust polygon
+validity, buffering (growing obstacles by the safety margin, the band around the
+curve) and point-in-polygon tests, none of which is worth writing again.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+import shapely
+from shapely.geometry import LinearRing, LineString, Point, Polygon
+from shapely.ops import polylabel, unary_union
+
+from common import streams
+
+if TYPE_CHECKING:
+    from common.scenario import Scenario
+
+_JOIN_MITRE = 2  # shapely's join_style for sharp corners: grown rectangles stay rectangles
+
+
+def pattern_curve(scn: Scenario) -> tuple[np.ndarray, bool]:
+    """The pattern curve C as polyline vertices (M, 2) and whether it is closed.
+
+    For a closed curve the first vertex is not repeated at the end.
+    """
+    p = scn.pattern
+    if p.kind == "circle":
+        a = np.linspace(0.0, 2.0 * np.pi, p.resolution, endpoint=False)
+        pts = np.column_stack(
+            [p.center[0] + p.radius * np.cos(a), p.center[1] + p.radius * np.sin(a)]
+        )
+        return pts, True
+    if p.kind == "star":
+        n = 2 * p.points
+        a = math.radians(p.rotation_deg) + np.arange(n) * (np.pi / p.points)
+        r = np.where(np.arange(n) % 2 == 0, p.outer_radius, p.inner_radius)
+        pts = np.column_stack([p.center[0] + r * np.cos(a), p.center[1] + r * np.sin(a)])
+        return pts, True
+    return np.asarray(p.points, dtype=float), bool(p.closed)
+
+
+def curve_geometry(scn: Scenario) -> LinearRing | LineString:
+    pts, closed = pattern_curve(scn)
+    return LinearRing(pts) if closed else LineString(pts)
+
+
+def curve_length(scn: Scenario) -> float:
+    return float(curve_geometry(scn).length)
+
+
+def band_polygon(scn: Scenario) -> Polygon:
+    """Points within `band` of the curve (A4): the target region, V = 0."""
+    return curve_geometry(scn).buffer(scn.pattern.band, quad_segs=8)
+
+
+def pattern_interior(scn: Scenario) -> Polygon | None:
+    """For a closed pattern: the region enclosed by the curve minus the band."""
+    pts, closed = pattern_curve(scn)
+    if not closed:
+        return None
+    inner = Polygon(pts).difference(band_polygon(scn))
+    return inner if not inner.is_empty else None
+
+
+def grown_obstacles(scn: Scenario) -> shapely.Geometry:
+    m = scn.domain.safety_margin
+    polys = [Polygon(o) for o in scn.domain.obstacles]
+    if m > 0:
+        polys = [p.buffer(m, join_style=_JOIN_MITRE) for p in polys]
+    return unary_union(polys) if polys else Polygon()
+
+
+def outer_polygon(scn: Scenario) -> Polygon:
+    outer = Polygon(scn.domain.outer)
+    m = scn.domain.safety_margin
+    return outer.buffer(-m, join_style=_JOIN_MITRE) if m > 0 else outer
+
+
+def free_space(scn: Scenario) -> Polygon:
+    """Outer polygon shrunk by the margin minus the grown obstacles (the FEM domain Omega)."""
+    free = outer_polygon(scn).difference(grown_obstacles(scn))
+    if free.geom_type != "Polygon":
+        # Several components: keep the one holding the pattern; the others are unreachable.
+        parts = list(free.geoms)
+        curve = curve_geometry(scn)
+        parts.sort(key=lambda g: -g.intersection(curve).length)
+        free = parts[0]
+    return free
+
+
+def interior_max_point(scn: Scenario) -> tuple[float, float] | None:
+    """The V = 1 electrode inside a closed pattern: given, or the pole of inaccessibility."""
+    inner = pattern_interior(scn)
+    if inner is None:
+        return None
+    if scn.pattern.interior_max is not None:
+        return tuple(scn.pattern.interior_max)
+    if inner.geom_type != "Polygon":
+        inner = max(inner.geoms, key=lambda g: g.area)
+    c = polylabel(inner, tolerance=1e-3 * math.sqrt(inner.area))
+    return (c.x, c.y)
+
+
+def start_slots(scn: Scenario) -> np.ndarray:
+    """All start slots the `[swarm.start]` table defines, (S, 2), in slot order."""
+    st = scn.swarm.start
+    if st.kind == "grid":
+        r, c = np.meshgrid(np.arange(st.rows), np.arange(st.cols), indexing="ij")
+        return np.column_stack(
+            [st.origin[0] + c.ravel() * st.spacing, st.origin[1] + r.ravel() * st.spacing]
+        ).astype(float)
+    if st.kind == "points":
+        return np.asarray(st.points, dtype=float)
+    return _random_slots(scn)
+
+
+def _random_slots(scn: Scenario) -> np.ndarray:
+    """Rejection sampling from the keyed stream (seed, "start", candidate): repeatable."""
+    st = scn.swarm.start
+    (x0, y0), (x1, y1) = st.region
+    free = free_space(scn)
+    shapely.prepare(free)
+    want, chosen = scn.swarm.count, []
+    batch = 4 * want
+    for attempt in range(200):
+        idx = np.arange(attempt * batch, (attempt + 1) * batch)
+        x = x0 + (x1 - x0) * streams.uniform(scn.seed, "start/x", idx)
+        y = y0 + (y1 - y0) * streams.uniform(scn.seed, "start/y", idx)
+        ok = shapely.contains_xy(free, x, y)
+        for px, py in zip(x[ok], y[ok], strict=True):
+            if st.min_separation > 0 and chosen:
+                d = np.hypot(np.array(chosen)[:, 0] - px, np.array(chosen)[:, 1] - py)
+                if d.min() < st.min_separation:
+                    continue
+            chosen.append((px, py))
+            if len(chosen) == want:
+                return np.asarray(chosen)
+    return np.asarray(chosen).reshape(-1, 2)
+
+
+def start_positions(scn: Scenario) -> np.ndarray:
+    """Initial robot positions (count, 2): the first `count` start slots."""
+    return start_slots(scn)[: scn.swarm.count]
+
+
+def validate_geometry(scn: Scenario) -> None:
+    """Raise ValueError naming the key for every geometric inconsistency."""
+    outer = Polygon(scn.domain.outer)
+    if not LinearRing(scn.domain.outer).is_simple or not outer.is_valid:
+        raise ValueError("domain.outer: self-intersecting polygon")
+    if outer.area <= 0:
+        raise ValueError("domain.outer: polygon has zero area")
+    for i, o in enumerate(scn.domain.obstacles):
+        poly = Polygon(o)
+        if not LinearRing(o).is_simple or not poly.is_valid or poly.area <= 0:
+            raise ValueError(f"domain.obstacles[{i}]: self-intersecting polygon")
+        if not outer.contains(poly):
+            raise ValueError(f"domain.obstacles[{i}]: obstacle outside the domain")
+    if outer_polygon(scn).is_empty:
+        raise ValueError("domain.safety_margin: the margin leaves no free space")
+
+    pts, closed = pattern_curve(scn)
+    if len(pts) >= 3 and closed and not LinearRing(pts).is_simple:
+        raise ValueError("pattern.points: self-intersecting pattern curve")
+    if not closed and not LineString(pts).is_simple:
+        raise ValueError("pattern.points: self-intersecting pattern curve")
+    band = band_polygon(scn)
+    if not outer_polygon(scn).contains(band):
+        raise ValueError("pattern.band: the pattern band leaves the domain (or its safety margin)")
+    grown = grown_obstacles(scn)
+    if not grown.is_empty and band.intersects(grown):
+        which = [
+            i for i, o in enumerate(scn.domain.obstacles) if Polygon(o).buffer(
+                scn.domain.safety_margin, join_style=_JOIN_MITRE).intersects(band)
+        ]
+        raise ValueError(f"pattern.band: the pattern band crosses domain.obstacles{which}")
+    if closed:
+        inner = pattern_interior(scn)
+        if inner is None or inner.area <= 0:
+            raise ValueError("pattern.band: the band fills the whole interior of the pattern")
+        if scn.pattern.interior_max is not None:
+            if not inner.contains(Point(scn.pattern.interior_max)):
+                raise ValueError(
+                    "pattern.interior_max: must lie inside the closed pattern, off the band"
+                )
+    elif scn.pattern.interior_max is not None:
+        raise ValueError("pattern.interior_max: only a closed pattern has an interior")
+
+    slots = start_slots(scn)
+    n = scn.swarm.count
+    if len(slots) < n:
+        raise ValueError(
+            f"swarm.count: {n} robots but swarm.start has only {len(slots)} start slots"
+        )
+    pos = slots[:n]
+    inside_outer = shapely.contains_xy(outer_polygon(scn), pos[:, 0], pos[:, 1])
+    if not inside_outer.all():
+        i = int(np.flatnonzero(~inside_outer)[0])
+        raise ValueError(
+            f"swarm.start: robot {i} at ({pos[i, 0]:g}, {pos[i, 1]:g}) starts outside the domain"
+        )
+    if not grown.is_empty:
+        in_obs = shapely.intersects_xy(grown, pos[:, 0], pos[:, 1])
+        if in_obs.any():
+            i = int(np.flatnonzero(in_obs)[0])
+            raise ValueError(
+                f"swarm.start: robot {i} at ({pos[i, 0]:g}, {pos[i, 1]:g}) starts inside an "
+                "obstacle"
+            )
