@@ -175,8 +175,9 @@ def validate_geometry(scn: Scenario) -> None:
     grown = grown_obstacles(scn)
     if not grown.is_empty and band.intersects(grown):
         which = [
-            i for i, o in enumerate(scn.domain.obstacles) if Polygon(o).buffer(
-                scn.domain.safety_margin, join_style=_JOIN_MITRE).intersects(band)
+            i
+            for i, o in enumerate(scn.domain.obstacles)
+            if Polygon(o).buffer(scn.domain.safety_margin, join_style=_JOIN_MITRE).intersects(band)
         ]
         raise ValueError(f"pattern.band: the pattern band crosses domain.obstacles{which}")
     if closed:

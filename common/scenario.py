@@ -18,8 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-from pydantic import model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 Point = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -236,7 +235,7 @@ class Scenario(_Model):
 
     @property
     def ticks(self) -> int:
-        return int(math.ceil(self.time.duration / self.time.dt - 1e-9))
+        return math.ceil(self.time.duration / self.time.dt - 1e-9)
 
     @property
     def sound_speed0(self) -> float:

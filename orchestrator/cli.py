@@ -1,0 +1,66 @@
+"""The `fluidswarm` command: one subcommand per role or task.
+
+Subcommand modules are imported only when chosen, so `fluidswarm agent` never loads
+plotting or meshing code and `fluidswarm --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from common.scenario import ScenarioError
+
+# name -> (module with configure(parser) and main(args), one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("orchestrator.run", "run a scenario and write a run record"),
+    "field": ("fieldsvc.command", "solve a scenario's field: plot it (paper Fig. 2) or sample it"),
+    "fieldsvc": ("fieldsvc.service", "serve a scenario's field as a zenoh queryable"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fluidswarm",
+        description=(
+            "Decentralised swarm emulator: robots as SPH particles steered by the "
+            "normalised electric field of a FEM Laplace solution (Pimenta et al. 2007)."
+        ),
+        epilog="Run 'fluidswarm COMMAND --help' for the options of one command.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = _chosen(sys.argv[1:])
+    for name, (module, helptext) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        if name == chosen:
+            importlib.import_module(module).configure(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def _chosen(argv: list[str]) -> str | None:
+    for a in argv:
+        if not a.startswith("-"):
+            return a if a in SUBCOMMANDS else None
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    if argv is not None:
+        sys.argv[1:] = argv
+    parser = build_parser()
+    args = parser.parse_args()
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.main(args) or 0)
+    except ScenarioError as err:
+        print(f"fluidswarm {args.command}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"fluidswarm {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
