@@ -1,0 +1,268 @@
+"""The radio model: what each receiving radio hears, and when (scenario table [network]).
+
+EMANE's design: every receiver decides locally whether and when it hears each beacon,
+from the channel model and the true distance the sender's radio layer attached. The
+decisions are draws from counter-based streams keyed by (seed, tick, sender slot,
+receiver slot) (common.streams), so nothing depends on the order in which links are
+processed or messages arrive, nor on how many receivers one `Radio` serves: the
+in-process engine keeps one `Radio` for all robots, a robot process one for itself.
+
+Per directed link and beacon sent at tick k (ticks are integers, dt apart):
+- range: heard only if the true sender-receiver distance at tick k is <= comm_range
+  (`in_range`; the caller applies it, it owns the true positions);
+- loss: Bernoulli with probability `loss`; with a Gilbert-Elliott burst model the link is
+  in a good or bad state, the bad state losing with probability `loss_bad`;
+- latency: released at tick k + 1 + max(0, latency + U{-jitter..jitter}).
+A robot keeps the latest beacon per sender (by send tick) and forgets it once it is more
+than max_beacon_age ticks old.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from agent.controller import BEACON_WIDTH, PADDING_BEACON, Neighbours
+from common import streams
+
+if TYPE_CHECKING:
+    from common.scenario import Scenario
+
+MAX_SLOTS = 65_535
+"""Slots a radio can address: (receiver, sender) keys and send ticks share one int64."""
+_TICK_BITS = 31
+
+
+@dataclass(frozen=True)
+class Burst:
+    """Gilbert-Elliott chain of a link: per-tick transition probabilities, bad-state loss."""
+
+    p_good_to_bad: float
+    p_bad_to_good: float
+    loss_bad: float
+
+    @property
+    def p_bad_stationary(self) -> float:
+        """Stationary probability of the bad state (good if the chain never moves)."""
+        total = self.p_good_to_bad + self.p_bad_to_good
+        return self.p_good_to_bad / total if total > 0 else 0.0
+
+    @property
+    def decay(self) -> float:
+        """lambda = 1 - p_gb - p_bg, the second eigenvalue of the transition matrix."""
+        return 1.0 - self.p_good_to_bad - self.p_bad_to_good
+
+
+@dataclass(frozen=True)
+class RadioModel:
+    """The [network] table plus the run seed and the communication range (metres)."""
+
+    seed: int
+    comm_range: float
+    loss: float
+    burst: Burst | None
+    latency: int
+    jitter: int
+    max_age: int
+
+    @classmethod
+    def from_scenario(cls, scn: Scenario) -> RadioModel:
+        n = scn.network
+        burst = None if n.burst is None else Burst(**n.burst.model_dump())
+        return cls(
+            scn.seed, scn.control.comm_range, n.loss, burst, n.latency, n.jitter, n.max_beacon_age
+        )
+
+    @property
+    def perfect(self) -> bool:
+        """True when every beacon in range is heard at the next tick: no draws needed."""
+        return self.loss == 0.0 and self.burst is None and self.latency == 0 and self.jitter == 0
+
+
+def in_range(sender_xy: np.ndarray, receiver_xy: np.ndarray, comm_range: float) -> np.ndarray:
+    """True where |x_sender - x_receiver| <= comm_range (true positions, (M, 2) each).
+
+    Symmetric to the bit: swapping sender and receiver only negates the differences.
+    """
+    d = sender_xy - receiver_xy
+    return d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= comm_range * comm_range
+
+
+def scalar_power(base: float, n: np.ndarray) -> np.ndarray:
+    """base**n for whole n >= 0 (array) by binary exponentiation, elementwise.
+
+    Each element sees the same product sequence whatever the other elements are.
+    """
+    result = np.ones(n.shape)
+    square = base
+    n = np.asarray(n, dtype=np.int64)
+    for bit in range(int(n.max(initial=0)).bit_length()):
+        result = np.where((n >> bit) & 1 == 1, result * square, result)
+        square = square * square
+    return result
+
+
+def burst_bad_probability(
+    burst: Burst, seen: np.ndarray, last_bad: np.ndarray, ticks_since: np.ndarray
+) -> np.ndarray:
+    """P(bad now | state at the link's last observation, ticks_since ago).
+
+    The exact dk-step transition of the 2-state chain: pi + (s0 - pi) lambda^dk. Drawing
+    the state from it at each observation equals stepping the chain every tick, and a
+    link that is not observed (out of range) costs nothing. A never-seen link starts from
+    the stationary distribution.
+    """
+    pi = burst.p_bad_stationary
+    s0 = np.where(last_bad, 1.0, 0.0)
+    decayed = pi + (s0 - pi) * scalar_power(burst.decay, np.where(seen, ticks_since, 0))
+    return np.where(seen, decayed, pi)
+
+
+@dataclass
+class _Entries:
+    """Beacons keyed by (row, sender): key = row * n_slots + sender, the send tick, the
+    release tick and the beacon row (BEACON_WIDTH)."""
+
+    key: np.ndarray
+    sent: np.ndarray
+    release: np.ndarray
+    beacon: np.ndarray
+
+    @classmethod
+    def empty(cls) -> _Entries:
+        z = np.zeros(0, np.int64)
+        return cls(z, z, z, np.zeros((0, BEACON_WIDTH)))
+
+    def take(self, idx: np.ndarray) -> _Entries:
+        return _Entries(self.key[idx], self.sent[idx], self.release[idx], self.beacon[idx])
+
+    @staticmethod
+    def concat(a: _Entries, b: _Entries) -> _Entries:
+        return _Entries(
+            np.concatenate([a.key, b.key]),
+            np.concatenate([a.sent, b.sent]),
+            np.concatenate([a.release, b.release]),
+            np.concatenate([a.beacon, b.beacon]),
+        )
+
+
+class Radio:
+    """The receiving radios of a batch of robots: row i is the robot in slot slots[i].
+
+    `hear` takes the beacons of one tick that are in range of a receiver, decides loss and
+    release tick, and holds them in flight; `inbox` releases what is due and gives each
+    robot its latest beacon per neighbour, in ascending sender slot.
+    """
+
+    def __init__(self, model: RadioModel, slots: np.ndarray, n_slots: int) -> None:
+        if n_slots > MAX_SLOTS:
+            raise ValueError(f"at most {MAX_SLOTS} robots, not {n_slots}")
+        self.model = model
+        self.slots = np.asarray(slots, dtype=np.int64)
+        self.n_slots = n_slots
+        self.heard = np.zeros(len(self.slots), np.int64)
+        self._pending = _Entries.empty()
+        self._held = _Entries.empty()
+        # Gilbert-Elliott memory per link ever heard: sorted keys, last tick, state.
+        self._ge_key = np.zeros(0, np.int64)
+        self._ge_tick = np.zeros(0, np.int64)
+        self._ge_bad = np.zeros(0, bool)
+
+    def hear(
+        self, tick: int, rows: np.ndarray, senders: np.ndarray, beacons: np.ndarray
+    ) -> np.ndarray:
+        """Receive beacons sent at `tick`, in range of receiver rows: delivered mask (M,).
+
+        rows, senders (M,) with each (row, sender) at most once per tick; beacons (M, 6).
+        """
+        key = rows * self.n_slots + senders
+        m = self.model
+        if m.perfect:
+            delivered = np.ones(len(key), bool)
+            release = np.full(len(key), tick + 1, np.int64)
+        else:
+            receivers = self.slots[rows]
+            p_loss = m.loss
+            if m.burst is not None:
+                bad = self._burst_state(tick, key, senders, receivers)
+                p_loss = np.where(bad, m.burst.loss_bad, m.loss)
+            u = streams.uniform(m.seed, "radio/loss", tick, senders, receivers)
+            delivered = u >= p_loss
+            delay = np.full(len(key), m.latency, np.int64)
+            if m.jitter:
+                j = streams.integers(
+                    m.seed, "radio/jitter", -m.jitter, m.jitter, tick, senders, receivers
+                )
+                delay = np.maximum(delay + j, 0)
+            release = tick + 1 + delay
+        d = np.flatnonzero(delivered)
+        new = _Entries(key[d], np.full(len(d), tick, np.int64), release[d], beacons[d])
+        self._pending = _Entries.concat(self._pending, new)
+        return delivered
+
+    def _burst_state(
+        self, tick: int, key: np.ndarray, senders: np.ndarray, receivers: np.ndarray
+    ) -> np.ndarray:
+        """The Gilbert-Elliott state of each link at `tick`; remembers it for the next one."""
+        known = len(self._ge_key)
+        seen = np.zeros(len(key), bool)
+        last_bad = np.zeros(len(key), bool)
+        since = np.zeros(len(key), np.int64)
+        if known:
+            at = np.minimum(np.searchsorted(self._ge_key, key), known - 1)
+            seen = self._ge_key[at] == key
+            last_bad = self._ge_bad[at]
+            since = tick - self._ge_tick[at]
+            self._ge_tick[at[seen]] = tick
+        p_bad = burst_bad_probability(self.model.burst, seen, last_bad, since)
+        bad = streams.uniform(self.model.seed, "radio/burst", tick, senders, receivers) < p_bad
+        if known:
+            self._ge_bad[at[seen]] = bad[seen]
+        if not seen.all():
+            fresh = ~seen
+            keys = np.concatenate([self._ge_key, key[fresh]])
+            order = np.argsort(keys, kind="stable")
+            self._ge_key = keys[order]
+            self._ge_tick = np.concatenate([self._ge_tick, np.full(fresh.sum(), tick)])[order]
+            self._ge_bad = np.concatenate([self._ge_bad, bad[fresh]])[order]
+        return bad
+
+    def inbox(self, tick: int) -> Neighbours:
+        """Release beacons due at `tick`, forget stale ones, give every row its neighbours."""
+        pend = self._pending
+        due = pend.release <= tick
+        held = self._held
+        if due.any():
+            released = pend.take(np.flatnonzero(due))
+            self._pending = pend.take(np.flatnonzero(~due))
+            self.heard += np.bincount(released.key // self.n_slots, minlength=len(self.heard))
+            held = _Entries.concat(held, released)
+            # Latest per (row, sender): sort by key then send tick, keep each key's last.
+            order = np.argsort((held.key << _TICK_BITS) | held.sent)
+            held = held.take(order)
+            last = np.ones(len(held.key), bool)
+            last[:-1] = held.key[:-1] != held.key[1:]
+            held = held.take(np.flatnonzero(last))
+        fresh = tick - held.sent <= self.model.max_age
+        if not fresh.all():
+            held = held.take(np.flatnonzero(fresh))
+        self._held = held
+        return self._neighbours(tick, held)
+
+    def _neighbours(self, tick: int, held: _Entries) -> Neighbours:
+        n = len(self.slots)
+        rows = held.key // self.n_slots
+        counts = np.bincount(rows, minlength=n)
+        k = int(counts.max(initial=0))
+        starts = np.cumsum(counts) - counts
+        cols = np.arange(len(rows)) - starts[rows]
+        beacons = np.empty((n, k, BEACON_WIDTH))
+        beacons[:] = PADDING_BEACON
+        beacons[rows, cols] = held.beacon
+        valid = np.zeros((n, k), bool)
+        valid[rows, cols] = True
+        age = np.zeros((n, k), np.int64)
+        age[rows, cols] = tick - held.sent
+        return Neighbours(beacons, valid, age)

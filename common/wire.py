@@ -1,0 +1,300 @@
+"""The wire protocol shared by every process: key expressions and strict msgpack payloads.
+
+Every payload is one msgpack map with string keys. Decoding is strict because a payload
+comes from another process that may be buggy or hostile: a size cap is checked before
+decoding, then types (a bool is never a number), shapes and finiteness. Anything wrong
+raises `MalformedMessage` with a message naming the problem; receivers count it in a
+`MessageCounts` and carry on. docs/protocol.md is the language-neutral description.
+
+Units: positions in metres in the scenario's world frame; the field potential V is
+dimensionless (0 on the pattern band, 1 on walls and obstacles).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+PREFIX = "fluidswarm"
+# A run name is one key-expression chunk; the same alphabet as a scenario name.
+_RUN_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+MAX_POINTS = 65_536
+"""Most points one field request may carry."""
+MAX_REQUEST_BYTES = 2 * 1024 * 1024
+"""Largest field request payload in bytes: 65,536 float64 pairs need ~1.25 MB."""
+MAX_REPLY_BYTES = 4 * 1024 * 1024
+"""Largest field reply a client accepts: 65,536 answers need ~1.9 MB."""
+
+# Region codes of a field reply (docs/protocol.md has the table).
+REGION_FREE = 0
+REGION_BAND = 1
+REGION_OBSTACLE = 2
+REGION_OUTSIDE = 3
+
+
+class MalformedMessage(ValueError):
+    """A payload that breaks the protocol. The message says what is wrong."""
+
+
+@dataclass
+class MessageCounts:
+    """Accounting of one receiver: payloads used and payloads dropped as malformed."""
+
+    ok: int = 0
+    malformed: int = 0
+    last_error: str = ""
+
+    def count_ok(self) -> None:
+        self.ok += 1
+
+    def count_malformed(self, err: MalformedMessage) -> None:
+        self.malformed += 1
+        self.last_error = str(err)
+
+
+# ---------------------------------------------------------------- key expressions
+
+
+def _run(run: str) -> str:
+    if not _RUN_NAME.match(run):
+        raise ValueError(f"run name {run!r} must match {_RUN_NAME.pattern}")
+    return f"{PREFIX}/{run}"
+
+
+def _index(value: int, name: str, signed: bool = False) -> int:
+    if type(value) is not int and not isinstance(value, np.integer):
+        raise ValueError(f"{name} must be an integer, not {type(value).__name__}")
+    if not signed and value < 0:
+        raise ValueError(f"{name} must be >= 0, not {value}")
+    return int(value)
+
+
+def _zid(zid: str) -> str:
+    if not _RUN_NAME.match(zid):
+        raise ValueError(f"zenoh id {zid!r} must match {_RUN_NAME.pattern}")
+    return zid
+
+
+def join_key(run: str, zid: str) -> str:
+    """Liveliness token of a robot process, named by its zenoh session id."""
+    return f"{_run(run)}/join/{_zid(zid)}"
+
+
+def join_pattern(run: str) -> str:
+    """Every robot process's join token."""
+    return f"{_run(run)}/join/*"
+
+
+def assign_key(run: str, zid: str) -> str:
+    """Orchestrator -> robot process: slot and parameters."""
+    return f"{_run(run)}/assign/{_zid(zid)}"
+
+
+def state_key(run: str, slot: int) -> str:
+    """Orchestrator -> robot: tick, sensed state, true position for the radio."""
+    return f"{_run(run)}/state/{_index(slot, 'slot')}"
+
+
+def control_key(run: str, slot: int) -> str:
+    """Robot -> orchestrator: the control of one tick."""
+    return f"{_run(run)}/control/{_index(slot, 'slot')}"
+
+
+def control_pattern(run: str) -> str:
+    """Every robot's control."""
+    return f"{_run(run)}/control/*"
+
+
+def beacon_key(run: str, cx: int, cy: int, slot: int) -> str:
+    """Robot -> robots: a beacon published on the sender's spatial cell (cx, cy)."""
+    cell = f"{_index(cx, 'cx', signed=True)}/{_index(cy, 'cy', signed=True)}"
+    return f"{_run(run)}/beacon/{cell}/{_index(slot, 'slot')}"
+
+
+def beacon_cell_pattern(run: str, cx: int, cy: int) -> str:
+    """Every beacon sent from cell (cx, cy); a robot subscribes to its cell and the 8 around."""
+    cell = f"{_index(cx, 'cx', signed=True)}/{_index(cy, 'cy', signed=True)}"
+    return f"{_run(run)}/beacon/{cell}/*"
+
+
+def field_key(run: str) -> str:
+    """The field service's queryable."""
+    return f"{_run(run)}/field"
+
+
+def channel_key(run: str) -> str:
+    """Orchestrator -> robots: changes of the channel model."""
+    return f"{_run(run)}/channel"
+
+
+# ---------------------------------------------------------------- generic payloads
+
+
+def encode(message: dict[str, Any]) -> bytes:
+    """msgpack bytes of a map; Python floats are written as float64."""
+    return msgpack.packb(message, use_bin_type=True)
+
+
+def decode_map(payload: bytes | None, max_bytes: int) -> dict[str, Any]:
+    """The msgpack map in `payload`, or MalformedMessage (size first, then syntax)."""
+    if not payload:
+        raise MalformedMessage("empty payload: expected a msgpack map")
+    if len(payload) > max_bytes:
+        raise MalformedMessage(f"payload is {len(payload)} bytes, the cap is {max_bytes}")
+    try:
+        # Non-string keys are let through to be named by the check below.
+        message = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    # msgpack raises ValueError subclasses, TypeError (unhashable keys) and others for
+    # arbitrary bytes; every one of them means the same thing here.
+    except Exception as err:
+        detail = f": {err}" if str(err) else ""
+        raise MalformedMessage(f"not valid msgpack ({type(err).__name__}{detail})") from None
+    if not isinstance(message, dict):
+        raise MalformedMessage(f"expected a msgpack map, got {_kind(message)}")
+    bad = [k for k in message if not isinstance(k, str)]
+    if bad:
+        raise MalformedMessage(f"map keys must be strings, got {_kind(bad[0])}")
+    return message
+
+
+def require_keys(message: dict[str, Any], keys: set[str]) -> None:
+    """MalformedMessage unless `message` has exactly `keys`."""
+    missing = sorted(keys - message.keys())
+    if missing:
+        raise MalformedMessage(f"missing key(s): {', '.join(missing)}")
+    extra = sorted(message.keys() - keys)
+    if extra:
+        raise MalformedMessage(f"unknown key(s): {', '.join(extra)}")
+
+
+def finite_float(value: Any, name: str) -> float:
+    """`value` as a float if it is a finite msgpack int or float (never a bool)."""
+    if type(value) not in _NUMBER:
+        raise MalformedMessage(f"{name} must be a number, got {_kind(value)}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise MalformedMessage(f"{name} must be finite, got {number}")
+    return number
+
+
+_NUMBER = frozenset({int, float})
+
+
+def _kind(value: Any) -> str:
+    names = {dict: "map", list: "array", str: "string", bytes: "binary", type(None): "nil"}
+    return names.get(type(value), type(value).__name__)
+
+
+# ---------------------------------------------------------------- field service
+
+
+@dataclass(frozen=True)
+class FieldRequest:
+    """Where the field is wanted: `xy` (n, 2) float64 metres; `batch` False for {x, y}."""
+
+    xy: np.ndarray
+    batch: bool
+
+
+@dataclass(frozen=True)
+class FieldAnswer:
+    """Field values: V (n,), E (n, 2) unit direction (zero in the band), region (n,) int."""
+
+    V: np.ndarray
+    E: np.ndarray
+    region: np.ndarray
+
+
+def encode_field_request(xy: np.ndarray | tuple[float, float], batch: bool) -> bytes:
+    """A request for one point (batch False, xy of shape (2,)) or for rows of xy (n, 2)."""
+    pts = np.asarray(xy, dtype=np.float64)
+    if not batch:
+        x, y = pts.reshape(2).tolist()
+        return encode({"x": x, "y": y})
+    return encode({"points": pts.reshape(-1, 2).tolist()})
+
+
+def decode_field_request(payload: bytes | None) -> FieldRequest:
+    """Parse `{"x", "y"}` or `{"points": [[x, y], ...]}` strictly (docs/protocol.md)."""
+    message = decode_map(payload, MAX_REQUEST_BYTES)
+    if "points" in message:
+        require_keys(message, {"points"})
+        points = message["points"]
+        if type(points) is list and len(points) > MAX_POINTS:
+            raise MalformedMessage(f"{len(points)} points, the cap is {MAX_POINTS} per request")
+        return FieldRequest(_pairs(points, "points"), batch=True)
+    require_keys(message, {"x", "y"})
+    xy = np.array([[finite_float(message["x"], "x"), finite_float(message["y"], "y")]])
+    return FieldRequest(xy, batch=False)
+
+
+def encode_field_reply(answer: FieldAnswer, batch: bool) -> bytes:
+    """`{"V", "E", "region"}` with scalars (single point) or arrays (batch)."""
+    if not batch:
+        return encode(
+            {
+                "V": float(answer.V[0]),
+                "E": answer.E[0].astype(np.float64).tolist(),
+                "region": int(answer.region[0]),
+            }
+        )
+    return encode(
+        {
+            "V": answer.V.astype(np.float64).tolist(),
+            "E": answer.E.astype(np.float64).tolist(),
+            "region": answer.region.astype(np.int64).tolist(),
+        }
+    )
+
+
+def decode_field_reply(payload: bytes | None) -> FieldAnswer:
+    """A field reply as arrays; a single-point reply gives arrays of one row."""
+    message = decode_map(payload, MAX_REPLY_BYTES)
+    require_keys(message, {"V", "E", "region"})
+    v, e, region = message["V"], message["E"], message["region"]
+    if type(v) is not list:
+        v, e, region = [v], [e], [region]
+    if not (type(e) is list and type(region) is list and len(v) == len(e) == len(region)):
+        raise MalformedMessage("V, E and region must be arrays of the same length")
+    if set(map(type, region)) - {int} or any(r not in _REGIONS for r in region):
+        raise MalformedMessage(f"region codes must be integers {sorted(_REGIONS)}")
+    return FieldAnswer(
+        V=_numbers(v, "V"), E=_pairs(e, "E"), region=np.array(region, dtype=np.int64)
+    )
+
+
+_REGIONS = frozenset({REGION_FREE, REGION_BAND, REGION_OBSTACLE, REGION_OUTSIDE})
+
+
+def _pairs(rows: Any, name: str) -> np.ndarray:
+    """An array of [a, b] number pairs as a finite (n, 2) float64 array."""
+    if type(rows) is not list:
+        raise MalformedMessage(f"{name} must be an array, got {_kind(rows)}")
+    # Set-of-types checks run at C speed; the per-row scan only runs to name a bad row.
+    if set(map(type, rows)) - {list} or set(map(len, rows)) - {2}:
+        i = next(i for i, p in enumerate(rows) if type(p) is not list or len(p) != 2)
+        raise MalformedMessage(f"{name}[{i}] must be an array of 2 numbers, got {_kind(rows[i])}")
+    return _numbers([c for p in rows for c in p], name, width=2).reshape(-1, 2)
+
+
+def _numbers(values: list[Any], name: str, width: int = 1) -> np.ndarray:
+    """Finite msgpack numbers as float64; `width` 2 names a bad element name[row][col]."""
+    if set(map(type, values)) - _NUMBER:
+        i = next(i for i, c in enumerate(values) if type(c) not in _NUMBER)
+        raise MalformedMessage(f"{_at(name, i, width)} must be a number, got {_kind(values[i])}")
+    out = np.array(values, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(out))
+    if bad.size:
+        i = int(bad[0])
+        raise MalformedMessage(f"{_at(name, i, width)} must be finite, got {out[i]}")
+    return out
+
+
+def _at(name: str, i: int, width: int) -> str:
+    return f"{name}[{i}]" if width == 1 else f"{name}[{i // width}][{i % width}]"

@@ -1,0 +1,230 @@
+"""`Field`: a scenario's electrostatic field (eq. 9), built or loaded, and sampled in batch.
+
+    field = Field.from_scenario("scenarios/fig2_field.toml")
+    V, E, region = field.sample(xy)       # xy (n, 2) metres, world frame
+
+- V (n,): the potential, 0 on the band, 1 on walls, obstacles and the electrode;
+  exactly 0 in the band and exactly 1 in obstacles and outside.
+- E (n, 2): the unit vector E/|E|, E = -grad V (what eq. 12 uses). Zero in the band and
+  where |E| < DIRECTION_THRESHOLD / D (D the diagonal of the outer polygon's bounding
+  box): there the field has no usable direction (A6). In an obstacle or outside the
+  domain: the unit vector to the nearest point of free space.
+- region (n,) int8: fieldsvc.regions codes.
+
+Every answer is defined (finite) for any finite input; a NaN or infinite input raises
+ValueError naming the first bad row. The computation is elementwise per point (the
+bilinear sampler and per-point shapely predicates), so a point's answer has the same
+bits alone and in any batch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from common.scenario import Scenario, load_scenario
+from fieldsvc import cache
+from fieldsvc.regions import REGION_BAND, REGION_FREE, REGION_OBSTACLE, Regions
+from fieldsvc.sampler import Grid, grid_over, interpolate
+
+# Relative to 1/D, the order of |E| over the domain (V spans 1 over a length ~ D).
+# 1e-9 only cancels true zeros (saddle points, cancellation in the electrode's centre):
+# the direct solve leaves E/|E| accurate far below usual field strengths.
+DIRECTION_THRESHOLD = 1e-9
+# A point closer than this (times D) to free space has no direction to it: it uses
+# the field's own direction there.
+_ON_BOUNDARY = 1e-12
+_BLOCK = 16384
+
+
+@dataclass(frozen=True)
+class FieldInfo:
+    """How a field was obtained; sizes and wall-clock seconds of each build stage."""
+
+    key: str
+    vertices: int
+    triangles: int
+    dofs: int
+    order: int
+    electrode_radius: float  # metres; 0 for an open pattern
+    mesh_seconds: float
+    solve_seconds: float
+    grid_seconds: float
+    source: str  # "solved" or "cache"
+    cache_path: Path | None = None
+
+
+class Field:
+    def __init__(self, scenario: Scenario, grid: Grid, info: FieldInfo) -> None:
+        self.scenario = scenario
+        self.grid = grid
+        self.info = info
+        xmin, ymin, xmax, ymax = Polygon(scenario.domain.outer).bounds
+        self.diameter = math.hypot(xmax - xmin, ymax - ymin)
+        self.threshold = DIRECTION_THRESHOLD / self.diameter
+        self._regions = Regions.from_scenario(scenario)
+
+    @classmethod
+    def from_scenario(
+        cls,
+        scenario: str | Path | Scenario,
+        *,
+        use_cache: bool = True,
+        cache_dir: str | Path | None = None,
+    ) -> Field:
+        """Load the cached field of this geometry, or solve it and cache it.
+
+        `cache_dir` defaults to $FLUIDSWARM_CACHE, else ~/.cache/fluidswarm/fields.
+        """
+        scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        if not use_cache:
+            return cls.solve(scn)
+        key = cache.cache_key(scn)
+        path = cache.cache_path(scn, cache_dir)
+        arrays = cache.load(path, key)
+        if arrays is not None:
+            try:
+                return cls._from_arrays(scn, arrays, path)
+            except (KeyError, ValueError):
+                pass  # stale or damaged content: solve again and overwrite it
+        field = cls.solve(scn)
+        try:
+            cache.save(path, key, field._to_arrays())
+        except OSError as err:
+            warnings.warn(f"field cache not written to {path}: {err}", stacklevel=2)
+            return field
+        field.info = replace(field.info, cache_path=path)
+        return field
+
+    @classmethod
+    def solve(cls, scn: Scenario) -> Field:
+        """Mesh, solve and resample, without the cache."""
+        # The meshing and FEM stack is imported only when a field must be computed, so
+        # loading a cached field (robot processes, the field service) stays light.
+        from fieldsvc.mesh import mesh_free_space
+        from fieldsvc.resample import build_grid
+        from fieldsvc.solve import solve_laplace
+
+        t0 = time.perf_counter()
+        mesh = mesh_free_space(scn)
+        t1 = time.perf_counter()
+        solution = solve_laplace(mesh, scn.field.order)
+        t2 = time.perf_counter()
+        bounds = Polygon(scn.domain.outer).bounds
+        grid = build_grid(solution, mesh, bounds, scn.field.grid_spacing)
+        t3 = time.perf_counter()
+        info = FieldInfo(
+            key=cache.cache_key(scn),
+            vertices=len(mesh.points),
+            triangles=len(mesh.triangles),
+            dofs=solution.n_dofs,
+            order=solution.order,
+            electrode_radius=mesh.electrode.radius if mesh.electrode else 0.0,
+            mesh_seconds=t1 - t0,
+            solve_seconds=t2 - t1,
+            grid_seconds=t3 - t2,
+            source="solved",
+        )
+        return cls(scn, grid, info)
+
+    # -- sampling ------------------------------------------------------------------
+
+    def region(self, xy: np.ndarray) -> np.ndarray:
+        """Region codes (n,) int8 of points xy (n, 2)."""
+        x, y = _points(xy)
+        return self._regions.classify(x, y)
+
+    def potential(self, xy: np.ndarray) -> np.ndarray:
+        """V (n,) at points xy (n, 2)."""
+        return self.sample(xy)[0]
+
+    def direction(self, xy: np.ndarray) -> np.ndarray:
+        """E/|E| (n, 2) at points xy (n, 2); zero in the band and where |E| is tiny."""
+        return self.sample(xy)[1]
+
+    def sample(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(V (n,), E/|E| (n, 2), region (n,) int8) at points xy (n, 2), in one pass."""
+        x, y = _points(xy)
+        n = len(x)
+        v, e, code = np.empty(n), np.empty((n, 2)), np.empty(n, dtype=np.int8)
+        # Blocks small enough for the CPU cache: ~3x faster than whole-batch temporaries,
+        # and every operation is per point, so blocking never changes a result.
+        for s in range(0, n, _BLOCK):
+            b = slice(s, s + _BLOCK)
+            xb, yb = x[b], y[b]
+            code[b] = cb = self._regions.classify(xb, yb)
+            values = interpolate(self.grid, xb, yb)
+            v[b] = self._potential(cb, values)
+            e[b] = self._direction(xb, yb, cb, values)
+        return v, e, code
+
+    def _potential(self, code: np.ndarray, values: np.ndarray) -> np.ndarray:
+        v = values[:, 0].copy()
+        v[code == REGION_BAND] = 0.0
+        v[code >= REGION_OBSTACLE] = 1.0
+        return v
+
+    def _direction(
+        self, x: np.ndarray, y: np.ndarray, code: np.ndarray, values: np.ndarray
+    ) -> np.ndarray:
+        e = values[:, 1:]
+        magnitude = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1])
+        use_field = (code == REGION_FREE) & (magnitude >= self.threshold)
+        out = np.zeros_like(e)
+        off = np.flatnonzero(code >= REGION_OBSTACLE)
+        if off.size:
+            to, dist = self._regions.toward_free(x[off], y[off])
+            far = dist > _ON_BOUNDARY * self.diameter
+            out[off[far]] = to[far] / dist[far][:, None]
+            on = off[~far]
+            use_field[on] = magnitude[on] >= self.threshold
+        out[use_field] = e[use_field] / magnitude[use_field][:, None]
+        return out
+
+    # -- cache ---------------------------------------------------------------------
+
+    def _to_arrays(self) -> dict[str, np.ndarray]:
+        info = {k: v for k, v in asdict(self.info).items() if k not in ("source", "cache_path")}
+        g = self.grid
+        return {
+            "values": g.values,
+            "origin": np.array([g.x0, g.y0, g.spacing]),
+            "info": np.array(json.dumps(info)),
+        }
+
+    @classmethod
+    def _from_arrays(cls, scn: Scenario, arrays: dict[str, np.ndarray], path: Path) -> Field:
+        x0, y0, spacing = (float(v) for v in arrays["origin"])
+        values = arrays["values"]
+        want_x0, want_y0, nx, ny = grid_over(
+            Polygon(scn.domain.outer).bounds, scn.field.grid_spacing
+        )
+        if (
+            values.shape != (ny, nx, 3)
+            or values.dtype != np.float64
+            or (x0, y0, spacing) != (want_x0, want_y0, scn.field.grid_spacing)
+            or not np.isfinite(values).all()
+        ):
+            raise ValueError(f"{path}: grid does not match the scenario")
+        info = FieldInfo(**json.loads(str(arrays["info"])), source="cache", cache_path=path)
+        return cls(scn, Grid(x0=x0, y0=y0, spacing=spacing, values=values), info)
+
+
+def _points(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Columns x, y of an (n, 2) array of finite points; ValueError naming a bad row."""
+    a = np.asarray(xy, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise ValueError(f"xy: expected an (n, 2) array of points, got shape {a.shape}")
+    bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+    if bad.size:
+        i = int(bad[0])
+        more = f" (and {bad.size - 1} more rows)" if bad.size > 1 else ""
+        raise ValueError(f"xy row {i} is not finite: ({a[i, 0]}, {a[i, 1]}){more}")
+    return a[:, 0], a[:, 1]

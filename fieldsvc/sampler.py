@@ -1,0 +1,88 @@
+"""A continuous, fast, batch-order-independent sampler of the FEM field.
+
+The P2 solution (V and E = -grad V) is evaluated once at the nodes of a regular grid
+of spacing `field.grid_spacing` covering the outer polygon's bounding box plus a
+margin; queries are bilinear interpolation of the nodal (V, Ex, Ey). That makes E
+continuous everywhere (the P2 gradient itself jumps at element edges, a P1 gradient
+is constant per element: robots following it chatter along edges) and costs a few
+gathers per point.
+
+Grid nodes off the mesh carry an extension of the field (fieldsvc/resample.py) that
+keeps the interpolation continuous across walls and pointing back into free space.
+
+`interpolate` is elementwise numpy only (no reductions, no BLAS): a point's answer
+has the same bits whether it is evaluated alone or in a batch of a million, which
+the lock-step equality of agent processes and the in-process engine relies on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+GRID_MARGIN_CELLS = 2
+
+
+@dataclass(frozen=True)
+class Grid:
+    """(V, Ex, Ey) at the nodes of a regular grid, node (i, j) at (x0 + i s, y0 + j s)."""
+
+    x0: float
+    y0: float
+    spacing: float
+    values: np.ndarray  # (ny, nx, 3) float64: V, Ex, Ey
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.values.shape[0], self.values.shape[1]
+
+    def axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Node x coordinates (nx,) and y coordinates (ny,)."""
+        ny, nx = self.shape
+        return self.x0 + self.spacing * np.arange(nx), self.y0 + self.spacing * np.arange(ny)
+
+
+def grid_over(
+    bounds: tuple[float, float, float, float], spacing: float
+) -> tuple[float, float, int, int]:
+    """Origin and node counts of a grid covering `bounds` plus GRID_MARGIN_CELLS cells."""
+    xmin, ymin, xmax, ymax = bounds
+    m = GRID_MARGIN_CELLS * spacing
+    nx = math.ceil((xmax - xmin + 2 * m) / spacing) + 1
+    ny = math.ceil((ymax - ymin + 2 * m) / spacing) + 1
+    return xmin - m, ymin - m, nx, ny
+
+
+def interpolate(grid: Grid, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear (V, Ex, Ey) (n, 3) at points (x, y); beyond the grid, its edge values.
+
+    Elementwise numpy only, written out so that every point's result is independent of
+    the batch it is in.
+    """
+    ny, nx = grid.shape
+    fx = (x - grid.x0) / grid.spacing
+    fy = (y - grid.y0) / grid.spacing
+    ix = np.clip(np.floor(fx), 0, nx - 2)
+    iy = np.clip(np.floor(fy), 0, ny - 2)
+    tx = np.clip(fx - ix, 0.0, 1.0)[:, None]
+    ty = np.clip(fy - iy, 0.0, 1.0)[:, None]
+    flat = grid.values.reshape(-1, 3)
+    i00 = iy.astype(np.intp) * nx + ix.astype(np.intp)
+    # (c00 (1 - tx) + c10 tx) (1 - ty) + (c01 (1 - tx) + c11 tx) ty, in place:
+    # np.take and in-place products are several times faster than fresh temporaries.
+    lower = np.take(flat, i00, axis=0)
+    lower *= 1.0 - tx
+    term = np.take(flat, i00 + 1, axis=0)
+    term *= tx
+    lower += term
+    upper = np.take(flat, i00 + nx, axis=0)
+    upper *= 1.0 - tx
+    np.take(flat, i00 + (nx + 1), axis=0, out=term)
+    term *= tx
+    upper += term
+    lower *= 1.0 - ty
+    upper *= ty
+    lower += upper
+    return lower

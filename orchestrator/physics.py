@@ -1,0 +1,188 @@
+"""The physical world: double integrators (1), ground truth and collision accounting.
+
+Units: metres, seconds. Frame: the scenario's world frame. The walls and obstacles that
+count for collisions are the physical ones (domain.outer, domain.obstacles), not the
+ones grown by safety_margin: the margin is the controller's caution, a robot inside it
+has not collided.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.scenario import Scenario
+
+CLOSE_PAIR_FRACTION = 0.2
+"""Two robots closer than this many h are a close pair (the acceptance threshold)."""
+
+
+@dataclass
+class CollisionLog:
+    """What happened to the robots so far.
+
+    obstacle_penetrations: steps in which a robot entered an obstacle (a robot that stays
+    inside counts once); domain_exits: the same for leaving the outer polygon;
+    close_pair_ticks: (pair, tick) instances closer than the close-pair distance;
+    min_pair_distance: the smallest distance between two robots at any tick (metres; inf
+    until two robots have been within the pair list's reach).
+    """
+
+    obstacle_penetrations: int = 0
+    domain_exits: int = 0
+    close_pair_ticks: int = 0
+    min_pair_distance: float = float("inf")
+    penetrating_robots: set[int] = field(default_factory=set)
+    exiting_robots: set[int] = field(default_factory=set)
+
+    def as_events(self) -> dict:
+        return {
+            "obstacle_penetrations": self.obstacle_penetrations,
+            "domain_exits": self.domain_exits,
+            "close_pair_ticks": self.close_pair_ticks,
+            "min_pair_distance": self.min_pair_distance,
+            "penetrating_robots": sorted(self.penetrating_robots),
+            "exiting_robots": sorted(self.exiting_robots),
+        }
+
+
+class Polygon:
+    """A closed polygon for vectorised segment tests: edges (E, 2, 2), bounding box."""
+
+    def __init__(self, vertices: np.ndarray) -> None:
+        v = np.asarray(vertices, dtype=float)
+        self.a = v
+        self.b = np.roll(v, -1, axis=0)
+        self.lo = v.min(axis=0)
+        self.hi = v.max(axis=0)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """Even-odd rule: points (M, 2) strictly inside (boundary points either way)."""
+        px, py = p[:, None, 0], p[:, None, 1]
+        ax, ay, bx, by = self.a[:, 0], self.a[:, 1], self.b[:, 0], self.b[:, 1]
+        straddle = (ay > py) != (by > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross_x = ax + (py - ay) * (bx - ax) / (by - ay)
+        crossings = straddle & (px < cross_x)
+        return (np.count_nonzero(crossings, axis=1) & 1) == 1
+
+    def crossed_by(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+        """Segments p0 -> p1 (M, 2) that touch any edge (closed segments)."""
+        ax, ay, bx, by = self.a[:, 0], self.a[:, 1], self.b[:, 0], self.b[:, 1]
+        x0, y0, x1, y1 = p0[:, None, 0], p0[:, None, 1], p1[:, None, 0], p1[:, None, 1]
+        o1 = (x1 - x0) * (ay - y0) - (y1 - y0) * (ax - x0)
+        o2 = (x1 - x0) * (by - y0) - (y1 - y0) * (bx - x0)
+        o3 = (bx - ax) * (y0 - ay) - (by - ay) * (x0 - ax)
+        o4 = (bx - ax) * (y1 - ay) - (by - ay) * (x1 - ax)
+        # The box overlap settles the collinear case (all four orientations zero).
+        boxes = (
+            (np.minimum(x0, x1) <= np.maximum(ax, bx))
+            & (np.minimum(ax, bx) <= np.maximum(x0, x1))
+            & (np.minimum(y0, y1) <= np.maximum(ay, by))
+            & (np.minimum(ay, by) <= np.maximum(y0, y1))
+        )
+        hit = (o1 * o2 <= 0.0) & (o3 * o4 <= 0.0) & boxes
+        return hit.any(axis=1)
+
+    def crossings(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+        """Segments p0 -> p1 (M, 2) that meet the boundary anywhere along their length.
+
+        A robot's side of the boundary can only change on such a step; the bounding-box
+        test keeps the exact test to the few segments near an edge.
+        """
+        lo = np.minimum(p0, p1)
+        hi = np.maximum(p0, p1)
+        elo = np.minimum(self.a, self.b)
+        ehi = np.maximum(self.a, self.b)
+        near = (
+            (lo[:, None, 0] <= ehi[:, 0])
+            & (hi[:, None, 0] >= elo[:, 0])
+            & (lo[:, None, 1] <= ehi[:, 1])
+            & (hi[:, None, 1] >= elo[:, 1])
+        ).any(axis=1)
+        hit = np.zeros(len(p0), bool)
+        idx = np.flatnonzero(near)
+        if len(idx):
+            hit[idx] = self.crossed_by(p0[idx], p1[idx])
+        return hit
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Optional actuator limits: |u| <= max_accel (m/s^2), |v| <= max_speed (m/s)."""
+
+    max_speed: float | None
+    max_accel: float | None
+
+
+class World:
+    """Ground truth of N point robots, eq. (1): dx/dt = v, dv/dt = u, symplectic Euler."""
+
+    def __init__(self, scn: Scenario, x0: np.ndarray) -> None:
+        self.dt = scn.time.dt
+        self.limits = Limits(scn.control.max_speed, scn.control.max_accel)
+        self.x = np.array(x0, dtype=float)
+        self.v = np.zeros_like(self.x)
+        self.close_distance = CLOSE_PAIR_FRACTION * scn.sph.h
+        self.outer = Polygon(scn.domain.outer)
+        self.obstacles = [Polygon(o) for o in scn.domain.obstacles]
+        self.log = CollisionLog()
+        self._in_obstacle = self._inside_obstacles(self.x)
+        self._outside = ~self.outer.contains(self.x)
+
+    def _inside_obstacles(self, p: np.ndarray) -> np.ndarray:
+        inside = np.zeros(len(p), bool)
+        for poly in self.obstacles:
+            inside |= poly.contains(p)
+        return inside
+
+    def step(self, u: np.ndarray) -> None:
+        """Advance one dt under controls u (N, 2) and account for what the motion touched."""
+        u = _clip_norm(u, self.limits.max_accel)
+        v = _clip_norm(self.v + u * self.dt, self.limits.max_speed)
+        x0 = self.x
+        x1 = x0 + v * self.dt
+        self.v, self.x = v, x1
+        self._account(x0, x1)
+
+    def _account(self, x0: np.ndarray, x1: np.ndarray) -> None:
+        """Entries into obstacles and exits from the domain along the segments x0 -> x1.
+
+        Every robot starts in the free space (the scenario is validated), so entering or
+        leaving means meeting a boundary; a robot that stays inside counts once.
+        """
+        crossed = np.zeros(len(x0), bool)
+        for poly in self.obstacles:
+            crossed |= poly.crossings(x0, x1)
+        if crossed.any():
+            idx = np.flatnonzero(crossed)
+            entered = idx[~self._in_obstacle[idx]]
+            self.log.obstacle_penetrations += len(entered)
+            self.log.penetrating_robots.update(entered.tolist())
+            self._in_obstacle[idx] = self._inside_obstacles(x1[idx])
+        crossed = self.outer.crossings(x0, x1)
+        if crossed.any():
+            idx = np.flatnonzero(crossed)
+            left = idx[~self._outside[idx]]
+            self.log.domain_exits += len(left)
+            self.log.exiting_robots.update(left.tolist())
+            self._outside[idx] = ~self.outer.contains(x1[idx])
+
+    def account_pairs(self, i: np.ndarray, j: np.ndarray) -> None:
+        """Close pairs and the minimum distance among candidate pairs (i, j) at this tick."""
+        if not len(i):
+            return
+        d = self.x[i] - self.x[j]
+        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        self.log.close_pair_ticks += int(np.count_nonzero(d2 < self.close_distance**2))
+        self.log.min_pair_distance = min(self.log.min_pair_distance, float(np.sqrt(d2.min())))
+
+
+def _clip_norm(a: np.ndarray, limit: float | None) -> np.ndarray:
+    """Rows of a (N, 2) scaled down to norm <= limit (unchanged when limit is None)."""
+    if limit is None:
+        return a
+    n2 = a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1]
+    scale = np.where(n2 > limit * limit, limit / np.sqrt(np.maximum(n2, limit * limit)), 1.0)
+    return a * scale[:, None]

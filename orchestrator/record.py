@@ -1,0 +1,295 @@
+"""The run record: a directory that a run writes as it goes, so a killed run leaves a
+readable prefix.
+
+Layout of a record directory:
+
+    scenario.toml     the resolved scenario (every default filled in), written first
+    status.json       {"state": "running" | "complete" | "interrupted", ...}
+    log.txt           one line per event, flushed as written
+    frames/chunk_NNNNN.npz   recorded frames while running (removed on completion)
+    trajectory.npz    tick (T,), t (T,) s, x (T, N, 2) m, v (T, N, 2) m/s, rho (T, N) kg/m^2
+    metrics.json      orchestrator.metrics (docs/metrics.md)
+    ledger.json       what happened to the messages, per link and per robot
+
+Crash safety: every file is written to a temporary name in the same directory and
+renamed over its target (os.replace is atomic on POSIX), so a reader sees either the
+old or the new whole file, never a torn one. Chunks hold the frames since the previous
+flush; a flush happens when a chunk holds `chunk_frames` frames or `flush_seconds` of
+wall time have passed, so a SIGKILL loses at most that much. Only process death is
+covered (the page cache survives it); nothing is fsynced against power loss.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from common.scenario import Scenario
+
+FRAMES_DIR = "frames"
+CHUNK_GLOB = "chunk_*.npz"
+ARRAYS = ("tick", "t", "x", "v", "rho")
+SNAPSHOTS_PNG, CONVERGENCE_PNG, ANIMATION_GIF = "snapshots.png", "convergence.png", "animation.gif"
+_OWNED = (
+    "trajectory.npz",
+    "metrics.json",
+    "ledger.json",
+    "status.json",
+    "log.txt",
+    SNAPSHOTS_PNG,
+    CONVERGENCE_PNG,
+    ANIMATION_GIF,
+)
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Plain JSON data from numpy scalars and arrays, tuples, paths and nested containers.
+
+    NaN and infinities become None (JSON has no such numbers); dictionary keys become
+    strings, a tuple key (a, b) becoming "a-b".
+    """
+    if isinstance(obj, Mapping):
+        return {_json_key(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _json_key(key: Any) -> str:
+    if isinstance(key, tuple):
+        return "-".join(str(to_jsonable(k)) for k in key)
+    return str(to_jsonable(key))
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """Atomically write obj as strict JSON (no NaN): see to_jsonable."""
+    text = json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n"
+    _atomic_write_bytes(path, text.encode())
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+
+
+class RunRecorder:
+    """Writes one run record into `out_dir` (created; an older record there is replaced).
+
+    `append` is called on every tick; every `record_every`-th tick (tick % record_every
+    == 0) is kept, and the last appended frame is always kept when the frames are
+    closed, so a record ends where the run ended.
+    """
+
+    def __init__(
+        self,
+        out_dir: Path,
+        scn: Scenario,
+        n_robots: int,
+        record_every: int = 1,
+        *,
+        flush_seconds: float = 1.0,
+        chunk_frames: int = 2000,
+    ) -> None:
+        if record_every < 1:
+            raise ValueError(f"record_every must be >= 1, got {record_every}")
+        self.out_dir = Path(out_dir)
+        self.n_robots = n_robots
+        self.record_every = record_every
+        self.flush_seconds = flush_seconds
+        self.chunk_frames = chunk_frames
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(self.out_dir / FRAMES_DIR, ignore_errors=True)
+        for name in _OWNED:
+            (self.out_dir / name).unlink(missing_ok=True)
+        self.frames_dir = self.out_dir / FRAMES_DIR
+        self.frames_dir.mkdir()
+        _atomic_write_bytes(self.out_dir / "scenario.toml", scn.to_toml().encode())
+        self._buffer: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._last: tuple[int, float, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last_kept_tick: int | None = None
+        self._chunks = 0
+        self._last_flush = time.monotonic()
+        self._frames_closed = False
+        self._state = "running"
+        self._trajectory: dict[str, np.ndarray] | None = None
+        self._log = open(self.out_dir / "log.txt", "a", encoding="utf-8")
+        self._write_status()
+
+    def __enter__(self) -> RunRecorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._state == "running":
+            self.abort(repr(exc) if exc is not None else "closed before finish()")
+
+    def append(self, tick: int, t: float, x: np.ndarray, v: np.ndarray, rho: np.ndarray) -> None:
+        """One tick's state: x, v (N, 2) in m and m/s, rho (N,). Arrays are copied."""
+        if self._frames_closed:
+            raise RuntimeError("append() after the frames were closed")
+        frame = (
+            int(tick),
+            float(t),
+            np.array(x, dtype=float).reshape(self.n_robots, 2),
+            np.array(v, dtype=float).reshape(self.n_robots, 2),
+            np.array(rho, dtype=float).reshape(self.n_robots),
+        )
+        self._last = frame
+        if frame[0] % self.record_every == 0:
+            self._keep(frame)
+
+    def _keep(self, frame: tuple[int, float, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        self._buffer.append(frame)
+        self._last_kept_tick = frame[0]
+        due = time.monotonic() - self._last_flush >= self.flush_seconds
+        if due or len(self._buffer) >= self.chunk_frames:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the buffered frames as the next chunk file."""
+        self._last_flush = time.monotonic()
+        if not self._buffer:
+            return
+        cols = list(zip(*self._buffer, strict=True))
+        arrays = {
+            "tick": np.asarray(cols[0], dtype=np.int64),
+            "t": np.asarray(cols[1], dtype=float),
+            "x": np.stack(cols[2]),
+            "v": np.stack(cols[3]),
+            "rho": np.stack(cols[4]),
+        }
+        _write_npz(self.frames_dir / f"chunk_{self._chunks:05d}.npz", arrays)
+        self._chunks += 1
+        self._buffer.clear()
+
+    def _close_frames(self) -> None:
+        if self._frames_closed:
+            return
+        if self._last is not None and self._last[0] != self._last_kept_tick:
+            self._buffer.append(self._last)
+            self._last_kept_tick = self._last[0]
+        self.flush()
+        self._frames_closed = True
+
+    def close_trajectory(self) -> dict[str, Any]:
+        """Stop recording frames (the last appended one is kept) and return the recorded
+        trajectory (as load_trajectory does), e.g. to compute the metrics for finish()."""
+        self._close_frames()
+        if self._trajectory is None:
+            self._trajectory = _read_chunks(self.frames_dir, self.n_robots)
+        return self._trajectory
+
+    def write_log(self, line: str) -> None:
+        self._log.write(line.rstrip("\n") + "\n")
+        self._log.flush()
+
+    def finish(self, metrics: dict[str, Any], ledger: dict[str, Any]) -> None:
+        """Write trajectory.npz, metrics.json and ledger.json and mark the record complete."""
+        if self._state != "running":
+            raise RuntimeError(f"finish() on a record that is already {self._state}")
+        traj = self.close_trajectory()
+        _write_npz(self.out_dir / "trajectory.npz", {k: traj[k] for k in ARRAYS})
+        write_json(self.out_dir / "metrics.json", metrics)
+        write_json(self.out_dir / "ledger.json", ledger)
+        self._state = "complete"
+        self._write_status(frames=len(traj["t"]))
+        shutil.rmtree(self.frames_dir, ignore_errors=True)
+        self._trajectory = None
+        self._log.close()
+
+    def abort(self, reason: str) -> None:
+        """Mark the record interrupted, keeping every frame appended so far (no-op once
+        the record is complete or already interrupted)."""
+        if self._state != "running":
+            return
+        self._close_frames()
+        self._state = "interrupted"
+        self._write_status(reason=reason)
+        self.write_log(f"interrupted: {reason}")
+        self._log.close()
+
+    def _write_status(self, **extra: Any) -> None:
+        status = {
+            "state": self._state,
+            "n_robots": self.n_robots,
+            "record_every": self.record_every,
+            **extra,
+        }
+        write_json(self.out_dir / "status.json", status)
+
+
+def read_status(out_dir: Path) -> dict[str, Any]:
+    """status.json of a record ({} if absent or unreadable)."""
+    try:
+        return json.loads((Path(out_dir) / "status.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def load_trajectory(out_dir: Path) -> dict[str, Any]:
+    """The recorded trajectory of a complete or partial record: tick, t, x, v, rho as in
+    trajectory.npz, and complete (bool). A partial record yields the frames flushed
+    before the run stopped (possibly none)."""
+    out_dir = Path(out_dir)
+    status = read_status(out_dir)
+    if status.get("state") == "complete":
+        with np.load(out_dir / "trajectory.npz") as z:
+            return {k: z[k] for k in ARRAYS} | {"complete": True}
+    n = status.get("n_robots")
+    if n is None:
+        n = _scenario_count(out_dir)
+    return _read_chunks(out_dir / FRAMES_DIR, n) | {"complete": False}
+
+
+def _scenario_count(out_dir: Path) -> int:
+    try:
+        return int(tomllib.loads((out_dir / "scenario.toml").read_text())["swarm"]["count"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def _read_chunks(frames_dir: Path, n_robots: int) -> dict[str, np.ndarray]:
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ARRAYS}
+    for path in sorted(frames_dir.glob(CHUNK_GLOB), key=lambda p: int(p.stem.split("_")[1])):
+        with np.load(path) as z:
+            for k in ARRAYS:
+                parts[k].append(z[k])
+    empty = {
+        "tick": np.zeros(0, dtype=np.int64),
+        "t": np.zeros(0),
+        "x": np.zeros((0, n_robots, 2)),
+        "v": np.zeros((0, n_robots, 2)),
+        "rho": np.zeros((0, n_robots)),
+    }
+    return {k: np.concatenate(parts[k]) if parts[k] else empty[k] for k in ARRAYS}

@@ -1,0 +1,198 @@
+"""The zenoh field service as a real process on loopback: `fluidswarm fieldsvc --listen`.
+
+Valid single and batch queries must agree bit for bit with the library; every malformed
+kind gets an error reply naming the problem; the service keeps answering afterwards and
+exits cleanly on SIGTERM with its counters.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from common import wire, zenohconf
+from common.scenario import load_scenario
+from fieldsvc import Field
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "fig2_field.toml"
+RUN = "svctest"
+KEY = wire.field_key(RUN)
+START_TIMEOUT_S = 120.0  # meshing and solving fig2 takes seconds; a loaded CI box more
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Service:
+    """The subprocess and a client session of it."""
+
+    def __init__(self, proc: subprocess.Popen[str], session: zenoh.Session) -> None:
+        self.proc = proc
+        self.session = session
+        self.values = 1  # _connect's successful probe
+        self.errors = 0
+
+    def ask(self, payload: bytes | None) -> zenoh.Reply:
+        """The one reply to a query carrying `payload`."""
+        replies = list(self.session.get(KEY, payload=payload, timeout=10.0))
+        assert len(replies) == 1, f"expected one reply, got {len(replies)}"
+        self.values += replies[0].ok is not None
+        self.errors += replies[0].err is not None
+        return replies[0]
+
+    def ok(self, payload: bytes | None) -> dict:
+        reply = self.ask(payload)
+        assert reply.ok is not None, reply.err.payload.to_string()
+        return msgpack.unpackb(reply.ok.payload.to_bytes())
+
+    def error(self, payload: bytes | None) -> str:
+        reply = self.ask(payload)
+        assert reply.err is not None, "a malformed request got a value reply"
+        return reply.err.payload.to_string()
+
+
+def _connect(proc: subprocess.Popen[str], endpoint: str) -> zenoh.Session:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"fieldsvc exited with {proc.returncode}"
+        try:
+            session = zenoh.open(zenohconf.client_config([endpoint], timeout_ms=500))
+        except zenoh.ZError:
+            continue
+        # The router may be up a moment before the queryable is declared.
+        while time.monotonic() < deadline and proc.poll() is None:
+            if any(r.ok for r in session.get(KEY, payload=_single(1.0, 1.0), timeout=1.0)):
+                return session
+            time.sleep(0.05)
+        session.close()
+    raise AssertionError("fieldsvc did not start answering in time")
+
+
+@pytest.fixture(scope="module")
+def service() -> Iterator[Service]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(SCENARIO)]
+    proc = subprocess.Popen(
+        [*cmd, "--listen", endpoint, "--run", RUN],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        session = _connect(proc, endpoint)
+        try:
+            yield Service(proc, session)
+        finally:
+            session.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def field() -> Field:
+    return Field.from_scenario(load_scenario(SCENARIO))
+
+
+def _single(x: float, y: float) -> bytes:
+    return msgpack.packb({"x": x, "y": y})
+
+
+# Free space, inside the pattern band, inside the obstacle, outside the walls.
+PROBES = [(5.0, 20.0), (36.5, 20.0), (17.0, 20.0), (-3.0, 50.0), (30.0, 20.0)]
+
+
+def test_single_queries_agree_with_the_library(service: Service, field: Field) -> None:
+    V, E, region = field.sample(np.array(PROBES))
+    assert len(set(region.tolist())) >= 3, "the probes should cover several regions"
+    for i, (x, y) in enumerate(PROBES):
+        got = service.ok(_single(x, y))
+        assert set(got) == {"V", "E", "region"}
+        assert type(got["V"]) is float and got["V"] == V[i]
+        assert got["E"] == [E[i, 0], E[i, 1]]
+        assert type(got["region"]) is int and got["region"] == region[i]
+
+
+def test_integer_coordinates_are_served(service: Service, field: Field) -> None:
+    V, _, _ = field.sample(np.array([[5.0, 20.0]]))
+    assert service.ok(msgpack.packb({"x": 5, "y": 20}))["V"] == V[0]
+
+
+def test_batch_queries_agree_with_the_library_bit_for_bit(service: Service, field: Field) -> None:
+    xy = np.random.default_rng(7).uniform(-2.0, 42.0, size=(5000, 2))
+    got = service.ok(wire.encode_field_request(xy, batch=True))
+    V, E, region = field.sample(xy)
+    assert np.array_equal(np.array(got["V"], dtype=np.float64), V)
+    assert np.array_equal(np.array(got["E"], dtype=np.float64), E)
+    assert got["region"] == region.tolist()
+
+
+def test_a_batch_at_the_point_cap_is_served(service: Service) -> None:
+    xy = np.random.default_rng(8).uniform(0.0, 40.0, size=(wire.MAX_POINTS, 2))
+    got = service.ok(wire.encode_field_request(xy, batch=True))
+    assert len(got["V"]) == len(got["E"]) == len(got["region"]) == wire.MAX_POINTS
+
+
+MALFORMED: dict[str, tuple[bytes | None, str]] = {
+    "no payload": (None, "empty payload"),
+    "not msgpack": (b"GET /field HTTP/1.1\r\n", "not valid msgpack"),
+    "random bytes": (bytes(range(256)) * 3, "malformed request"),
+    "not a map": (msgpack.packb([1.0, 2.0]), "expected a msgpack map"),
+    "missing key": (msgpack.packb({"x": 1.0}), "missing key(s): y"),
+    "unknown key": (msgpack.packb({"x": 1.0, "y": 1.0, "z": 1.0}), "unknown key(s): z"),
+    "string": (msgpack.packb({"x": "1.0", "y": 1.0}), "x must be a number, got string"),
+    "bool": (msgpack.packb({"x": 1.0, "y": True}), "y must be a number, got bool"),
+    "nested garbage": (
+        msgpack.packb({"points": [[[1.0, 2.0], {"a": None}]]}),
+        "points[0][0] must be a number, got array",
+    ),
+    "deep nesting": (b"\x81\xa6points" + b"\x91" * 50_000 + b"\x00", "not valid msgpack"),
+    "points not array": (msgpack.packb({"points": "0,0"}), "points must be an array"),
+    "nan": (_single(math.nan, 1.0), "x must be finite"),
+    "inf": (_single(1.0, math.inf), "y must be finite"),
+    "inf in batch": (msgpack.packb({"points": [[0, 0], [0, -math.inf]]}), "points[1][1] must be"),
+    "over the cap": (
+        msgpack.packb({"points": [[1.0, 1.0]] * (wire.MAX_POINTS + 1)}),
+        f"cap is {wire.MAX_POINTS}",
+    ),
+    "too many bytes": (b"\xc4" + b"\x00" * wire.MAX_REQUEST_BYTES, "bytes, the cap is"),
+}
+
+
+def test_each_malformed_kind_gets_an_error_and_the_service_survives(
+    service: Service, field: Field
+) -> None:
+    for kind, (payload, expected) in MALFORMED.items():
+        message = service.error(payload)
+        assert message.startswith("malformed request: "), (kind, message)
+        assert expected in message, (kind, message)
+    V, _, _ = field.sample(np.array([[5.0, 20.0]]))
+    assert service.ok(_single(5.0, 20.0))["V"] == V[0]
+
+
+def test_sigterm_stops_it_cleanly_with_counts(service: Service) -> None:
+    # Runs last (pytest keeps file order) because it ends the module's service.
+    service.error(b"")
+    service.ok(_single(5.0, 20.0))
+    service.proc.send_signal(signal.SIGTERM)
+    out, _ = service.proc.communicate(timeout=30)
+    assert service.proc.returncode == 0, out
+    assert f"serving {KEY}" in out
+    assert f"served {service.values}, malformed {service.errors}, failed 0" in out
