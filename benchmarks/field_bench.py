@@ -6,6 +6,9 @@
    separate process (its own router, `--listen` on loopback), from a client session:
    `Session.get` and a declared `Querier`, median and p99 over Q queries after a
    warm-up. Target median <= 250 us; platform-notes baseline get() p50 ~200 us.
+   Interleaved with them, the same query to a router process whose queryable only
+   echoes the payload: the zenoh floor on this machine at that moment, which varies
+   with how idle the CPUs are (docs/benchmarks.md).
 3. For reference, the round trip of one batch query at the point cap (65,536 points).
 
 Run from the repository root with the package installed (pip install -e .):
@@ -22,6 +25,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from subprocess import DEVNULL
 
 import msgpack
 import numpy as np
@@ -52,24 +56,30 @@ def best_rate(fn, xy: np.ndarray, repeats: int) -> float:
     return len(xy) / best
 
 
-def start_service(scenario: Path) -> tuple[subprocess.Popen[bytes], str]:
+# A router with a queryable that echoes the payload: the zenoh floor of a round trip.
+ECHO_SERVER = """
+import sys, time, zenoh
+from common import zenohconf
+session = zenoh.open(zenohconf.router_config([sys.argv[1]]))
+key = sys.argv[2]
+queryable = session.declare_queryable(key, lambda q: q.reply(key, q.payload or b""))
+time.sleep(1e9)
+"""
+
+
+def free_endpoint() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(scenario)]
-    proc = subprocess.Popen(
-        [*cmd, "--listen", endpoint, "--run", RUN], cwd=ROOT, stdout=subprocess.DEVNULL
-    )
-    return proc, endpoint
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def connect(proc: subprocess.Popen[bytes], endpoint: str, key: str) -> zenoh.Session:
-    """A client session once the service answers (the field is solved before it listens)."""
+def wait_for(proc: subprocess.Popen[bytes], endpoint: str, key: str) -> zenoh.Session:
+    """A client session of `endpoint` once `key` answers (fieldsvc solves before listening)."""
     probe = msgpack.packb({"x": 1.0, "y": 1.0})
     deadline = time.monotonic() + 300.0
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise SystemExit(f"fieldsvc exited with {proc.returncode}")
+            raise SystemExit(f"{proc.args} exited with {proc.returncode}")
         try:
             session = zenoh.open(zenohconf.client_config([endpoint], timeout_ms=500))
         except zenoh.ZError:
@@ -79,48 +89,61 @@ def connect(proc: subprocess.Popen[bytes], endpoint: str, key: str) -> zenoh.Ses
                 return session
             time.sleep(0.05)
         session.close()
-    raise SystemExit("fieldsvc did not answer in time")
+    raise SystemExit(f"{key} did not answer in time")
 
 
-def round_trips(get, payloads: list[bytes]) -> np.ndarray:
-    """Seconds per query; get(payload) returns the replies."""
-    out = np.empty(len(payloads))
-    for i, p in enumerate(payloads):
-        t0 = time.perf_counter()
-        replies = list(get(p))
-        out[i] = time.perf_counter() - t0
-        if len(replies) != 1 or replies[0].ok is None:
-            raise SystemExit(f"query {i} failed: {replies}")
-    return out
+def timed(get, payload: bytes) -> float:
+    """Seconds for one query; get(payload) returns its replies, exactly one value."""
+    t0 = time.perf_counter()
+    replies = list(get(payload))
+    dt = time.perf_counter() - t0
+    if len(replies) != 1 or replies[0].ok is None:
+        raise SystemExit(f"query failed: {replies}")
+    return dt
 
 
 def zenoh_bench(scn: Scenario, scenario: Path, queries: int, warmup: int) -> dict[str, float]:
-    key = wire.field_key(RUN)
-    proc, endpoint = start_service(scenario)
+    """Round trips to fieldsvc and, interleaved so both see the same machine, to an echo."""
+    key, echo_key = wire.field_key(RUN), f"{wire.PREFIX}/{RUN}/echo"
+    field_at, echo_at = free_endpoint(), free_endpoint()
+    cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(scenario)]
+    procs = [
+        subprocess.Popen([*cmd, "--listen", field_at, "--run", RUN], cwd=ROOT, stdout=DEVNULL),
+        subprocess.Popen([sys.executable, "-c", ECHO_SERVER, echo_at, echo_key], cwd=ROOT),
+    ]
+    sessions: list[zenoh.Session] = []
     try:
-        session = connect(proc, endpoint, key)
-        try:
-            xy = random_points(scn, warmup + queries, seed=1)
-            payloads = [wire.encode_field_request(p, batch=False) for p in xy]
-            results: dict[str, float] = {}
-            querier = session.declare_querier(key, timeout=5.0)
-            for name, get in (
-                ("get", lambda p: session.get(key, payload=p, timeout=5.0)),
-                ("querier", lambda p: querier.get(payload=p)),
-            ):
-                rtt = round_trips(get, payloads)[warmup:] * 1e6
-                results[f"{name}_p50_us"] = float(np.median(rtt))
-                results[f"{name}_p99_us"] = float(np.percentile(rtt, 99))
-            querier.undeclare()
-            big = [wire.encode_field_request(random_points(scn, wire.MAX_POINTS, 2), True)] * 5
-            batch = round_trips(lambda p: session.get(key, payload=p, timeout=30.0), big)
-            results["batch_cap_best_ms"] = float(batch.min() * 1e3)
-            results["batch_cap_points_per_s"] = float(wire.MAX_POINTS / batch.min())
-        finally:
-            session.close()
+        sessions = [wait_for(procs[0], field_at, key), wait_for(procs[1], echo_at, echo_key)]
+        field_s, echo_s = sessions
+        querier = field_s.declare_querier(key, timeout=5.0)
+        kinds = {
+            "get": lambda p: field_s.get(key, payload=p, timeout=5.0),
+            "querier": lambda p: querier.get(payload=p),
+            "echo": lambda p: echo_s.get(echo_key, payload=p, timeout=5.0),
+        }
+        xy = random_points(scn, warmup + queries, seed=1)
+        rtt = {name: np.empty(len(xy)) for name in kinds}
+        for i, point in enumerate(xy):
+            payload = wire.encode_field_request(point, batch=False)
+            for name, get in kinds.items():
+                rtt[name][i] = timed(get, payload)
+        results: dict[str, float] = {}
+        for name, seconds in rtt.items():
+            us = seconds[warmup:] * 1e6
+            results[f"{name}_p50_us"] = float(np.median(us))
+            results[f"{name}_p99_us"] = float(np.percentile(us, 99))
+        big = wire.encode_field_request(random_points(scn, wire.MAX_POINTS, 2), batch=True)
+        best = min(
+            timed(lambda p: field_s.get(key, payload=p, timeout=30.0), big) for _ in range(5)
+        )
+        results["batch_cap_best_ms"] = best * 1e3
+        results["batch_cap_points_per_s"] = wire.MAX_POINTS / best
     finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+        for session in sessions:
+            session.close()
+        for proc in procs:
+            proc.terminate()
+            proc.wait(timeout=30)
     return results
 
 
@@ -135,10 +158,9 @@ def main() -> int:
     args = parser.parse_args()
 
     scn = load_scenario(args.scenario)
-    t0 = time.perf_counter()
     field = Field.from_scenario(scn)
-    results: dict[str, float] = {"field_build_s": time.perf_counter() - t0}
     xy = random_points(scn, args.points)
+    results: dict[str, float] = {}
     results["sample_points_per_s"] = best_rate(field.sample, xy, args.repeats)
     results["direction_points_per_s"] = best_rate(field.direction, xy, args.repeats)
     results.update(zenoh_bench(scn, args.scenario, args.queries, args.warmup))
@@ -148,6 +170,7 @@ def main() -> int:
         "direction_points_per_s": ">= 1,000,000",
         "get_p50_us": "<= 250 (baseline ~200)",
         "querier_p50_us": "<= 250",
+        "echo_p50_us": "zenoh floor, no field",
     }
     print(f"scenario {scn.name}, {args.points} points x {args.repeats}, {args.queries} queries")
     for name, value in results.items():

@@ -39,7 +39,7 @@ from fieldsvc.sampler import Grid, grid_over, interpolate
 # the direct solve leaves E/|E| accurate far below usual field strengths.
 DIRECTION_THRESHOLD = 1e-9
 # A point closer than this (times D) to free space has no direction to it: it uses
-# the field's own direction there.
+# the field's own direction there (the inward normal of a wall).
 _ON_BOUNDARY = 1e-12
 _BLOCK = 16384
 
@@ -180,9 +180,9 @@ class Field:
         out = np.zeros_like(e)
         off = np.flatnonzero(code >= REGION_OBSTACLE)
         if off.size:
-            to, dist = self._regions.toward_free(x[off], y[off])
-            far = dist > _ON_BOUNDARY * self.diameter
-            out[off[far]] = to[far] / dist[far][:, None]
+            unit, dist = self._regions.toward_free(x[off], y[off])
+            far = dist > _ON_BOUNDARY * self.diameter  # False for NaN as well
+            out[off[far]] = unit[far]
             on = off[~far]
             use_field[on] = magnitude[on] >= self.threshold
         out[use_field] = e[use_field] / magnitude[use_field][:, None]

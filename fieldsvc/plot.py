@@ -61,7 +61,9 @@ def draw_world(ax: Axes, scn: Scenario) -> None:
 def plot_field(field: Field, path: str | Path, arrows: int = 30) -> None:
     """Paper Fig. 2: V as colour and E/|E| as arrows on an `arrows` x `arrows` lattice."""
     scn = field.scenario
-    fig = Figure(figsize=(7.5, 6.5), layout="constrained")
+    xmin, ymin, xmax, ymax = Polygon(scn.domain.outer).bounds
+    aspect = (ymax - ymin) / (xmax - xmin)
+    fig = Figure(figsize=(8.0, 0.6 + 6.8 * aspect), layout="constrained")
     ax = fig.add_subplot()
 
     gx, gy = field.grid.axes()
@@ -77,7 +79,6 @@ def plot_field(field: Field, path: str | Path, arrows: int = 30) -> None:
     )
     fig.colorbar(image, ax=ax, shrink=0.8, label="potential V")
 
-    xmin, ymin, xmax, ymax = Polygon(scn.domain.outer).bounds
     step = max(xmax - xmin, ymax - ymin) / arrows
     ax_, ay_ = np.meshgrid(
         np.arange(xmin + step / 2, xmax, step), np.arange(ymin + step / 2, ymax, step)

@@ -30,10 +30,13 @@ REGION_BAND = 1
 REGION_OBSTACLE = 2
 REGION_OUTSIDE = 3
 REGION_NAMES = ("free", "band", "obstacle", "outside")  # indexed by code
+FAR_CLIP = 1000.0
 
 
 @dataclass(frozen=True)
 class Regions:
+    """The scenario's free space, band and grown obstacles, prepared for point queries."""
+
     free: Polygon
     band: Polygon
     obstacles: shapely.Geometry
@@ -61,12 +64,23 @@ class Regions:
         return code
 
     def toward_free(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Vector (n, 2) from each point to its nearest point of Omega, and its length (n,).
+        """Unit vector (n, 2) from each point to its nearest point of Omega, and the distance.
 
-        Zero for points in Omega (or on its boundary).
+        Both NaN where there is no direction: for points in Omega or on its boundary,
+        and where GEOS finds no nearest point. GEOS squares coordinate differences, so
+        points beyond FAR_CLIP diameters from the domain are first moved to that
+        distance (the direction then aims within 1/FAR_CLIP rad of the exact one).
         """
-        lines = shapely.shortest_line(shapely.points(x, y), self.free)
-        end = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1]
-        dx = end[:, 0] - x
-        dy = end[:, 1] - y
-        return np.column_stack([dx, dy]), np.sqrt(dx * dx + dy * dy)
+        xmin, ymin, xmax, ymax = self.free.bounds
+        reach = FAR_CLIP * max(xmax - xmin, ymax - ymin)
+        near_x = np.clip(x, xmin - reach, xmax + reach)
+        near_y = np.clip(y, ymin - reach, ymax + reach)
+        end = shapely.get_point(shapely.shortest_line(shapely.points(near_x, near_y), self.free), 1)
+        dx = shapely.get_x(end) - x
+        dy = shapely.get_y(end) - y
+        # Scaled so that nothing overflows, whatever the (finite) input.
+        scale = np.maximum(np.abs(dx), np.abs(dy))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            ux, uy = dx / scale, dy / scale
+            norm = np.sqrt(ux * ux + uy * uy)
+            return np.column_stack([ux / norm, uy / norm]), scale * norm

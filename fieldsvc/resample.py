@@ -79,7 +79,8 @@ def evaluate(solution: Solution, tri: np.ndarray, x: np.ndarray, y: np.ndarray) 
 def _fill_off_mesh(
     values: np.ndarray, off: np.ndarray, gx: np.ndarray, gy: np.ndarray, mesh: FreeSpaceMesh
 ) -> None:
-    """V = 1 and E = |E(nearest mesh node)| * (unit vector to the nearest meshed point)."""
+    """V = 1; E = |E| of the nearest on-mesh grid node along the unit vector to the
+    nearest point of the meshed region."""
     if not off.any():
         return
     iy, ix = ndimage.distance_transform_edt(off, return_distances=False, return_indices=True)

@@ -62,12 +62,13 @@ def interpolate(grid: Grid, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     the batch it is in.
     """
     ny, nx = grid.shape
-    fx = (x - grid.x0) / grid.spacing
-    fy = (y - grid.y0) / grid.spacing
-    ix = np.clip(np.floor(fx), 0, nx - 2)
-    iy = np.clip(np.floor(fy), 0, ny - 2)
-    tx = np.clip(fx - ix, 0.0, 1.0)[:, None]
-    ty = np.clip(fy - iy, 0.0, 1.0)[:, None]
+    s = grid.spacing
+    fx = (np.clip(x, grid.x0, grid.x0 + (nx - 1) * s) - grid.x0) / s
+    fy = (np.clip(y, grid.y0, grid.y0 + (ny - 1) * s) - grid.y0) / s
+    ix = np.minimum(np.floor(fx), nx - 2)
+    iy = np.minimum(np.floor(fy), ny - 2)
+    tx = (fx - ix)[:, None]
+    ty = (fy - iy)[:, None]
     flat = grid.values.reshape(-1, 3)
     i00 = iy.astype(np.intp) * nx + ix.astype(np.intp)
     # (c00 (1 - tx) + c10 tx) (1 - ty) + (c01 (1 - tx) + c11 tx) ty, in place:

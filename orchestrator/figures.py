@@ -129,7 +129,9 @@ def snapshots(
     """Three panels like the paper's Fig. 3: start, widest split, end. Robots in band
     are black, the others red."""
     panels = _panel_frames(t, metrics)
-    fig = Figure(figsize=(PANEL_INCHES * 3, PANEL_INCHES * _aspect(scn) + 0.5))
+    fig = Figure(
+        figsize=(PANEL_INCHES * 3, PANEL_INCHES * _aspect(scn) + 0.7), layout="constrained"
+    )
     axes = fig.subplots(1, 3)
     for ax, (frame, label) in zip(axes, panels, strict=True):
         draw_world(ax, scn)
@@ -139,7 +141,6 @@ def snapshots(
                    c=_colours(scn, xy), lw=0, zorder=ROBOT_ZORDER)  # fmt: skip
         ax.set_title(f"{label}, t = {t[frame]:.1f} s", fontsize=9)
     fig.suptitle(f"{scn.name}: {x.shape[1]} robots (black: in band, red: off band)", fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path
 
@@ -149,7 +150,7 @@ def convergence(
 ) -> Path:
     """Fraction of robots in band against time, with the 0.95 level and t95."""
     frac = in_band_series(scn, x)
-    fig = Figure(figsize=(6.0, 3.4))
+    fig = Figure(figsize=(6.0, 3.4), layout="constrained")
     ax = fig.subplots()
     ax.plot(t, frac, color="tab:blue", lw=1.2, label="in band")
     ax.axhline(CONVERGED_FRACTION, color="0.4", ls="--", lw=0.8, label=f"{CONVERGED_FRACTION:g}")
@@ -160,10 +161,10 @@ def convergence(
     ax.set_ylim(0.0, 1.02)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("fraction of robots in band")
-    ax.set_title(f"{scn.name}: convergence", fontsize=10)
+    reached = "" if t95 is not None else f" ({CONVERGED_FRACTION:g} never reached)"
+    ax.set_title(f"{scn.name}: convergence{reached}", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path
 

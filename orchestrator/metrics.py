@@ -184,10 +184,12 @@ def arc_metrics(curve: Curve, arc: np.ndarray, n_robots: int) -> dict[str, Any]:
 
 
 def components(xy: np.ndarray, radius: float) -> tuple[int, np.ndarray]:
-    """Connected components of the graph joining robots closer than `radius` (m):
-    their number and each robot's component label (N,)."""
+    """Connected components of the graph joining robots at most `radius` (m) apart:
+    their number and each robot's component label (N,). A robot whose position is not
+    finite (a blown-up simulation) is a component of its own."""
     n = len(xy)
-    pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray")
+    finite = np.flatnonzero(np.isfinite(xy).all(axis=1))
+    pairs = finite[cKDTree(xy[finite]).query_pairs(radius, output_type="ndarray")]
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     count, labels = connected_components(graph, directed=False)
     return int(count), labels
@@ -306,7 +308,7 @@ def edge_coverage(
     Each edge is cut in equal pieces no longer than `step` (m); a piece counts as
     covered if its midpoint is within `radius` of a robot.
     """
-    tree = cKDTree(xy)
+    tree = cKDTree(xy[np.isfinite(xy).all(axis=1)])
     out = []
     for p, q in edges:
         pieces = max(1, math.ceil(float(np.hypot(*(q - p))) / step))
@@ -340,7 +342,7 @@ def obstacle_penetrations(scn: Scenario, x: np.ndarray) -> int:
 
 
 def domain_exits(scn: Scenario, x: np.ndarray) -> int:
-    """Robot-frames outside the outer polygon (the walls)."""
+    """Robot-frames outside the outer polygon (the walls); non-finite positions count."""
     outer = Polygon(scn.domain.outer)
     shapely.prepare(outer)
     flat = x.reshape(-1, 2)
@@ -348,10 +350,14 @@ def domain_exits(scn: Scenario, x: np.ndarray) -> int:
 
 
 def min_pair_distance(x: np.ndarray) -> float | None:
-    """Smallest distance (m) between two robots over all frames; None for one robot."""
-    if x.shape[1] < 2:
-        return None
-    return float(min(cKDTree(frame).query(frame, k=2)[0][:, 1].min() for frame in x))
+    """Smallest distance (m) between two robots (with finite positions) over all frames;
+    None if no frame has two."""
+    best = math.inf
+    for frame in x:
+        ok = frame[np.isfinite(frame).all(axis=1)]
+        if len(ok) >= 2:
+            best = min(best, float(cKDTree(ok).query(ok, k=2)[0][:, 1].min()))
+    return best if math.isfinite(best) else None
 
 
 def choices(scn: Scenario) -> dict[str, dict[str, Any]]:
@@ -430,6 +436,7 @@ def compute_metrics(
         "pass_side_fractions": None if sides is None else sides[1],
         "obstacle_penetrations": obstacle_penetrations(scn, x),
         "domain_exits": domain_exits(scn, x),
+        "nonfinite_positions": int((~np.isfinite(x).all(axis=2)).sum()),
         "ticks": round(float(t[-1] - t[0]) / scn.time.dt),
         "wall_seconds": None,
         "ticks_per_second": None,

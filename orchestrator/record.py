@@ -41,6 +41,7 @@ FRAMES_DIR = "frames"
 CHUNK_GLOB = "chunk_*.npz"
 ARRAYS = ("tick", "t", "x", "v", "rho")
 SNAPSHOTS_PNG, CONVERGENCE_PNG, ANIMATION_GIF = "snapshots.png", "convergence.png", "animation.gif"
+Frame = tuple[int, float, np.ndarray, np.ndarray, np.ndarray]  # tick, t, x, v, rho
 _OWNED = (
     "trajectory.npz",
     "metrics.json",
@@ -131,8 +132,8 @@ class RunRecorder:
         self.frames_dir = self.out_dir / FRAMES_DIR
         self.frames_dir.mkdir()
         _atomic_write_bytes(self.out_dir / "scenario.toml", scn.to_toml().encode())
-        self._buffer: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray]] = []
-        self._last: tuple[int, float, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._buffer: list[Frame] = []
+        self._last: Frame | None = None
         self._last_kept_tick: int | None = None
         self._chunks = 0
         self._last_flush = time.monotonic()
@@ -169,7 +170,7 @@ class RunRecorder:
         if frame[0] % self.record_every == 0:
             self._keep(frame)
 
-    def _keep(self, frame: tuple[int, float, np.ndarray, np.ndarray, np.ndarray]) -> None:
+    def _keep(self, frame: Frame) -> None:
         self._buffer.append(frame)
         self._last_kept_tick = frame[0]
         due = time.monotonic() - self._last_flush >= self.flush_seconds

@@ -96,3 +96,21 @@ def trace(field: Field, seeds: np.ndarray, step: float, max_length: float) -> di
         reached[active[hit]] = True
         active = active[~hit]
     return {"reached": reached, "left_free": left_free, "length": length, "end": x}
+
+
+def small_scenario(radius: float = 2.0, **field: object) -> Scenario:
+    """A cheap field (a fraction of a second): 8 m square, coarse circle, coarse mesh."""
+    data = {
+        "name": "small",
+        "domain": {"outer": [[0, 0], [8, 0], [8, 8], [0, 8]]},
+        "pattern": {
+            "kind": "circle",
+            "center": [4, 4],
+            "radius": radius,
+            "band": 0.5,
+            "resolution": 32,
+        },
+        "swarm": {"count": 1, "start": {"kind": "points", "points": [[0.5, 0.5]]}},
+        "field": {"mesh_size": 1.0, "grid_spacing": 0.1, **field},
+    }
+    return scenario_from_dict(data)

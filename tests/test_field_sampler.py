@@ -78,6 +78,16 @@ def test_off_domain_points_point_back_to_free_space(fig2: Field) -> None:
     assert (d1 < d0 - 0.99 * step).all()  # straight at the nearest free point
 
 
+def test_absurdly_far_points_still_get_a_direction_home(fig2: Field) -> None:
+    far = np.array([[1e300, -1e300], [-1.7e308, 5.0], [3e17, 3e17], [-1e9, 1e9]])
+    v, e, region = fig2.sample(far)
+    assert (region == REGION_OUTSIDE).all() and (v == 1.0).all()
+    assert np.allclose(np.hypot(e[:, 0], e[:, 1]), 1.0)
+    home = -far / np.abs(far).max(axis=1, keepdims=True)  # (centre - p) for huge p
+    home /= np.hypot(home[:, 0], home[:, 1])[:, None]
+    assert ((e * home).sum(axis=1) > 0.99).all()
+
+
 def test_direction_is_zero_in_the_band_and_unit_elsewhere(fig2: Field) -> None:
     xy = _everywhere(fig2, 50_000, seed=13)
     e, region = fig2.direction(xy), fig2.region(xy)

@@ -7,7 +7,9 @@ exits cleanly on SIGTERM with its counters.
 
 from __future__ import annotations
 
+import argparse
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -21,9 +23,11 @@ import numpy as np
 import pytest
 import zenoh
 
+import fieldsvc
 from common import wire, zenohconf
 from common.scenario import load_scenario
 from fieldsvc import Field
+from fieldsvc.service import FieldService, configure
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig2_field.toml"
@@ -84,12 +88,24 @@ def _connect(proc: subprocess.Popen[str], endpoint: str) -> zenoh.Session:
 
 
 @pytest.fixture(scope="module")
-def service() -> Iterator[Service]:
+def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("field-cache")
+
+
+@pytest.fixture(scope="module")
+def field(cache_dir: Path) -> Field:
+    # Solved here and cached, so the service below loads it instead of solving again.
+    return Field.from_scenario(load_scenario(SCENARIO), cache_dir=cache_dir)
+
+
+@pytest.fixture(scope="module")
+def service(field: Field, cache_dir: Path) -> Iterator[Service]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(SCENARIO)]
     proc = subprocess.Popen(
         [*cmd, "--listen", endpoint, "--run", RUN],
         cwd=ROOT,
+        env={**os.environ, "FLUIDSWARM_CACHE": str(cache_dir)},
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -106,22 +122,33 @@ def service() -> Iterator[Service]:
         proc.communicate(timeout=30)
 
 
-@pytest.fixture(scope="module")
-def field() -> Field:
-    return Field.from_scenario(load_scenario(SCENARIO))
-
-
 def _single(x: float, y: float) -> bytes:
     return msgpack.packb({"x": x, "y": y})
 
 
-# Free space, inside the pattern band, inside the obstacle, outside the walls.
+# Free space, the pattern band, the obstacle, beyond the walls, the electrode's centre.
 PROBES = [(5.0, 20.0), (36.5, 20.0), (17.0, 20.0), (-3.0, 50.0), (30.0, 20.0)]
+PROBE_REGIONS = [
+    wire.REGION_FREE,
+    wire.REGION_BAND,
+    wire.REGION_OBSTACLE,
+    wire.REGION_OUTSIDE,
+    wire.REGION_FREE,
+]
+
+
+def test_wire_region_codes_are_the_libraries() -> None:
+    assert (wire.REGION_FREE, wire.REGION_BAND, wire.REGION_OBSTACLE, wire.REGION_OUTSIDE) == (
+        fieldsvc.REGION_FREE,
+        fieldsvc.REGION_BAND,
+        fieldsvc.REGION_OBSTACLE,
+        fieldsvc.REGION_OUTSIDE,
+    )
 
 
 def test_single_queries_agree_with_the_library(service: Service, field: Field) -> None:
     V, E, region = field.sample(np.array(PROBES))
-    assert len(set(region.tolist())) >= 3, "the probes should cover several regions"
+    assert region.tolist() == PROBE_REGIONS, "the probes should cover every region"
     for i, (x, y) in enumerate(PROBES):
         got = service.ok(_single(x, y))
         assert set(got) == {"V", "E", "region"}
@@ -187,6 +214,31 @@ def test_each_malformed_kind_gets_an_error_and_the_service_survives(
     assert service.ok(_single(5.0, 20.0))["V"] == V[0]
 
 
+def _random_structure(rng: np.random.Generator, depth: int = 0) -> object:
+    kind = int(rng.integers(0, 9 if depth < 4 else 6))
+    leaves = [None, True, float(rng.normal()), int(rng.integers(-9, 9)), "x", b"\x00"]
+    if kind < 6:
+        return leaves[kind]
+    if kind == 6:
+        return [_random_structure(rng, depth + 1) for _ in range(int(rng.integers(0, 4)))]
+    keys = ["x", "y", "points", "V"]
+    return {str(rng.choice(keys)): _random_structure(rng, depth + 1) for _ in range(2)}
+
+
+def test_random_payloads_each_get_one_reply(service: Service, field: Field) -> None:
+    rng = np.random.default_rng(13)
+    for i in range(300):
+        if i % 2:
+            payload = rng.bytes(int(rng.integers(1, 200)))
+        else:
+            payload = msgpack.packb(_random_structure(rng))
+        reply = service.ask(payload)
+        if reply.err is not None:
+            assert reply.err.payload.to_string().startswith("malformed request: ")
+    V, _, _ = field.sample(np.array([[5.0, 20.0]]))
+    assert service.ok(_single(5.0, 20.0))["V"] == V[0]
+
+
 def test_sigterm_stops_it_cleanly_with_counts(service: Service) -> None:
     # Runs last (pytest keeps file order) because it ends the module's service.
     service.error(b"")
@@ -196,3 +248,24 @@ def test_sigterm_stops_it_cleanly_with_counts(service: Service) -> None:
     assert service.proc.returncode == 0, out
     assert f"serving {KEY}" in out
     assert f"served {service.values}, malformed {service.errors}, failed 0" in out
+
+
+class _BrokenField:
+    def sample(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise RuntimeError("grid lost")
+
+
+def test_a_failing_field_gives_an_internal_error_reply() -> None:
+    svc = FieldService(_BrokenField(), KEY)  # type: ignore[arg-type]
+    ok, body = svc.answer(_single(1.0, 2.0))
+    assert not ok and body.decode() == "internal error: RuntimeError: grid lost"
+    assert (svc.counts.ok, svc.counts.malformed, svc.failed) == (0, 0, 1)
+
+
+def test_connect_and_listen_exclude_each_other() -> None:
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    args = parser.parse_args([str(SCENARIO), "--listen", "tcp/127.0.0.1:1"])
+    assert args.listen == ["tcp/127.0.0.1:1"] and args.connect is None and args.run is None
+    with pytest.raises(SystemExit):
+        parser.parse_args([str(SCENARIO), "--listen", "tcp/a:1", "--connect", "tcp/b:1"])

@@ -370,3 +370,17 @@ def test_events_override_and_the_result_is_strict_json() -> None:
 def test_bad_shapes_are_refused(circle) -> None:
     with pytest.raises(ValueError, match="need t"):
         M.compute_metrics(circle, None, np.zeros(2), np.zeros((3, 4, 2)), np.zeros((3, 4, 2)), {})
+
+
+def test_a_blown_up_robot_is_reported_not_fatal(star) -> None:
+    x0 = start_positions(star)
+    x = np.stack([x0, x0 + 0.1])
+    x[1, 5] = np.nan
+    x[1, 6] = [np.inf, 3.0]
+    v = np.zeros_like(x)
+    m = M.compute_metrics(star, None, np.arange(2.0), x, v, {})
+    assert m["nonfinite_positions"] == 2 and m["domain_exits"] == 2
+    assert m["final_components"] == 3  # the grid, and each lost robot alone
+    assert m["min_pair_distance"] == pytest.approx(1.0)
+    assert m["in_band_fraction"] == 0.0
+    assert not math.isfinite(m["max_curve_distance"])  # written as null in metrics.json
