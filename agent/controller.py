@@ -58,12 +58,15 @@ class RobotState:
 
 @dataclass(frozen=True)
 class Neighbours:
-    """The beacons each robot holds, padded: row i, column k = i's k-th neighbour.
+    """The beacons n robots hold, padded to K per robot: column k of robot i is its k-th
+    neighbour, in ascending sender slot.
 
-    beacons (n, K, BEACON_WIDTH) as in `BEACON_WIDTH`; valid (n, K) marks real entries
-    (their values never reach a sum); age (n, K) is how many ticks ago each beacon was
-    sent. Columns of a row are in ascending sender slot. Padding should hold
-    `PADDING_BEACON` so that the unused lanes stay finite.
+    beacons (BEACON_WIDTH, K, n): field f of robot i's k-th beacon is beacons[f, k, i];
+    valid (K, n) marks real entries (padding never reaches a sum); age (K, n) is how many
+    ticks ago each beacon was sent. Neighbour-major so that one neighbour column of all
+    robots is contiguous, which the sequential neighbour sums walk through. Padding must
+    hold a finite beacon with rho > 0 (e.g. `PADDING_BEACON`) so that the unused lanes
+    compute harmlessly.
     """
 
     beacons: np.ndarray
@@ -73,8 +76,14 @@ class Neighbours:
     @classmethod
     def empty(cls, n: int) -> Neighbours:
         return cls(
-            np.zeros((n, 0, BEACON_WIDTH)), np.zeros((n, 0), bool), np.zeros((n, 0), np.int64)
+            np.zeros((BEACON_WIDTH, 0, n)), np.zeros((0, n), bool), np.zeros((0, n), np.int64)
         )
+
+    def robot(self, i: int) -> Neighbours:
+        """Robot i's own view as a batch of one, padding dropped."""
+        k = int(self.valid[:, i].sum())
+        sl = slice(i, i + 1)
+        return Neighbours(self.beacons[:, :k, sl], self.valid[:k, sl], self.age[:k, sl])
 
 
 @dataclass(frozen=True)
@@ -93,40 +102,37 @@ def control(
     """Eqs. (2), (10)-(12) for every row; `direction` (n, 2) is E/|E| at state.x (0 where
     the field gives no direction, e.g. inside the band)."""
     p = params.sph
-    nb = nbrs.beacons
-    dx = state.x[:, None, 0] - nb[:, :, 0]
-    dy = state.x[:, None, 1] - nb[:, :, 1]
+    xb, yb, vxb, vyb, rho_b, p_b = nbrs.beacons  # each (K, n)
+    x, y, vx, vy = state.x[:, 0], state.x[:, 1], state.v[:, 0], state.v[:, 1]
+    dx = x - xb
+    dy = y - yb
     r2 = dx * dx + dy * dy
-    r = np.sqrt(r2)
     m = p.mass
 
+    w, f = sph.kernel_and_gradient(np.sqrt(r2), p.h)
     if p.summation_density:
         # rho_a = sum_b m_b W_ab with the self term first (A1 default).
-        self_term = np.full(len(state.x), m * sph.kernel(np.zeros(1), p.h)[0])
-        rho = sph.neighbour_sum(m * sph.kernel(r, p.h), nbrs.valid, self_term)
+        self_term = np.full(len(x), m * sph.kernel(np.zeros(1), p.h)[0])
+        rho = sph.neighbour_sum(m * w, nbrs.valid, self_term)
     else:
         rho = state.rho
     pr = sph.pressure(rho, p)
 
-    dvx = state.v[:, None, 0] - nb[:, :, 2]
-    dvy = state.v[:, None, 1] - nb[:, :, 3]
-    vdotx = dvx * dx + dvy * dy
-    rho_b, p_b = nb[:, :, 4], nb[:, :, 5]
-    c_a = sph.sound_speed(rho, p)
-    cbar = 0.5 * (c_a[:, None] + sph.sound_speed(rho_b, p))
-    rhobar = 0.5 * (rho[:, None] + rho_b)
+    vdotx = (vx - vxb) * dx + (vy - vyb) * dy
+    cbar = 0.5 * (sph.sound_speed(rho, p) + sph.sound_speed(rho_b, p))
+    rhobar = 0.5 * (rho + rho_b)
     pi = sph.viscosity(vdotx, r2, cbar, rhobar, p)
-    f = sph.kernel_gradient_factor(r, p.h)
     # (11): a_a = - sum_b m (P_a/rho_a^2 + P_b/rho_b^2 + Pi_ab) F(r_ab) x_ab
-    coef = m * ((pr / (rho * rho))[:, None] + p_b / (rho_b * rho_b) + pi) * f
+    coef = m * ((pr / (rho * rho) + p_b / (rho_b * rho_b) + pi) * f)
     terms = [coef * dx, coef * dy]
     if not p.summation_density:
-        terms.append(m * vdotx * f)  # (2) continuity: drho_a/dt = sum_b m v_ab . grad_a W_ab
-    sums = sph.neighbour_sum(np.stack(terms, axis=-1), nbrs.valid, np.zeros((len(rho), len(terms))))
+        terms.append(m * (vdotx * f))  # (2) continuity: drho_a/dt = sum_b m v_ab . grad_a W_ab
+    start = np.zeros((len(terms), len(x)))
+    sums = sph.neighbour_sum(np.stack(terms, axis=1), nbrs.valid, start)
 
-    a_sph = -sums[:, :2]
+    a_sph = -sums[:2].T
     # (10) u = k a_SPH + f, (12) f = c1 E/|E| - c2 v
     u = params.k * a_sph + (params.c1 * direction - params.c2 * state.v)
-    rho_next = rho if p.summation_density else rho + params.dt * sums[:, 2]
+    rho_next = rho if p.summation_density else rho + params.dt * sums[2]
     beacon = np.column_stack([state.x, state.v, rho, pr])
     return ControlOutput(u=u, beacon=beacon, rho=rho_next)

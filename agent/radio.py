@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agent.controller import BEACON_WIDTH, PADDING_BEACON, Neighbours
+from agent.controller import BEACON_WIDTH, Neighbours
 from common import streams
 
 if TYPE_CHECKING:
@@ -81,13 +81,20 @@ class RadioModel:
         return self.loss == 0.0 and self.burst is None and self.latency == 0 and self.jitter == 0
 
 
-def in_range(sender_xy: np.ndarray, receiver_xy: np.ndarray, comm_range: float) -> np.ndarray:
-    """True where |x_sender - x_receiver| <= comm_range (true positions, (M, 2) each).
+def squared_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|a - b|^2 of rows (M, 2), m^2; symmetric to the bit (swapping only negates a - b)."""
+    d = a - b
+    return d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
 
-    Symmetric to the bit: swapping sender and receiver only negates the differences.
-    """
-    d = sender_xy - receiver_xy
-    return d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= comm_range * comm_range
+
+def within_range(d2: np.ndarray, comm_range: float) -> np.ndarray:
+    """The range rule on squared true distances: heard only if distance <= comm_range."""
+    return d2 <= comm_range * comm_range
+
+
+def in_range(sender_xy: np.ndarray, receiver_xy: np.ndarray, comm_range: float) -> np.ndarray:
+    """True where |x_sender - x_receiver| <= comm_range (true positions, (M, 2) each)."""
+    return within_range(squared_distance(sender_xy, receiver_xy), comm_range)
 
 
 def scalar_power(base: float, n: np.ndarray) -> np.ndarray:
@@ -120,7 +127,7 @@ def burst_bad_probability(
     return np.where(seen, decayed, pi)
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Entries:
     """Beacons keyed by (row, sender): key = row * n_slots + sender, the send tick, the
     release tick and the beacon row (BEACON_WIDTH)."""
@@ -136,16 +143,30 @@ class _Entries:
         return cls(z, z, z, np.zeros((0, BEACON_WIDTH)))
 
     def take(self, idx: np.ndarray) -> _Entries:
-        return _Entries(self.key[idx], self.sent[idx], self.release[idx], self.beacon[idx])
+        return _Entries(
+            self.key[idx], self.sent[idx], self.release[idx], self.beacon.take(idx, axis=0)
+        )
 
     @staticmethod
     def concat(a: _Entries, b: _Entries) -> _Entries:
+        if not len(a.key):
+            return b
         return _Entries(
             np.concatenate([a.key, b.key]),
             np.concatenate([a.sent, b.sent]),
             np.concatenate([a.release, b.release]),
             np.concatenate([a.beacon, b.beacon]),
         )
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Where each held beacon goes in the padded Neighbours arrays (reused while the set
+    of held keys does not change, which is most ticks)."""
+
+    key: np.ndarray
+    source: np.ndarray  # (K * n,) held entry at column * n + row, len(key) for padding
+    valid: np.ndarray  # (K, n)
 
 
 class Radio:
@@ -164,7 +185,8 @@ class Radio:
         self.n_slots = n_slots
         self.heard = np.zeros(len(self.slots), np.int64)
         self._pending = _Entries.empty()
-        self._held = _Entries.empty()
+        self._held = _Entries.empty()  # released; release == sent, unused
+        self._layout: _Layout | None = None
         # Gilbert-Elliott memory per link ever heard: sorted keys, last tick, state.
         self._ge_key = np.zeros(0, np.int64)
         self._ge_tick = np.zeros(0, np.int64)
@@ -175,7 +197,9 @@ class Radio:
     ) -> np.ndarray:
         """Receive beacons sent at `tick`, in range of receiver rows: delivered mask (M,).
 
-        rows, senders (M,) with each (row, sender) at most once per tick; beacons (M, 6).
+        rows, senders (M,) with each (row, sender) at most once per tick; beacons (M, 6)
+        (kept, not copied). Any order and any split over several calls give the same
+        result; sorted by (row, sender) makes the next `inbox` cheapest.
         """
         key = rows * self.n_slots + senders
         m = self.model
@@ -197,8 +221,13 @@ class Radio:
                 )
                 delay = np.maximum(delay + j, 0)
             release = tick + 1 + delay
-        d = np.flatnonzero(delivered)
-        new = _Entries(key[d], np.full(len(d), tick, np.int64), release[d], beacons[d])
+        if delivered.all():
+            new = _Entries(key, np.full(len(key), tick, np.int64), release, beacons)
+        else:
+            d = np.flatnonzero(delivered)
+            new = _Entries(
+                key[d], np.full(len(d), tick, np.int64), release[d], beacons.take(d, axis=0)
+            )
         self._pending = _Entries.concat(self._pending, new)
         return delivered
 
@@ -231,38 +260,69 @@ class Radio:
 
     def inbox(self, tick: int) -> Neighbours:
         """Release beacons due at `tick`, forget stale ones, give every row its neighbours."""
-        pend = self._pending
-        due = pend.release <= tick
+        self._release(tick)
         held = self._held
-        if due.any():
-            released = pend.take(np.flatnonzero(due))
-            self._pending = pend.take(np.flatnonzero(~due))
-            self.heard += np.bincount(released.key // self.n_slots, minlength=len(self.heard))
-            held = _Entries.concat(held, released)
-            # Latest per (row, sender): sort by key then send tick, keep each key's last.
-            order = np.argsort((held.key << _TICK_BITS) | held.sent)
-            held = held.take(order)
-            last = np.ones(len(held.key), bool)
-            last[:-1] = held.key[:-1] != held.key[1:]
-            held = held.take(np.flatnonzero(last))
-        fresh = tick - held.sent <= self.model.max_age
-        if not fresh.all():
-            held = held.take(np.flatnonzero(fresh))
-        self._held = held
+        stale = held.sent < tick - self.model.max_age
+        if stale.any():
+            held = held.take(np.flatnonzero(~stale))
+            self._held = held
         return self._neighbours(tick, held)
 
+    def _release(self, tick: int) -> None:
+        """Merge the beacons due at `tick` into the held ones: the latest per key wins."""
+        pend = self._pending
+        due = pend.release <= tick
+        if due.all():
+            released, self._pending = pend, _Entries.empty()
+        elif due.any():
+            released = pend.take(np.flatnonzero(due))
+            self._pending = pend.take(np.flatnonzero(~due))
+        else:
+            return
+        if not len(released.key):
+            return
+        self.heard += np.bincount(released.key // self.n_slots, minlength=len(self.heard))
+        held = self._held
+        if (
+            len(held.key) == len(released.key)
+            and np.array_equal(held.key, released.key)
+            and (released.sent >= held.sent).all()
+        ):
+            self._held = released  # every link heard again: the common steady state
+            return
+        key = np.concatenate([held.key, released.key])
+        sent = np.concatenate([held.sent, released.sent])
+        # Sort by key, then send tick; keep each key's last entry. Both parts are usually
+        # sorted already, which a stable sort merges in linear time.
+        order = np.argsort((key << _TICK_BITS) | sent, kind="stable")
+        k = key[order]
+        last = np.ones(len(k), bool)
+        last[:-1] = k[:-1] != k[1:]
+        keep = order[last]
+        beacon = np.concatenate([held.beacon, released.beacon]).take(keep, axis=0)
+        self._held = _Entries(key[keep], sent[keep], sent[keep], beacon)
+
     def _neighbours(self, tick: int, held: _Entries) -> Neighbours:
+        layout = self._layout
+        if layout is None or not np.array_equal(layout.key, held.key):
+            layout = self._layout = self._lay_out(held.key)
+        k, n = layout.valid.shape
+        # A gather is much cheaper than a scatter. Padding lanes (source len(key)) are
+        # clipped to the last real beacon: finite, as Neighbours asks, and never summed.
+        rows = held.beacon.take(layout.source, axis=0, mode="clip")
+        beacons = np.ascontiguousarray(rows.T).reshape(BEACON_WIDTH, k, n)
+        age = tick - held.sent.take(layout.source, mode="clip")
+        return Neighbours(
+            beacons, layout.valid, np.where(layout.valid.ravel(), age, 0).reshape(k, n)
+        )
+
+    def _lay_out(self, key: np.ndarray) -> _Layout:
         n = len(self.slots)
-        rows = held.key // self.n_slots
+        rows = key // self.n_slots
         counts = np.bincount(rows, minlength=n)
         k = int(counts.max(initial=0))
         starts = np.cumsum(counts) - counts
-        cols = np.arange(len(rows)) - starts[rows]
-        beacons = np.empty((n, k, BEACON_WIDTH))
-        beacons[:] = PADDING_BEACON
-        beacons[rows, cols] = held.beacon
-        valid = np.zeros((n, k), bool)
-        valid[rows, cols] = True
-        age = np.zeros((n, k), np.int64)
-        age[rows, cols] = tick - held.sent
-        return Neighbours(beacons, valid, age)
+        flat = (np.arange(len(rows)) - starts[rows]) * n + rows
+        source = np.full(k * n, len(key))
+        source[flat] = np.arange(len(key))
+        return _Layout(key, source, (source < len(key)).reshape(k, n))

@@ -92,27 +92,29 @@ def half_power(x: np.ndarray, e2: int) -> np.ndarray:
 
 def kernel(r: np.ndarray, h: float) -> np.ndarray:
     """W(r, h) of the 2-D cubic spline, eq. (3); zero for r >= 2h. Units 1/m^2."""
-    q = r / h
-    t = 2.0 - q
-    inner = 1.0 - q * q * (1.5 - 0.75 * q)
-    outer = 0.25 * (t * t * t)
-    w = np.where(q < 1.0, inner, np.where(q < 2.0, outer, 0.0))
-    return (KERNEL_NORM_2D / (h * h)) * w
+    return kernel_and_gradient(r, h)[0]
 
 
 def kernel_gradient_factor(r: np.ndarray, h: float) -> np.ndarray:
-    """F(r) = (dW/dr)(r, h) / r, so that grad_a W_ab = F(r_ab) x_ab, eq. (3). Units 1/m^4.
+    """F(r) = (dW/dr)(r, h) / r, so that grad_a W_ab = F(r_ab) x_ab, eq. (3). Units 1/m^4."""
+    return kernel_and_gradient(r, h)[1]
 
-    Written without dividing by r inside the support core (q < 1): F is finite at r = 0,
-    where grad W itself is 0 (coincident robots feel no kernel force).
+
+def kernel_and_gradient(r: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """W(r, h) and F(r) = (dW/dr)(r, h) / r of the cubic spline (3), sharing the work.
+
+    F is written without dividing by r inside the core (q < 1): it is finite at r = 0,
+    where grad W itself is 0 (coincident robots feel no kernel force). Beyond 2h both
+    are exactly zero (t = 0).
     """
     q = r / h
-    t = 2.0 - q
-    inner = -3.0 + 2.25 * q
-    # r >= h on this branch, so the guard only keeps the unselected lanes finite.
-    outer = -0.75 * (t * t) * (h / np.maximum(r, h))
-    f = np.where(q < 1.0, inner, np.where(q < 2.0, outer, 0.0))
-    return (KERNEL_NORM_2D / (h * h * h * h)) * f
+    t = np.maximum(2.0 - q, 0.0)
+    core = q < 1.0
+    tt = t * t
+    w = np.where(core, 1.0 - q * q * (1.5 - 0.75 * q), 0.25 * (tt * t))
+    # r >= h on the outer branch, so the guard only keeps the unselected lanes finite.
+    f = np.where(core, 2.25 * q - 3.0, (-0.75 * tt) * (h / np.maximum(r, h)))
+    return (KERNEL_NORM_2D / (h * h)) * w, (KERNEL_NORM_2D / (h * h * h * h)) * f
 
 
 def pressure(rho: np.ndarray, p: SphParams) -> np.ndarray:
@@ -145,15 +147,18 @@ def viscosity(
 
 
 def neighbour_sum(terms: np.ndarray, valid: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """start + sum over neighbour columns k of terms[:, k], one column at a time.
+    """start + terms[0] + terms[1] + ..., added one neighbour column at a time, in order.
 
-    terms (n, K, ...) and valid (n, K): column k is neighbour k of each row, in the
-    canonical order (ascending sender slot). Invalid columns (padding) are skipped by
-    selection, not added as zeros, so they cannot change even the sign of a zero; a row's
-    result is therefore the same for any amount of padding, i.e. for any batch.
+    terms (K, ..., n) and valid (K, n): column k holds neighbour k of every robot (the
+    robot axis last), in the canonical order (ascending sender slot); start (..., n) is
+    finite and never -0.0 (a self term, or +0.0). Padding (invalid entries) is replaced
+    by +0.0, which leaves any such partial sum unchanged to the bit, so a robot's result
+    is the same for any amount of padding, i.e. in any batch. The sum is
+    np.add.accumulate, which is defined as the sequential recurrence
+    s_k = s_(k-1) + t_k (no pairwise reassociation, unlike np.sum).
     """
-    acc = start
-    mask = valid.reshape(valid.shape + (1,) * (terms.ndim - 2))
-    for k in range(terms.shape[1]):
-        acc = np.where(mask[:, k], acc + terms[:, k], acc)
-    return acc
+    if not len(terms):
+        return start
+    mask = valid.reshape(valid.shape[:1] + (1,) * (terms.ndim - 2) + valid.shape[1:])
+    column = np.where(mask, terms, 0.0)
+    return np.add.accumulate(np.concatenate([start[None], column]), axis=0)[-1]

@@ -6,9 +6,9 @@
    separate process (its own router, `--listen` on loopback), from a client session:
    `Session.get` and a declared `Querier`, median and p99 over Q queries after a
    warm-up. Target median <= 250 us; platform-notes baseline get() p50 ~200 us.
-   Interleaved with them, the same query to a router process whose queryable only
-   echoes the payload: the zenoh floor on this machine at that moment, which varies
-   with how idle the CPUs are (docs/benchmarks.md).
+   Interleaved with them, the same query to the same service code around a constant
+   field (stub): zenoh plus the service's own work, without the field library. Both
+   vary with how idle the CPUs are (docs/benchmarks.md).
 3. For reference, the round trip of one batch query at the point cap (65,536 points).
 
 Run from the repository root with the package installed (pip install -e .):
@@ -34,6 +34,7 @@ import zenoh
 from common import wire, zenohconf
 from common.scenario import Scenario, load_scenario
 from fieldsvc import Field
+from fieldsvc.service import DEFAULT_SPIN_US
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = "fieldbench"
@@ -56,14 +57,20 @@ def best_rate(fn, xy: np.ndarray, repeats: int) -> float:
     return len(xy) / best
 
 
-# A router with a queryable that echoes the payload: the zenoh floor of a round trip.
-ECHO_SERVER = """
-import sys, time, zenoh
+# The same service, same spin, around a constant field: the round trip of zenoh plus the
+# service's decoding and encoding, without the field library.
+STUB_SERVER = """
+import sys, numpy as np, zenoh
 from common import zenohconf
+from fieldsvc.service import FieldService
+class Constant:
+    def sample(self, xy):
+        n = len(xy)
+        return np.zeros(n), np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
 session = zenoh.open(zenohconf.router_config([sys.argv[1]]))
-key = sys.argv[2]
-queryable = session.declare_queryable(key, lambda q: q.reply(key, q.payload or b""))
-time.sleep(1e9)
+service = FieldService(Constant(), sys.argv[2])
+queryable = service.declare(session)
+service.drain(queryable.handler, float(sys.argv[3]) * 1e-6)
 """
 
 
@@ -102,24 +109,30 @@ def timed(get, payload: bytes) -> float:
     return dt
 
 
-def zenoh_bench(scn: Scenario, scenario: Path, queries: int, warmup: int) -> dict[str, float]:
-    """Round trips to fieldsvc and, interleaved so both see the same machine, to an echo."""
-    key, echo_key = wire.field_key(RUN), f"{wire.PREFIX}/{RUN}/echo"
-    field_at, echo_at = free_endpoint(), free_endpoint()
-    cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(scenario)]
+def zenoh_bench(
+    scn: Scenario, scenario: Path, queries: int, warmup: int, spin_us: float
+) -> dict[str, float]:
+    """Round trips to fieldsvc and, interleaved so both see the same machine, to a stub."""
+    key, stub_key = wire.field_key(RUN), f"{wire.PREFIX}/{RUN}/stub"
+    field_at, stub_at = free_endpoint(), free_endpoint()
+    cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(scenario), "--run", RUN]
     procs = [
-        subprocess.Popen([*cmd, "--listen", field_at, "--run", RUN], cwd=ROOT, stdout=DEVNULL),
-        subprocess.Popen([sys.executable, "-c", ECHO_SERVER, echo_at, echo_key], cwd=ROOT),
+        subprocess.Popen(
+            [*cmd, "--listen", field_at, "--spin-us", str(spin_us)], cwd=ROOT, stdout=DEVNULL
+        ),
+        subprocess.Popen(
+            [sys.executable, "-c", STUB_SERVER, stub_at, stub_key, str(spin_us)], cwd=ROOT
+        ),
     ]
     sessions: list[zenoh.Session] = []
     try:
-        sessions = [wait_for(procs[0], field_at, key), wait_for(procs[1], echo_at, echo_key)]
-        field_s, echo_s = sessions
+        sessions = [wait_for(procs[0], field_at, key), wait_for(procs[1], stub_at, stub_key)]
+        field_s, stub_s = sessions
         querier = field_s.declare_querier(key, timeout=5.0)
         kinds = {
             "get": lambda p: field_s.get(key, payload=p, timeout=5.0),
             "querier": lambda p: querier.get(payload=p),
-            "echo": lambda p: echo_s.get(echo_key, payload=p, timeout=5.0),
+            "stub": lambda p: stub_s.get(stub_key, payload=p, timeout=5.0),
         }
         xy = random_points(scn, warmup + queries, seed=1)
         rtt = {name: np.empty(len(xy)) for name in kinds}
@@ -141,10 +154,23 @@ def zenoh_bench(scn: Scenario, scenario: Path, queries: int, warmup: int) -> dic
     finally:
         for session in sessions:
             session.close()
-        for proc in procs:
-            proc.terminate()
-            proc.wait(timeout=30)
+        stop(procs)
     return results
+
+
+def stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    """SIGTERM every server; one still running after 30 s is a shutdown bug: kill, report."""
+    for proc in procs:
+        proc.terminate()
+    stuck = []
+    for proc in procs:
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stuck.append(proc.args)
+    if stuck:
+        raise SystemExit(f"ignored SIGTERM for 30 s: {stuck}")
 
 
 def main() -> int:
@@ -154,6 +180,12 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5, help="batch repeats, best kept (5)")
     parser.add_argument("--queries", type=int, default=2000, help="timed queries (2000)")
     parser.add_argument("--warmup", type=int, default=200, help="untimed queries first (200)")
+    parser.add_argument(
+        "--spin-us",
+        type=float,
+        default=DEFAULT_SPIN_US,
+        help=f"the service's --spin-us ({DEFAULT_SPIN_US})",
+    )
     parser.add_argument("--json", type=Path, help="also write the numbers to this file")
     args = parser.parse_args()
 
@@ -163,20 +195,23 @@ def main() -> int:
     results: dict[str, float] = {}
     results["sample_points_per_s"] = best_rate(field.sample, xy, args.repeats)
     results["direction_points_per_s"] = best_rate(field.direction, xy, args.repeats)
-    results.update(zenoh_bench(scn, args.scenario, args.queries, args.warmup))
+    results.update(zenoh_bench(scn, args.scenario, args.queries, args.warmup, args.spin_us))
 
     targets = {
         "sample_points_per_s": ">= 1,000,000",
         "direction_points_per_s": ">= 1,000,000",
         "get_p50_us": "<= 250 (baseline ~200)",
         "querier_p50_us": "<= 250",
-        "echo_p50_us": "zenoh floor, no field",
+        "stub_p50_us": "same, constant field",
     }
-    print(f"scenario {scn.name}, {args.points} points x {args.repeats}, {args.queries} queries")
+    print(
+        f"scenario {scn.name}, {args.points} points x {args.repeats}, "
+        f"{args.queries} queries, service --spin-us {args.spin_us:g}"
+    )
     for name, value in results.items():
         print(f"{name:28s} {value:14,.1f}   {targets.get(name, '')}")
     if args.json:
-        setup = {k: getattr(args, k) for k in ("points", "repeats", "queries", "warmup")}
+        setup = {k: getattr(args, k) for k in ("points", "repeats", "queries", "warmup", "spin_us")}
         args.json.write_text(json.dumps({"scenario": scn.name, **setup, **results}, indent=1))
     return 0
 

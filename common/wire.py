@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from itertools import chain
 from typing import Any
 
 import msgpack
@@ -276,25 +277,30 @@ def _pairs(rows: Any, name: str) -> np.ndarray:
     """An array of [a, b] number pairs as a finite (n, 2) float64 array."""
     if type(rows) is not list:
         raise MalformedMessage(f"{name} must be an array, got {_kind(rows)}")
-    # Set-of-types checks run at C speed; the per-row scan only runs to name a bad row.
+    # Set-of-types checks run at C speed; the scans only run to name a bad element.
     if set(map(type, rows)) - {list} or set(map(len, rows)) - {2}:
         i = next(i for i, p in enumerate(rows) if type(p) is not list or len(p) != 2)
         raise MalformedMessage(f"{name}[{i}] must be an array of 2 numbers, got {_kind(rows[i])}")
-    return _numbers([c for p in rows for c in p], name, width=2).reshape(-1, 2)
+    flat = list(chain.from_iterable(rows))
+    if set(map(type, flat)) - _NUMBER:
+        k = next(k for k, c in enumerate(flat) if type(c) not in _NUMBER)
+        raise MalformedMessage(f"{name}[{k // 2}][{k % 2}] must be a number, got {_kind(flat[k])}")
+    out = np.array(flat, dtype=np.float64).reshape(-1, 2)
+    bad = np.flatnonzero(~np.isfinite(out).all(axis=1))
+    if bad.size:
+        i = int(bad[0])
+        raise MalformedMessage(f"{name}[{i}] must be finite, got {out[i].tolist()}")
+    return out
 
 
-def _numbers(values: list[Any], name: str, width: int = 1) -> np.ndarray:
-    """Finite msgpack numbers as float64; `width` 2 names a bad element name[row][col]."""
+def _numbers(values: list[Any], name: str) -> np.ndarray:
+    """A flat array of finite numbers as float64."""
     if set(map(type, values)) - _NUMBER:
         i = next(i for i, c in enumerate(values) if type(c) not in _NUMBER)
-        raise MalformedMessage(f"{_at(name, i, width)} must be a number, got {_kind(values[i])}")
+        raise MalformedMessage(f"{name}[{i}] must be a number, got {_kind(values[i])}")
     out = np.array(values, dtype=np.float64)
     bad = np.flatnonzero(~np.isfinite(out))
     if bad.size:
         i = int(bad[0])
-        raise MalformedMessage(f"{_at(name, i, width)} must be finite, got {out[i]}")
+        raise MalformedMessage(f"{name}[{i}] must be finite, got {out[i]}")
     return out
-
-
-def _at(name: str, i: int, width: int) -> str:
-    return f"{name}[{i}]" if width == 1 else f"{name}[{i // width}][{i % width}]"

@@ -4,19 +4,23 @@ Requests and replies are the msgpack maps of common/wire.py (docs/protocol.md). 
 query gets exactly one reply: the field values, or `reply_err` with a UTF-8 message when
 the request is malformed. Nothing a client sends can stop the service.
 
-Queries are answered inside the queryable's Python callback, the standard zenoh
-pattern. zenoh-python runs a Python callback on its own Python thread, not on a zenoh
-network thread, and calls it for one query at a time: replying there is safe, the
-counters have a single writer and no polling loop is needed. (Running it directly on the
-network thread, `indirect=False`, measured no faster here; see docs/benchmarks.md.)
+Queries wait in a FifoChannel and one worker thread answers them, so the counters have
+a single writer and no zenoh API is called from a zenoh callback. After each query the
+worker polls for the next one for `--spin-us` (default 1 ms) before it blocks: robots
+query in bursts, and a core that stays awake through a burst answered a single query in
+~250 us instead of ~600 us here, where waking an idle core and its cold caches cost
+more than the work (docs/benchmarks.md). An idle service uses no CPU.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import signal
 import sys
 import threading
+import time
 
 import zenoh
 
@@ -25,6 +29,9 @@ from common.scenario import load_scenario, parse_override
 from fieldsvc import Field
 
 MSGPACK = zenoh.Encoding("application/msgpack")
+QUEUE = 1024  # queries waiting for the worker; beyond it zenoh holds them back
+DEFAULT_SPIN_US = 1000
+STOP_POLL_S = 0.2
 
 
 class FieldService:
@@ -54,17 +61,34 @@ class FieldService:
         return True, reply
 
     def handle(self, query: zenoh.Query) -> None:
-        """Reply to one query (the queryable callback)."""
-        payload = query.payload.to_bytes() if query.payload is not None else None
-        ok, body = self.answer(payload)
-        if ok:
-            query.reply(self.key, body, encoding=MSGPACK)
-        else:
-            query.reply_err(body, encoding=zenoh.Encoding.TEXT_PLAIN)
+        """Reply to one query and finalise it (the querier's get ends there)."""
+        with query:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            ok, body = self.answer(payload)
+            if ok:
+                query.reply(self.key, body, encoding=MSGPACK)
+            else:
+                query.reply_err(body, encoding=zenoh.Encoding.TEXT_PLAIN)
 
     def declare(self, session: zenoh.Session) -> zenoh.Queryable:
-        """Serve on `session` until the returned queryable is undeclared."""
-        return session.declare_queryable(self.key, self.handle, complete=True)
+        """The queryable on `session` whose queries `drain` answers."""
+        return session.declare_queryable(self.key, zenoh.handlers.FifoChannel(QUEUE), complete=True)
+
+    def drain(self, queries: zenoh.Handler, spin_s: float) -> None:
+        """Answer queries until their queryable is undeclared; poll `spin_s` before blocking."""
+        last = -math.inf
+        while True:
+            try:
+                query = queries.try_recv()
+                if query is None and time.perf_counter() - last < spin_s:
+                    os.sched_yield()  # busy, but ready to give the core to anyone runnable
+                    continue
+                if query is None:
+                    query = queries.recv()
+            except zenoh.ZError:
+                return  # the channel is closed: the queryable was undeclared
+            self.handle(query)
+            last = time.perf_counter()
 
     def summary(self) -> str:
         return f"served {self.counts.ok}, malformed {self.counts.malformed}, failed {self.failed}"
@@ -91,6 +115,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--run",
         metavar="NAME",
         help="run name in the key fluidswarm/NAME/field (default: the scenario's name)",
+    )
+    parser.add_argument(
+        "--spin-us",
+        type=float,
+        default=DEFAULT_SPIN_US,
+        metavar="US",
+        help="after a query, poll this long for the next before sleeping; 0 never polls "
+        f"(default {DEFAULT_SPIN_US})",
     )
     parser.add_argument(
         "--set",
@@ -124,14 +156,30 @@ def main(args: argparse.Namespace) -> int:
             for s in signals:
                 signal.signal(s, lambda _signum, _frame: stop.set())
             queryable = service.declare(session)
+            drained = []  # set once drain returned normally: the worker did not crash
+
+            def work() -> None:
+                try:
+                    service.drain(queryable.handler, args.spin_us * 1e-6)
+                    drained.append(True)
+                finally:
+                    stop.set()  # a crashed worker must not leave a service that never answers
+
+            worker = threading.Thread(target=work, name="fieldsvc-worker")
+            worker.start()
             print(f"fieldsvc: serving {key}", flush=True)
-            stop.wait()
+            # The kernel may deliver a signal to any thread (zenoh's, numpy's): Python then
+            # runs its handler only when the main thread next executes bytecode, so the
+            # main thread must wake up now and then rather than block for good.
+            while not stop.wait(STOP_POLL_S):
+                pass
             queryable.undeclare()
+            worker.join()
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
     print(f"fieldsvc: {service.summary()}", flush=True)
-    return 0
+    return 0 if drained else 1
 
 
 if __name__ == "__main__":

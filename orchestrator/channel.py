@@ -8,12 +8,32 @@ beacon reaches at all, from the ground truth the robots do not see.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from agent.radio import Radio, in_range
+from agent.radio import Radio, within_range
 from orchestrator.proximity import Pairs
+
+
+@dataclass(frozen=True)
+class Links:
+    """The directed links of a candidate pair list, sorted by (receiver, sender): link l
+    runs from sender[l] to receiver[l] and belongs to pair[l]."""
+
+    sender: np.ndarray
+    receiver: np.ndarray
+    pair: np.ndarray
+    generation: int
+
+    @classmethod
+    def of(cls, pairs: Pairs, n: int) -> Links:
+        sender = np.concatenate([pairs.i, pairs.j])
+        receiver = np.concatenate([pairs.j, pairs.i])
+        pair = np.concatenate([np.arange(len(pairs.i))] * 2)
+        order = np.argsort(receiver * n + sender, kind="stable")
+        return cls(sender[order], receiver[order], pair[order], pairs.generation)
 
 
 class Ledger:
@@ -21,44 +41,43 @@ class Ledger:
 
     A link's `sent` is every beacon its sender broadcast; each one was either out of
     range of the receiver at send time, or in range and then delivered or lost.
-    Counters are kept aligned with the current candidate pair list (cheap per tick) and
+    Counters are kept aligned with the current directed link list (cheap per tick) and
     folded into sorted per-link totals whenever that list changes.
     """
 
     def __init__(self, n: int) -> None:
         self.n = n
         self.sent = np.zeros(n, np.int64)
-        self._generation = -1
-        self._keys = np.zeros(0, np.int64)  # (P, 2): i -> j, j -> i of each candidate pair
-        self._delivered = np.zeros((0, 2), np.int64)
-        self._lost = np.zeros((0, 2), np.int64)
+        self._keys = np.zeros(0, np.int64)  # sender * n + receiver of each current link
+        self._delivered = np.zeros(0, np.int64)
+        self._lost = np.zeros(0, np.int64)
         self._total_keys = np.zeros(0, np.int64)
         self._total = np.zeros((0, 2), np.int64)  # delivered, lost
 
-    def count(self, pairs: Pairs, near: np.ndarray, delivered: np.ndarray) -> None:
-        """near (P,): pairs in range; delivered: hear() mask, i -> j links then j -> i."""
-        if pairs.generation != self._generation:
-            self._fold()
-            self._generation = pairs.generation
-            self._keys = np.column_stack([pairs.i * self.n + pairs.j, pairs.j * self.n + pairs.i])
-            self._delivered = np.zeros(self._keys.shape, np.int64)
-            self._lost = np.zeros(self._keys.shape, np.int64)
+    def relink(self, links: Links) -> None:
+        """Start counting on a new link list (the old counts are kept in the totals)."""
+        self._fold()
+        self._keys = links.sender * self.n + links.receiver
+        self._delivered = np.zeros(len(self._keys), np.int64)
+        self._lost = np.zeros(len(self._keys), np.int64)
+
+    def count(self, near: np.ndarray, delivered: np.ndarray) -> None:
+        """near (L,): links in range this tick; delivered: hear()'s mask over those."""
         self.sent += 1
-        half = len(delivered) // 2
-        got = np.zeros(self._keys.shape, bool)
-        got[near, 0] = delivered[:half]
-        got[near, 1] = delivered[half:]
+        if delivered.all():
+            self._delivered += near
+            return
+        got = np.zeros(len(near), bool)
+        got[near] = delivered
         self._delivered += got
-        self._lost += near[:, None] & ~got
+        self._lost += near & ~got
 
     def _fold(self) -> None:
-        used = (self._delivered + self._lost).ravel() > 0
+        used = (self._delivered + self._lost) > 0
         if not used.any():
             return
-        keys = np.concatenate([self._total_keys, self._keys.ravel()[used]])
-        counts = np.concatenate(
-            [self._total, np.column_stack([self._delivered.ravel(), self._lost.ravel()])[used]]
-        )
+        keys = np.concatenate([self._total_keys, self._keys[used]])
+        counts = np.concatenate([self._total, np.column_stack([self._delivered, self._lost])[used]])
         self._total_keys, inverse = np.unique(keys, return_inverse=True)
         total = np.zeros((len(self._total_keys), 2), np.int64)
         np.add.at(total, inverse, counts)
@@ -105,18 +124,23 @@ class Channel:
 
     def __init__(self, radio: Radio, n: int) -> None:
         self.radio = radio
+        self.n = n
         self.ledger = Ledger(n)
+        self._links: Links | None = None
 
-    def broadcast(self, tick: int, x_true: np.ndarray, pairs: Pairs, beacons: np.ndarray) -> None:
-        """Every robot's beacon (N, 6) sent at `tick`; x_true (N, 2) the true positions."""
-        i, j = pairs.i, pairs.j
-        # One test per pair serves both directions: in_range is symmetric to the bit.
-        near = in_range(x_true[i], x_true[j], self.radio.model.comm_range)
-        ni, nj = i[near], j[near]
-        senders = np.concatenate([ni, nj])
-        receivers = np.concatenate([nj, ni])
-        delivered = self.radio.hear(tick, receivers, senders, beacons[senders])
-        self.ledger.count(pairs, near, delivered)
+    def broadcast(self, tick: int, pairs: Pairs, d2: np.ndarray, beacons: np.ndarray) -> None:
+        """Every robot's beacon (N, 6) sent at `tick`; d2 (P,) the squared true distance of
+        each candidate pair at `tick` (one value serves both directions)."""
+        links = self._links
+        if links is None or links.generation != pairs.generation:
+            links = self._links = Links.of(pairs, self.n)
+            self.ledger.relink(links)
+        near = within_range(d2, self.radio.model.comm_range)[links.pair]
+        senders = links.sender[near]
+        delivered = self.radio.hear(
+            tick, links.receiver[near], senders, beacons.take(senders, axis=0)
+        )
+        self.ledger.count(near, delivered)
 
     def ledger_dict(self) -> dict[str, Any]:
         return self.ledger.as_dict(self.radio.heard)

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from agent.controller import ControllerParams, ControlOutput, RobotState, control
-from agent.radio import Radio, RadioModel
+from agent.radio import Radio, RadioModel, squared_distance
 from common.geometry import start_positions
 from common.scenario import Scenario
 from orchestrator.channel import Channel
@@ -41,8 +41,9 @@ class DirectionField(Protocol):
 
 
 class FrameSink(Protocol):
-    def append(self, tick: int, t: float, x: np.ndarray, v: np.ndarray, rho: np.ndarray) -> None:
-        ...
+    def append(
+        self, tick: int, t: float, x: np.ndarray, v: np.ndarray, rho: np.ndarray
+    ) -> None: ...
 
 
 @dataclass
@@ -134,8 +135,9 @@ class Engine:
         if sink is not None:
             sink.append(self.tick, self.tick * self.scn.time.dt, x, self.world.v, out.beacon[:, 4])
         pairs = self.pairs.update(x)
-        self.world.account_pairs(pairs.i, pairs.j)
-        self.channel.broadcast(self.tick, x, pairs, out.beacon)
+        d2 = squared_distance(x.take(pairs.i, axis=0), x.take(pairs.j, axis=0))
+        self.world.account_pairs(d2)
+        self.channel.broadcast(self.tick, pairs, d2, out.beacon)
         self.world.step(out.u)
         self.tick += 1
 
@@ -161,7 +163,9 @@ class Engine:
         if sink is not None:
             x, v = self.world.x, self.world.v
             sink.append(self.tick, self.tick * self.scn.time.dt, x, v, out.beacon[:, 4])
-        self.world.account_pairs(*_pair_arrays(self.pairs.update(self.world.x)))
+        x = self.world.x
+        pairs = self.pairs.update(x)
+        self.world.account_pairs(squared_distance(x.take(pairs.i, axis=0), x.take(pairs.j, axis=0)))
         wall = time.perf_counter() - start
         if progress is not None and ticks % every:
             progress(ticks % every)
@@ -169,7 +173,3 @@ class Engine:
         if not np.isfinite(events["min_pair_distance"]):
             events["min_pair_distance"] = None
         return RunSummary(events, self.channel.ledger_dict(), ticks, wall)
-
-
-def _pair_arrays(pairs: Any) -> tuple[np.ndarray, np.ndarray]:
-    return pairs.i, pairs.j

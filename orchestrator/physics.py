@@ -169,12 +169,11 @@ class World:
             self.log.exiting_robots.update(left.tolist())
             self._outside[idx] = ~self.outer.contains(x1[idx])
 
-    def account_pairs(self, i: np.ndarray, j: np.ndarray) -> None:
-        """Close pairs and the minimum distance among candidate pairs (i, j) at this tick."""
-        if not len(i):
+    def account_pairs(self, d2: np.ndarray) -> None:
+        """Close pairs and the minimum distance, from the squared distances d2 (m^2) of
+        this tick's candidate pairs (a superset of the pairs that can be close)."""
+        if not len(d2):
             return
-        d = self.x[i] - self.x[j]
-        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
         self.log.close_pair_ticks += int(np.count_nonzero(d2 < self.close_distance**2))
         self.log.min_pair_distance = min(self.log.min_pair_distance, float(np.sqrt(d2.min())))
 

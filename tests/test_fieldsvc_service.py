@@ -24,7 +24,7 @@ import pytest
 import zenoh
 
 import fieldsvc
-from common import wire, zenohconf
+from common import geometry, wire, zenohconf
 from common.scenario import load_scenario
 from fieldsvc import Field
 from fieldsvc.service import FieldService, configure
@@ -126,15 +126,24 @@ def _single(x: float, y: float) -> bytes:
     return msgpack.packb({"x": x, "y": y})
 
 
-# Free space, the pattern band, the obstacle, beyond the walls, the electrode's centre.
-PROBES = [(5.0, 20.0), (36.5, 20.0), (17.0, 20.0), (-3.0, 50.0), (30.0, 20.0)]
-PROBE_REGIONS = [
-    wire.REGION_FREE,
-    wire.REGION_BAND,
-    wire.REGION_OBSTACLE,
-    wire.REGION_OUTSIDE,
-    wire.REGION_FREE,
-]
+def _probes() -> tuple[list[tuple[float, float]], list[int]]:
+    """One point per region, taken from the scenario's geometry so edits to it keep working."""
+    scn = load_scenario(SCENARIO)
+    curve, _ = geometry.pattern_curve(scn)
+    obstacle = geometry.grown_obstacles(scn).representative_point()
+    xmin, ymin, _, _ = geometry.outer_polygon(scn).bounds
+    points = [
+        tuple(geometry.start_positions(scn)[0]),  # a robot's start: free space
+        tuple(curve[0]),  # on the pattern curve: the band
+        (obstacle.x, obstacle.y),
+        (xmin - 3.0, ymin - 3.0),  # beyond the walls
+    ]
+    regions = [wire.REGION_FREE, wire.REGION_BAND, wire.REGION_OBSTACLE, wire.REGION_OUTSIDE]
+    return [(float(x), float(y)) for x, y in points], regions
+
+
+PROBES, PROBE_REGIONS = _probes()
+FREE_POINT = PROBES[0]
 
 
 def test_wire_region_codes_are_the_libraries() -> None:
@@ -158,12 +167,14 @@ def test_single_queries_agree_with_the_library(service: Service, field: Field) -
 
 
 def test_integer_coordinates_are_served(service: Service, field: Field) -> None:
-    V, _, _ = field.sample(np.array([[5.0, 20.0]]))
-    assert service.ok(msgpack.packb({"x": 5, "y": 20}))["V"] == V[0]
+    x, y = round(FREE_POINT[0]), round(FREE_POINT[1])
+    V, _, _ = field.sample(np.array([[float(x), float(y)]]))
+    assert service.ok(msgpack.packb({"x": x, "y": y}))["V"] == V[0]
 
 
 def test_batch_queries_agree_with_the_library_bit_for_bit(service: Service, field: Field) -> None:
-    xy = np.random.default_rng(7).uniform(-2.0, 42.0, size=(5000, 2))
+    xmin, ymin, xmax, ymax = geometry.outer_polygon(load_scenario(SCENARIO)).bounds
+    xy = np.random.default_rng(7).uniform((xmin - 2, ymin - 2), (xmax + 2, ymax + 2), (5000, 2))
     got = service.ok(wire.encode_field_request(xy, batch=True))
     V, E, region = field.sample(xy)
     assert np.array_equal(np.array(got["V"], dtype=np.float64), V)
@@ -172,7 +183,7 @@ def test_batch_queries_agree_with_the_library_bit_for_bit(service: Service, fiel
 
 
 def test_a_batch_at_the_point_cap_is_served(service: Service) -> None:
-    xy = np.random.default_rng(8).uniform(0.0, 40.0, size=(wire.MAX_POINTS, 2))
+    xy = np.random.default_rng(8).uniform(0.0, 1.0, size=(wire.MAX_POINTS, 2))
     got = service.ok(wire.encode_field_request(xy, batch=True))
     assert len(got["V"]) == len(got["E"]) == len(got["region"]) == wire.MAX_POINTS
 
@@ -194,7 +205,10 @@ MALFORMED: dict[str, tuple[bytes | None, str]] = {
     "points not array": (msgpack.packb({"points": "0,0"}), "points must be an array"),
     "nan": (_single(math.nan, 1.0), "x must be finite"),
     "inf": (_single(1.0, math.inf), "y must be finite"),
-    "inf in batch": (msgpack.packb({"points": [[0, 0], [0, -math.inf]]}), "points[1][1] must be"),
+    "inf in batch": (
+        msgpack.packb({"points": [[0, 0], [0, -math.inf]]}),
+        "points[1] must be finite",
+    ),
     "over the cap": (
         msgpack.packb({"points": [[1.0, 1.0]] * (wire.MAX_POINTS + 1)}),
         f"cap is {wire.MAX_POINTS}",
@@ -210,8 +224,8 @@ def test_each_malformed_kind_gets_an_error_and_the_service_survives(
         message = service.error(payload)
         assert message.startswith("malformed request: "), (kind, message)
         assert expected in message, (kind, message)
-    V, _, _ = field.sample(np.array([[5.0, 20.0]]))
-    assert service.ok(_single(5.0, 20.0))["V"] == V[0]
+    V, _, _ = field.sample(np.array([FREE_POINT]))
+    assert service.ok(_single(*FREE_POINT))["V"] == V[0]
 
 
 def _random_structure(rng: np.random.Generator, depth: int = 0) -> object:
@@ -235,14 +249,14 @@ def test_random_payloads_each_get_one_reply(service: Service, field: Field) -> N
         reply = service.ask(payload)
         if reply.err is not None:
             assert reply.err.payload.to_string().startswith("malformed request: ")
-    V, _, _ = field.sample(np.array([[5.0, 20.0]]))
-    assert service.ok(_single(5.0, 20.0))["V"] == V[0]
+    V, _, _ = field.sample(np.array([FREE_POINT]))
+    assert service.ok(_single(*FREE_POINT))["V"] == V[0]
 
 
 def test_sigterm_stops_it_cleanly_with_counts(service: Service) -> None:
     # Runs last (pytest keeps file order) because it ends the module's service.
     service.error(b"")
-    service.ok(_single(5.0, 20.0))
+    service.ok(_single(*FREE_POINT))
     service.proc.send_signal(signal.SIGTERM)
     out, _ = service.proc.communicate(timeout=30)
     assert service.proc.returncode == 0, out

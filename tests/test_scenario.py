@@ -4,7 +4,6 @@ gives an error that names the key and the problem."""
 from __future__ import annotations
 
 import copy
-import math
 import tomllib
 from pathlib import Path
 
@@ -210,11 +209,14 @@ def test_safety_margin_grows_obstacles() -> None:
 
 
 def test_band_capacity_of_shipped_scenarios() -> None:
-    # equations.md, derived rules: 2 band L ~ N d0^2 (within 15%).
+    # docs/scenarios.md, "Band capacity": the band holds the swarm at 2 band L between
+    # 0.6 and 0.85 N d0^2, d0 = sqrt(m / rho0) the rest spacing the robots start at.
     for path in SCENARIOS:
         scn = load_scenario(path)
         if path.stem.startswith("fig2"):
             continue
-        d0 = scn.sph.h
-        cap = 2 * scn.pattern.band * geometry.curve_length(scn) / (scn.swarm.count * d0 * d0)
-        assert math.isclose(cap, 1.0, rel_tol=0.15), (path.stem, cap)
+        d0_sq = scn.sph.mass / scn.sph.rho0
+        if scn.swarm.start.kind == "grid":
+            assert scn.swarm.start.spacing**2 == pytest.approx(d0_sq, rel=0.01), path.stem
+        cap = 2 * scn.pattern.band * geometry.curve_length(scn) / (scn.swarm.count * d0_sq)
+        assert 0.6 <= cap <= 0.85, (path.stem, cap)

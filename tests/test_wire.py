@@ -90,7 +90,10 @@ MALFORMED = {
     "triple": (msgpack.packb({"points": [[1, 2, 3]]}), r"points\[0\] must be an array"),
     "scalar row": (msgpack.packb({"points": [1.0, 2.0]}), r"points\[0\] must be an array"),
     "bool in batch": (msgpack.packb({"points": [[0, 0], [1, False]]}), r"points\[1\]\[1\]"),
-    "nan in batch": (msgpack.packb({"points": [[0, 0], [math.nan, 1]]}), r"points\[1\]\[0\]"),
+    "nan in batch": (
+        msgpack.packb({"points": [[0, 0], [math.nan, 1]]}),
+        r"points\[1\] must be fin",
+    ),
     "ext type": (msgpack.packb({"x": msgpack.ExtType(5, b"ab"), "y": 1.0}), "must be a number"),
     "too many": (msgpack.packb({"points": [[0, 0]] * (wire.MAX_POINTS + 1)}), "the cap is 65536"),
     "too big": (b"\x00" * (wire.MAX_REQUEST_BYTES + 1), "bytes, the cap is"),

@@ -1,0 +1,116 @@
+"""`fluidswarm run`: run a scenario and write its run record (docs/architecture.md).
+
+    fluidswarm run scenarios/fig3_circle_obstacle.toml --out runs/fig3
+    fluidswarm run SCENARIO --out DIR --seed 7 --set network.loss=0.2 --set time.duration=40
+
+The record directory gets the resolved scenario, the trajectory, metrics, ledger, log
+and figures (orchestrator.record, orchestrator.figures). `--set` overrides any scenario
+key (dotted, TOML value); the record shows the resolved values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from common.scenario import Scenario, load_scenario, parse_override
+from fieldsvc.field import Field
+from orchestrator.engine import Engine, RunSummary
+from orchestrator.figures import render_figures
+from orchestrator.metrics import compute_metrics
+from orchestrator.record import RunRecorder
+
+ENGINES = ("inproc",)
+"""How the robots run: all in this process (the robot-process engine comes next)."""
+
+SUMMARY_KEYS = (
+    "in_band_fraction",
+    "mean_curve_distance",
+    "empty_arcs",
+    "arc_count_cv",
+    "t95",
+    "obstacle_penetrations",
+    "domain_exits",
+    "min_pair_distance",
+    "max_components",
+    "final_components",
+    "final_mean_speed",
+    "ticks_per_second",
+)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
+    parser.add_argument("--out", type=Path, required=True, help="run record directory")
+    parser.add_argument(
+        "--engine", choices=ENGINES, default="inproc", help="how the robots run (default inproc)"
+    )
+    parser.add_argument("--seed", type=int, help="run seed (overrides the scenario's)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. --set network.loss=0.2 (repeatable)",
+    )
+    parser.add_argument(
+        "--record-every", type=int, default=10, metavar="N", help="keep every N-th tick (10)"
+    )
+    parser.add_argument("--gif", action="store_true", help="also write animation.gif")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+
+
+def resolve(args: argparse.Namespace) -> Scenario:
+    overrides = dict(parse_override(text) for text in args.overrides)
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    return load_scenario(args.scenario, overrides)
+
+
+def main(args: argparse.Namespace) -> int:
+    scn = resolve(args)
+    t0 = time.perf_counter()
+    field = Field.from_scenario(scn)
+    field_note = f"field: {field.info.source} in {time.perf_counter() - t0:.2f} s"
+    with RunRecorder(args.out, scn, scn.swarm.count, args.record_every) as recorder:
+        recorder.write_log(f"scenario {scn.name}, seed {scn.seed}, {scn.swarm.count} robots")
+        recorder.write_log(field_note)
+        engine = Engine(scn, field)
+        with tqdm(
+            total=scn.ticks, unit="tick", disable=args.quiet, desc=scn.name, leave=False
+        ) as bar:
+            summary = engine.run(sink=recorder, progress=bar.update)
+        recorder.write_log(
+            f"{summary.ticks} ticks in {summary.wall_seconds:.2f} s "
+            f"({summary.ticks_per_second:.0f} ticks/s)"
+        )
+        traj = recorder.close_trajectory()
+        metrics = compute_metrics(scn, field, traj["t"], traj["x"], traj["v"], events(summary))
+        recorder.finish(metrics, summary.ledger)
+    render_figures(args.out, scn, field, traj["t"], traj["x"], metrics, gif=args.gif)
+    if not args.quiet:
+        print(summary_text(scn, metrics, args.out))
+    return 0
+
+
+def events(summary: RunSummary) -> dict[str, Any]:
+    """What the engine counted on every tick, for compute_metrics (they take precedence)."""
+    return summary.events | {
+        "ticks": summary.ticks,
+        "wall_seconds": summary.wall_seconds,
+        "ticks_per_second": summary.ticks_per_second,
+    }
+
+
+def summary_text(scn: Scenario, metrics: dict[str, Any], out: Path) -> str:
+    lines = [f"{scn.name}: {metrics['n_robots']} robots, {metrics['duration']:g} s -> {out}"]
+    for key in SUMMARY_KEYS:
+        value = metrics.get(key)
+        shown = f"{value:.4g}" if isinstance(value, float) else str(value)
+        lines.append(f"  {key:22s} {shown}")
+    return "\n".join(lines)

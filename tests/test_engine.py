@@ -1,0 +1,192 @@
+"""The in-process engine (orchestrator/engine.py): repeatability, locality, the lock-step
+timing of beacons, the ledger, and per-robot evaluation inside a running swarm."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.controller import RobotState, control
+from agent.sph import kernel
+from common.scenario import scenario_from_dict
+from orchestrator import run as run_command
+from orchestrator.engine import Engine, Frames
+
+BASE = {
+    "name": "t",
+    "seed": 5,
+    "domain": {"outer": [[0, 0], [30, 0], [30, 30], [0, 30]]},
+    "pattern": {"kind": "circle", "center": [20, 15], "radius": 3.0},
+    "swarm": {
+        "count": 16,
+        "start": {"kind": "grid", "origin": [4, 13], "rows": 4, "cols": 4, "spacing": 1.0},
+    },
+    "time": {"dt": 0.01, "duration": 2.0},
+}
+NOISY = {"loss": 0.2, "latency": 1, "jitter": 1, "burst": {"p_good_to_bad": 0.1}}
+
+
+class Toward:
+    """A stand-in field: unit vectors toward a point (elementwise, like fieldsvc's)."""
+
+    def __init__(self, target: tuple[float, float]) -> None:
+        self.target = np.array(target)
+
+    def direction(self, xy: np.ndarray) -> np.ndarray:
+        d = self.target - xy
+        n = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        return d / np.maximum(n, 1e-12)[:, None]
+
+
+def scenario(**changes: object):
+    data = {**BASE, **changes}
+    return scenario_from_dict(data)
+
+
+def run(scn, field=None, ticks: int | None = None) -> tuple[dict, object]:
+    eng = Engine(scn, field or Toward((20.0, 15.0)))
+    frames = Frames(1)
+    summary = eng.run(ticks=ticks, sink=frames)
+    return frames.arrays(scn.time.dt), summary
+
+
+def test_same_scenario_and_seed_give_identical_trajectories() -> None:
+    scn = scenario(network=NOISY)
+    a, sa = run(scn)
+    b, sb = run(scn)
+    assert a["x"].shape == (201, 16, 2)
+    for key in ("x", "v", "rho"):
+        assert a[key].tobytes() == b[key].tobytes()
+    assert sa.ledger == sb.ledger and sa.events == sb.events
+    c, _ = run(scenario(network=NOISY, seed=6))
+    assert c["x"].tobytes() != a["x"].tobytes()  # the seed reaches the radio draws
+
+
+def test_a_robot_out_of_range_leaves_the_others_bit_identical() -> None:
+    pts = [[5.0, 5.0], [6.0, 5.0], [5.5, 5.8], [5.0, 20.0]]
+    field = Toward((25.0, 5.0))  # everyone moves along x: robot 3 stays ~15 m away
+
+    def trajectory(far: list[float]) -> dict:
+        scn = scenario(
+            swarm={"count": 4, "start": {"kind": "points", "points": [*pts[:3], far]}},
+            network=NOISY,
+        )
+        return run(scn, field, ticks=150)[0]
+
+    a = trajectory([5.0, 20.0])
+    b = trajectory([9.0, 25.0])
+    assert a["x"][:, :3].tobytes() == b["x"][:, :3].tobytes()
+    assert a["x"][:, 3].tobytes() != b["x"][:, 3].tobytes()
+    c = trajectory([5.0, 6.9])  # within comm_range of robot 0 at the start
+    assert c["x"][:, :3].tobytes() != a["x"][:, :3].tobytes()
+
+
+def test_beacons_arrive_one_tick_after_they_are_sent() -> None:
+    scn = scenario()
+    eng = Engine(scn, Toward((20.0, 15.0)))
+    frames = Frames(1)
+    eng.step(frames)  # tick 0: nobody has heard anything yet
+    m = scn.sph.mass
+    np.testing.assert_array_equal(frames.rho[0], np.full(16, m * kernel(np.zeros(1), 1.0)[0]))
+    nbrs = eng.radio.inbox(1)
+    assert nbrs.valid.sum(0).min() >= 3  # a corner of the 4 x 4 grid hears 3+ robots
+    assert np.all(nbrs.age[nbrs.valid] == 1)
+    eng.step(frames)
+    assert abs(frames.rho[1][5] - scn.sph.rho0) < 0.2 * scn.sph.rho0
+
+
+def test_ledger_accounts_for_every_beacon() -> None:
+    scn = scenario(network={"loss": 0.3})
+    _, summary = run(scn)
+    led = summary.ledger
+    links = {k: np.array(v) for k, v in led["links"].items()}
+    ticks = summary.ticks
+    assert np.all(np.array(led["robots"]["sent"]) == ticks)
+    assert np.all(links["sent"] == ticks)
+    np.testing.assert_array_equal(
+        links["delivered"] + links["lost"] + links["out_of_range"], links["sent"]
+    )
+    assert np.all(links["sender"] != links["receiver"])
+    heard = links["delivered"].sum()
+    lost = links["lost"].sum()
+    assert led["totals"]["delivered"] == heard and led["totals"]["lost"] == lost
+    assert abs(lost / (heard + lost) - 0.3) < 0.02
+    # Every delivered beacon but those of the last tick reached its robot's inbox.
+    assert heard - led["totals"]["heard"] <= 16 * 15
+    assert led["totals"]["heard"] == sum(led["robots"]["heard"])
+
+
+@pytest.mark.parametrize("network", [{}, NOISY])
+def test_each_robot_alone_equals_the_batch_mid_run(network: dict) -> None:
+    scn = scenario(network=network)
+    eng = Engine(scn, Toward((20.0, 15.0)))
+    for _ in range(60):
+        eng.step()
+    nbrs = eng.radio.inbox(eng.tick)
+    x, v = eng.world.x, eng.world.v
+    direction = eng.field.direction(x)
+    batch = control(eng.params, RobotState(x, v, eng.rho), nbrs, direction)
+    assert nbrs.valid.sum(0).max() >= 5
+    for i in range(eng.n):
+        k = int(nbrs.valid[:, i].sum())
+        assert np.array_equal(np.flatnonzero(nbrs.valid[:, i]), np.arange(k))
+        one = control(
+            eng.params,
+            RobotState(x[i : i + 1], v[i : i + 1], eng.rho[i : i + 1]),
+            nbrs.robot(i),
+            eng.field.direction(x[i : i + 1]),
+        )
+        assert one.u.tobytes() == batch.u[i : i + 1].tobytes()
+        assert one.beacon.tobytes() == batch.beacon[i : i + 1].tobytes()
+
+
+def test_run_summary_reports_events_and_timing() -> None:
+    scn = scenario()
+    frames, summary = run(scn, ticks=50)
+    assert summary.ticks == 50 and summary.wall_seconds > 0
+    assert frames["tick"].tolist() == list(range(51))
+    np.testing.assert_allclose(frames["t"], np.arange(51) * 0.01)
+    ev = summary.events
+    assert ev["obstacle_penetrations"] == 0 and ev["domain_exits"] == 0
+    assert 0.5 < ev["min_pair_distance"] <= 1.0
+
+
+def test_run_command_writes_a_record_with_the_resolved_overrides(tmp_path: Path) -> None:
+    scn_file = tmp_path / "small.toml"
+    scn_file.write_text(
+        """
+name = "small"
+[domain]
+outer = [[0, 0], [16, 0], [16, 12], [0, 12]]
+[pattern]
+kind = "circle"
+center = [11, 6]
+radius = 2.5
+[swarm]
+count = 9
+start = { kind = "grid", origin = [2, 5], rows = 3, cols = 3, spacing = 1.0 }
+[field]
+grid_spacing = 0.1
+"""
+    )
+    parser = argparse.ArgumentParser()
+    run_command.configure(parser)
+    out = tmp_path / "rec"
+    argv = [str(scn_file), "--out", str(out), "--seed", "4", "--record-every", "5", "--quiet"]
+    args = parser.parse_args([*argv, "--set", "time.duration=0.5", "--set", "network.loss=0.25"])
+    assert run_command.main(args) == 0
+    resolved = tomllib.loads((out / "scenario.toml").read_text())
+    assert resolved["seed"] == 4 and resolved["network"]["loss"] == 0.25
+    assert resolved["time"]["duration"] == 0.5
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ticks"] == 50 and metrics["n_robots"] == 9
+    ledger = json.loads((out / "ledger.json").read_text())
+    assert ledger["totals"]["lost"] > 0
+    with np.load(out / "trajectory.npz") as z:
+        assert z["x"].shape == (11, 9, 2)
+    assert (out / "snapshots.png").exists()
