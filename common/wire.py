@@ -68,7 +68,7 @@ def _run(run: str) -> str:
     return f"{PREFIX}/{run}"
 
 
-def _index(value: int, name: str, signed: bool = False) -> int:
+def _index(value: int | np.integer, name: str, signed: bool = False) -> int:
     if type(value) is not int and not isinstance(value, np.integer):
         raise ValueError(f"{name} must be an integer, not {type(value).__name__}")
     if not signed and value < 0:

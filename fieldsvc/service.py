@@ -6,10 +6,11 @@ the request is malformed. Nothing a client sends can stop the service.
 
 Queries wait in a FifoChannel and one worker thread answers them, so the counters have
 a single writer and no zenoh API is called from a zenoh callback. After each query the
-worker polls for the next one for `--spin-us` (default 1 ms) before it blocks: robots
-query in bursts, and a core that stays awake through a burst answered a single query in
-~250 us instead of ~600 us here, where waking an idle core and its cold caches cost
-more than the work (docs/benchmarks.md). An idle service uses no CPU.
+worker polls for the next one for `--spin-us` (default 1 ms) before it blocks: waking an
+idle core, with cold caches, costs more here than answering a query, and robots query
+in bursts. Polling lowered the median single-query round trip in 4 of 5 paired runs
+(e.g. 350 vs 508 us), at the cost of up to 1 ms of CPU after each query; an idle
+service uses no CPU (docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -1,0 +1,106 @@
+"""The paper's claims, run end to end through `fluidswarm run` (in-process engine):
+Fig. 3 (split around the obstacle, regroup, spread along the circle), the offset start
+(the whole group goes round one side), Fig. 4 (324 robots, star), and Fig. 3 over a
+lossy, late radio. Each run writes a full record; the criteria read its metrics.json.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.scenario import load_scenario
+from orchestrator.cli import main as cli_main
+from orchestrator.record import load_trajectory
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def run(tmp_path_factory: pytest.TempPathFactory, name: str, *sets: str) -> Path:
+    out = tmp_path_factory.mktemp(name)
+    argv = ["run", str(SCENARIOS / f"{name}.toml"), "--out", str(out), "--quiet"]
+    for s in sets:
+        argv += ["--set", s]
+    assert cli_main(argv) == 0
+    return out
+
+
+def metrics_of(out: Path) -> dict:
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def fig3(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return run(tmp_path_factory, "fig3_circle_obstacle")
+
+
+def assert_formed_circle(m: dict, scn_name: str) -> None:
+    scn = load_scenario(SCENARIOS / f"{scn_name}.toml")
+    h, band = scn.sph.h, scn.pattern.band
+    assert m["in_band_fraction"] >= 0.95
+    assert m["mean_curve_distance"] <= 0.75 * band
+    assert m["empty_arcs"] == 0
+    assert m["arc_count_cv"] <= 0.5
+    assert m["obstacle_penetrations"] == 0
+    assert m["min_pair_distance"] >= 0.2 * h
+    assert m["final_components"] == 1
+    assert m["final_mean_speed"] <= 0.01 * scn.control.c1 / scn.control.c2
+
+
+def test_fig3_splits_regroups_and_forms_the_circle(fig3: Path) -> None:
+    m = metrics_of(fig3)
+    assert_formed_circle(m, "fig3_circle_obstacle")
+    assert m["max_components"] >= 2  # the split at the saddle line
+    sides = m["pass_side_fractions"]
+    assert sides["left"] >= 0.25 and sides["right"] >= 0.25
+
+
+def test_fig3_record_is_complete(fig3: Path) -> None:
+    for name in (
+        "scenario.toml",
+        "trajectory.npz",
+        "metrics.json",
+        "ledger.json",
+        "snapshots.png",
+        "convergence.png",
+    ):
+        assert (fig3 / name).stat().st_size > 0, name
+    traj = load_trajectory(fig3)
+    assert traj["complete"]
+    n = load_scenario(fig3 / "scenario.toml").swarm.count
+    assert traj["x"].shape[1:] == (n, 2) and traj["rho"].shape[1] == n
+    assert np.all(np.diff(traj["t"]) > 0)
+    ledger = json.loads((fig3 / "ledger.json").read_text())
+    totals = ledger["totals"]
+    assert totals["sent"] > 0 and totals["lost"] == 0  # a perfect radio loses nothing
+    assert totals["delivered"] <= totals["sent"] * (n - 1)
+
+
+def test_fig3_offset_goes_round_one_side(tmp_path_factory: pytest.TempPathFactory) -> None:
+    m = metrics_of(run(tmp_path_factory, "fig3_offset"))
+    assert_formed_circle(m, "fig3_offset")
+    sides = m["pass_side_fractions"]
+    assert max(sides["left"], sides["right"]) >= 0.9
+
+
+def test_fig4_star(tmp_path_factory: pytest.TempPathFactory) -> None:
+    scn = load_scenario(SCENARIOS / "fig4_star.toml")
+    m = metrics_of(run(tmp_path_factory, "fig4_star"))
+    assert m["in_band_fraction"] >= 0.90
+    assert m["min_edge_coverage"] >= 0.8  # every edge has robots within 2 d0 along 80%
+    assert m["max_interior_depth"] <= scn.sph.h  # none deeper than band + h inside
+    assert m["obstacle_penetrations"] == 0
+
+
+def test_fig3_survives_loss_and_latency(tmp_path_factory: pytest.TempPathFactory) -> None:
+    out = run(tmp_path_factory, "fig3_circle_obstacle", "network.loss=0.2", "network.latency=3")
+    m = metrics_of(out)
+    assert m["in_band_fraction"] >= 0.9
+    resolved = load_scenario(out / "scenario.toml")
+    assert (resolved.network.loss, resolved.network.latency) == (0.2, 3)
+    totals = json.loads((out / "ledger.json").read_text())["totals"]
+    lost_share = totals["lost"] / (totals["lost"] + totals["delivered"])
+    assert 0.15 < lost_share < 0.25  # loss = 0.2 per in-range beacon
