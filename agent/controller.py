@@ -112,7 +112,7 @@ def control(
     w, f = sph.kernel_and_gradient(np.sqrt(r2), p.h)
     if p.summation_density:
         # rho_a = sum_b m_b W_ab with the self term first (A1 default).
-        self_term = np.full(len(x), m * sph.kernel(np.zeros(1), p.h)[0])
+        self_term = np.full(len(x), m * sph.kernel_at_zero(p.h))
         rho = sph.neighbour_sum(m * w, nbrs.valid, self_term)
     else:
         rho = state.rho

@@ -95,6 +95,11 @@ def kernel(r: np.ndarray, h: float) -> np.ndarray:
     return kernel_and_gradient(r, h)[0]
 
 
+def kernel_at_zero(h: float) -> float:
+    """W(0, h) = 10 / (7 pi h^2): the self term of the summation density (2)."""
+    return KERNEL_NORM_2D / (h * h)
+
+
 def kernel_gradient_factor(r: np.ndarray, h: float) -> np.ndarray:
     """F(r) = (dW/dr)(r, h) / r, so that grad_a W_ab = F(r_ab) x_ab, eq. (3). Units 1/m^4."""
     return kernel_and_gradient(r, h)[1]

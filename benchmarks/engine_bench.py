@@ -3,7 +3,8 @@
 A square grid of N robots at spacing h in an open square domain (no obstacle), heading
 for a circle on the other side, perfect network; the field is the real one (fieldsvc),
 at a resolution scaled to the domain so that N = 10,000 stays cheap to solve. Each
-measurement runs a few warm-up ticks, then times the engine's own loop.
+measurement runs a few warm-up ticks, then times the engine's own loop (Engine.run,
+no recording) in `--repeat` blocks and reports the best and the median block.
 
     python benchmarks/engine_bench.py            # the table for N = 81, 324, 1000, 10000
     python benchmarks/engine_bench.py -n 324 --json
@@ -26,7 +27,7 @@ from fieldsvc.field import Field
 from orchestrator.engine import Engine
 
 SIZES = (81, 324, 1000, 10_000)
-TICKS = {81: 4000, 324: 2000, 1000: 600, 10_000: 60}
+TICKS = {81: 2000, 324: 1000, 1000: 300, 10_000: 60}
 
 
 def bench_scenario(n: int) -> Scenario:
@@ -59,20 +60,23 @@ def bench_scenario(n: int) -> Scenario:
     )
 
 
-def measure(n: int, ticks: int, warmup: int) -> dict:
+def measure(n: int, ticks: int, warmup: int, repeat: int) -> dict:
+    """Best and median of `repeat` timed blocks of `ticks` ticks (the machine is shared:
+    the best block is the least disturbed one)."""
     scn = bench_scenario(n)
     t0 = time.perf_counter()
     field = Field.from_scenario(scn)
     field_seconds = time.perf_counter() - t0
     engine = Engine(scn, field)
     engine.run(ticks=warmup)
-    summary = engine.run(ticks=ticks)
+    rates = sorted(engine.run(ticks=ticks).ticks_per_second for _ in range(repeat))
     return {
         "n": n,
         "ticks": ticks,
-        "wall_seconds": summary.wall_seconds,
-        "ticks_per_second": summary.ticks_per_second,
-        "ms_per_tick": 1e3 * summary.wall_seconds / ticks,
+        "repeat": repeat,
+        "ticks_per_second": rates[-1],
+        "median_ticks_per_second": rates[len(rates) // 2],
+        "ms_per_tick": 1e3 / rates[-1],
         "field_seconds": field_seconds,
     }
 
@@ -84,15 +88,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--ticks", type=int, help="timed ticks per size (default depends on N)")
     parser.add_argument("--warmup", type=int, default=20, help="untimed ticks first (default 20)")
+    parser.add_argument("--repeat", type=int, default=3, help="timed blocks per size (default 3)")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
     args = parser.parse_args(argv)
-    rows = [measure(n, args.ticks or TICKS.get(n, 200), args.warmup) for n in args.n or SIZES]
+    sizes = args.n or SIZES
+    rows = [measure(n, args.ticks or TICKS.get(n, 200), args.warmup, args.repeat) for n in sizes]
     if args.json:
         print(json.dumps({"machine": platform.processor() or platform.machine(), "results": rows}))
         return 0
-    print(f"{'N':>7} {'ticks':>6} {'ticks/s':>9} {'ms/tick':>8}")
+    print(f"{'N':>7} {'ticks':>6} {'best ticks/s':>13} {'median':>8} {'ms/tick':>8}")
     for r in rows:
-        print(f"{r['n']:>7} {r['ticks']:>6} {r['ticks_per_second']:>9.0f} {r['ms_per_tick']:>8.2f}")
+        print(
+            f"{r['n']:>7} {r['ticks']:>6} {r['ticks_per_second']:>13.0f} "
+            f"{r['median_ticks_per_second']:>8.0f} {r['ms_per_tick']:>8.2f}"
+        )
     return 0
 
 

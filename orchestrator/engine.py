@@ -28,7 +28,7 @@ from common.geometry import start_positions
 from common.scenario import Scenario
 from orchestrator.channel import Channel
 from orchestrator.physics import World
-from orchestrator.proximity import PairList
+from orchestrator.proximity import PairList, Pairs
 
 SKIN_H = 0.5
 """Verlet skin of the pair list, in h: larger means fewer rebuilds but more candidates."""
@@ -124,18 +124,25 @@ class Engine:
         """Steps 1-2 of tick k: every robot's control and beacon from its local view."""
         nbrs = self.radio.inbox(self.tick)
         x, v = self.world.x, self.world.v
-        out = control(self.params, RobotState(x, v, self.rho), nbrs, self.field.direction(x))
-        self.rho = out.rho
-        return out
+        return control(self.params, RobotState(x, v, self.rho), nbrs, self.field.direction(x))
+
+    def _pairs(self) -> tuple[Pairs, np.ndarray]:
+        """Candidate pairs at this tick and their squared true distances (m^2)."""
+        x = self.world.x
+        pairs = self.pairs.update(x)
+        return pairs, squared_distance(x.take(pairs.i, axis=0), x.take(pairs.j, axis=0))
+
+    def _record(self, sink: FrameSink | None, out: ControlOutput) -> None:
+        if sink is not None:
+            t = self.tick * self.scn.time.dt
+            sink.append(self.tick, t, self.world.x, self.world.v, out.beacon[:, 4])
 
     def step(self, sink: FrameSink | None = None) -> None:
         """One tick: think, broadcast, integrate; the state at the tick goes to sink."""
         out = self._think()
-        x = self.world.x
-        if sink is not None:
-            sink.append(self.tick, self.tick * self.scn.time.dt, x, self.world.v, out.beacon[:, 4])
-        pairs = self.pairs.update(x)
-        d2 = squared_distance(x.take(pairs.i, axis=0), x.take(pairs.j, axis=0))
+        self.rho = out.rho
+        self._record(sink, out)
+        pairs, d2 = self._pairs()
         self.world.account_pairs(d2)
         self.channel.broadcast(self.tick, pairs, d2, out.beacon)
         self.world.step(out.u)
@@ -159,13 +166,8 @@ class Engine:
             self.step(sink)
             if progress is not None and (k + 1) % every == 0:
                 progress(every)
-        out = self._think()
-        if sink is not None:
-            x, v = self.world.x, self.world.v
-            sink.append(self.tick, self.tick * self.scn.time.dt, x, v, out.beacon[:, 4])
-        x = self.world.x
-        pairs = self.pairs.update(x)
-        self.world.account_pairs(squared_distance(x.take(pairs.i, axis=0), x.take(pairs.j, axis=0)))
+        self._record(sink, self._think())  # nothing is committed: run() may be called again
+        self.world.account_pairs(self._pairs()[1])
         wall = time.perf_counter() - start
         if progress is not None and ticks % every:
             progress(ticks % every)

@@ -190,3 +190,30 @@ grid_spacing = 0.1
     with np.load(out / "trajectory.npz") as z:
         assert z["x"].shape == (11, 9, 2)
     assert (out / "snapshots.png").exists()
+
+
+def test_a_run_in_two_halves_equals_one_run() -> None:
+    scn = scenario(network=NOISY, sph={"density": "continuity"})
+    whole = Engine(scn, Toward((20.0, 15.0)))
+    whole.run(ticks=100)
+    halves = Engine(scn, Toward((20.0, 15.0)))
+    halves.run(ticks=50)  # its final evaluation must not change the state
+    halves.run(ticks=50)
+    assert halves.world.x.tobytes() == whole.world.x.tobytes()
+    assert halves.rho.tobytes() == whole.rho.tobytes()
+
+
+def test_relabelling_the_robots_moves_the_same_swarm() -> None:
+    # Slots only order the neighbour sums: a relabelled swarm (perfect network, so no
+    # slot-keyed draws) follows the same trajectories up to rounding.
+    pts = np.random.default_rng(2).uniform([4.0, 12.0], [8.0, 17.0], size=(12, 2))
+    perm = np.random.default_rng(3).permutation(12)
+
+    def trajectory(points: np.ndarray) -> np.ndarray:
+        scn = scenario(swarm={"count": 12, "start": {"kind": "points", "points": points.tolist()}})
+        return run(scn, ticks=60)[0]["x"]
+
+    a = trajectory(pts)
+    b = trajectory(pts[perm])
+    np.testing.assert_allclose(b, a[:, perm], rtol=0, atol=1e-9)
+    assert np.abs(a[-1] - a[0]).max() > 0.05  # they did move and interact

@@ -59,10 +59,10 @@ def test_sample_round_trip(
 
 def test_columns_are_found_by_name(tmp_path: Path, cache: Path) -> None:
     src, dst = tmp_path / "in.csv", tmp_path / "out.csv"
-    src.write_text("id, Y ,X\n7,20,5\n8,26.5,30\n")
+    src.write_text("id, Y ,X\n7,20,5\n8,24.5,30\n")
     assert _run(_sample(cache, src, dst)) == 0
     table = np.loadtxt(dst, delimiter=",", skiprows=1)
-    assert table[:, :2].tolist() == [[5.0, 20.0], [30.0, 26.5]]
+    assert table[:, :2].tolist() == [[5.0, 20.0], [30.0, 24.5]]
     assert table[:, 5].tolist() == [0, 1]
 
 

@@ -133,7 +133,7 @@ def test_inside_a_closed_pattern_the_field_points_out_to_the_band(
 
 
 def test_region_codes_of_known_points(fig2: Field) -> None:
-    xy = np.array([[5.0, 5.0], [30.0, 20.0], [30.0, 26.5], [17.0, 20.0], [-3.0, 20.0]])
+    xy = np.array([[5.0, 5.0], [30.0, 20.0], [30.0, 24.5], [17.0, 20.0], [-3.0, 20.0]])
     want = [REGION_FREE, REGION_FREE, REGION_BAND, REGION_OBSTACLE, REGION_OUTSIDE]
     assert fig2.region(xy).tolist() == want
     v = fig2.potential(xy)

@@ -134,7 +134,8 @@ def test_evenly_spread_on_the_circle(circle) -> None:
 def test_all_robots_at_one_point(circle) -> None:
     n = 81
     k = n // 3
-    xy = np.tile([30.0 + 6.5, 20.0], (n, 1))
+    (cx, cy), r = circle.pattern.center, circle.pattern.radius
+    xy = np.tile([cx + r, cy], (n, 1))
     m = M.compute_metrics(circle, None, *frames(xy), {})
     assert m["empty_arcs"] == k - 1
     # counts (n, 0, ..., 0): mean n/k, population std (n/k) sqrt(k - 1)
@@ -285,10 +286,13 @@ def test_star_with_one_bare_edge(star) -> None:
     s_lo = s[(s >= start) & ~bare & (s < start + edge_len / 2)].max()
     s_hi = s[(s < start + edge_len) & ~bare & (s > start + edge_len / 2)].min()
     m = M.compute_metrics(star, None, *frames(xy), {})
-    assert m["rest_spacing"] == 1.0
+    assert m["rest_spacing"] == pytest.approx(np.sqrt(star.sph.mass / star.sph.rho0))
     assert m["arc_spacing"] == pytest.approx(curve.length / n)
     # Edge 3 is covered from each end to the last robot there, plus the radius.
-    for key, radius in (("edge_coverage", 2.0), ("edge_coverage_arc", 2 * curve.length / n)):
+    for key, radius in (
+        ("edge_coverage", 2 * m["rest_spacing"]),
+        ("edge_coverage_arc", 2 * curve.length / n),
+    ):
         cover = m[key]
         expect = (s_lo - start + start + edge_len - s_hi + 2 * radius) / edge_len
         assert cover[3] == pytest.approx(expect, abs=0.003)
@@ -331,7 +335,8 @@ def test_penetrations_exits_and_pair_distance(circle) -> None:
 
 def test_t95_and_speed(circle) -> None:
     pts, closed = pattern_curve(circle)
-    good = on_polyline(pts, closed, np.linspace(0, 40, 20, endpoint=False))
+    length = M.scenario_curve(circle).length
+    good = on_polyline(pts, closed, np.linspace(0, length, 20, endpoint=False))
     far = good.copy()
     far[:2] = [3.0, 3.0]  # 18 of 20 = 0.90 in band
     one_off = good.copy()
@@ -381,6 +386,6 @@ def test_a_blown_up_robot_is_reported_not_fatal(star) -> None:
     m = M.compute_metrics(star, None, np.arange(2.0), x, v, {})
     assert m["nonfinite_positions"] == 2 and m["domain_exits"] == 2
     assert m["final_components"] == 3  # the grid, and each lost robot alone
-    assert m["min_pair_distance"] == pytest.approx(1.0)
+    assert m["min_pair_distance"] == pytest.approx(star.swarm.start.spacing)
     assert m["in_band_fraction"] == 0.0
     assert not math.isfinite(m["max_curve_distance"])  # written as null in metrics.json

@@ -95,12 +95,21 @@ def test_fig4_star(tmp_path_factory: pytest.TempPathFactory) -> None:
     assert m["obstacle_penetrations"] == 0
 
 
-def test_fig3_survives_loss_and_latency(tmp_path_factory: pytest.TempPathFactory) -> None:
-    out = run(tmp_path_factory, "fig3_circle_obstacle", "network.loss=0.2", "network.latency=3")
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_fig3_survives_loss_and_latency(
+    tmp_path_factory: pytest.TempPathFactory, seed: int
+) -> None:
+    out = run(
+        tmp_path_factory,
+        "fig3_circle_obstacle",
+        "network.loss=0.2",
+        "network.latency=3",
+        f"seed={seed}",
+    )
     m = metrics_of(out)
     assert m["in_band_fraction"] >= 0.9
     resolved = load_scenario(out / "scenario.toml")
-    assert (resolved.network.loss, resolved.network.latency) == (0.2, 3)
+    assert (resolved.network.loss, resolved.network.latency, resolved.seed) == (0.2, 3, seed)
     totals = json.loads((out / "ledger.json").read_text())["totals"]
     lost_share = totals["lost"] / (totals["lost"] + totals["delivered"])
     assert 0.15 < lost_share < 0.25  # loss = 0.2 per in-range beacon

@@ -275,3 +275,8 @@ def test_neighbour_sum_is_the_sequential_loop() -> None:
     out = sph.neighbour_sum(terms, valid, start)
     assert out.tobytes() == acc.tobytes()
     assert not np.array_equal(out, terms.sum(axis=0))  # padding really was skipped
+
+
+def test_self_term_is_the_kernel_at_zero() -> None:
+    for h in (0.7, 1.0, 1.3):
+        assert sph.kernel_at_zero(h) == sph.kernel(np.zeros(1), h)[0]
