@@ -109,6 +109,16 @@ def timed(get, payload: bytes) -> float:
     return dt
 
 
+def first_reply(querier: zenoh.Querier, payload: bytes) -> list[zenoh.Reply]:
+    """The first reply, polled for: how a robot waits inside its tick. Blocking on the
+    handler adds a thread wake-up (~100-200 us here) and waiting for the channel to
+    close adds the query's final message; neither is part of the answer's round trip."""
+    handler = querier.get(payload=payload, handler=zenoh.handlers.FifoChannel(4))
+    while (reply := handler.try_recv()) is None:
+        pass
+    return [reply]
+
+
 def zenoh_bench(
     scn: Scenario, scenario: Path, queries: int, warmup: int, spin_us: float
 ) -> dict[str, float]:
@@ -132,6 +142,7 @@ def zenoh_bench(
         kinds = {
             "get": lambda p: field_s.get(key, payload=p, timeout=5.0),
             "querier": lambda p: querier.get(payload=p),
+            "querier_poll": lambda p: first_reply(querier, p),
             "stub": lambda p: stub_s.get(stub_key, payload=p, timeout=5.0),
         }
         xy = random_points(scn, warmup + queries, seed=1)
@@ -202,6 +213,7 @@ def main() -> int:
         "direction_points_per_s": ">= 1,000,000",
         "get_p50_us": "<= 250 (baseline ~200)",
         "querier_p50_us": "<= 250",
+        "querier_poll_p50_us": "<= 250 (the robot's way)",
         "stub_p50_us": "same, constant field",
     }
     print(

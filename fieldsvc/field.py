@@ -32,7 +32,7 @@ from shapely.geometry import Polygon
 from common.scenario import Scenario, load_scenario
 from fieldsvc import cache
 from fieldsvc.regions import REGION_BAND, REGION_FREE, REGION_OBSTACLE, Regions
-from fieldsvc.sampler import Grid, grid_over, interpolate
+from fieldsvc.sampler import Grid, grid_over, interpolate, interpolate_one
 
 # Relative to 1/D, the order of |E| over the domain (V spans 1 over a length ~ D).
 # 1e-9 only cancels true zeros (saddle points, cancellation in the electrode's centre):
@@ -153,6 +153,8 @@ class Field:
         """(V (n,), E/|E| (n, 2), region (n,) int8) at points xy (n, 2), in one pass."""
         x, y = _points(xy)
         n = len(x)
+        if n == 1:
+            return self._sample_one(x, y)
         v, e, code = np.empty(n), np.empty((n, 2)), np.empty(n, dtype=np.int8)
         # Blocks small enough for the CPU cache: ~3x faster than whole-batch temporaries,
         # and every operation is per point, so blocking never changes a result.
@@ -164,6 +166,25 @@ class Field:
             v[b] = self._potential(cb, values)
             e[b] = self._direction(xb, yb, cb, values)
         return v, e, code
+
+    def _sample_one(
+        self, x: np.ndarray, y: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`sample` of one point without array overhead (a robot's query): the same
+        operations as the batch path in plain floats, so the same bits."""
+        code = self._regions.classify(x, y)
+        c = int(code[0])
+        v, ex, ey = interpolate_one(self.grid, float(x[0]), float(y[0]))
+        if c >= REGION_OBSTACLE:
+            values = np.array([[v, ex, ey]])
+            return np.ones(1), self._direction(x, y, code, values), code
+        v = 0.0 if c == REGION_BAND else v
+        magnitude = math.sqrt(ex * ex + ey * ey)
+        if c == REGION_FREE and magnitude >= self.threshold:
+            e = np.array([[ex / magnitude, ey / magnitude]])
+        else:
+            e = np.zeros((1, 2))
+        return np.array([v]), e, code
 
     def _potential(self, code: np.ndarray, values: np.ndarray) -> np.ndarray:
         v = values[:, 0].copy()

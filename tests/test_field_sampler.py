@@ -100,7 +100,8 @@ def test_direction_is_zero_in_the_band_and_unit_elsewhere(fig2: Field) -> None:
 def test_single_point_answers_have_the_bits_of_the_batch(fig2: Field) -> None:
     xy = _everywhere(fig2, 40_000, seed=14)  # more than one internal block
     batch = fig2.sample(xy)
-    pick = np.random.default_rng(0).choice(len(xy), 300, replace=False)
+    pick = np.random.default_rng(0).choice(len(xy), 3000, replace=False)
+    assert set(batch[2][pick].tolist()) == {0, 1, 2, 3}  # the one-point path in every region
     for i in pick:
         one = fig2.sample(xy[i : i + 1])
         for a, b in zip(one, batch, strict=True):
