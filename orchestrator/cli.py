@@ -17,6 +17,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("orchestrator.run", "run a scenario and write a run record"),
     "field": ("fieldsvc.command", "solve a scenario's field: plot it (paper Fig. 2) or sample it"),
     "fieldsvc": ("fieldsvc.service", "serve a scenario's field as a zenoh queryable"),
+    "agent": (
+        "agent.node",
+        "one robot process of a lock-step run (started by run --engine processes)",
+    ),
 }
 
 

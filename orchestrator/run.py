@@ -11,6 +11,7 @@ key (dotted, TOML value); the record shows the resolved values.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from pathlib import Path
 from typing import Any
@@ -19,13 +20,15 @@ from tqdm import tqdm
 
 from common.scenario import Scenario, load_scenario, parse_override
 from fieldsvc.field import Field
+from orchestrator import emulation
 from orchestrator.engine import Engine, RunSummary
 from orchestrator.figures import render_figures
 from orchestrator.metrics import compute_metrics
 from orchestrator.record import RunRecorder
 
-ENGINES = ("inproc",)
-"""How the robots run: all in this process (the robot-process engine comes next)."""
+ENGINES = ("inproc", "processes")
+"""How the robots run: all in this process, or one process each in lock-step
+(orchestrator.emulation); both give the same trajectory bits."""
 
 SUMMARY_KEYS = (
     "in_band_fraction",
@@ -48,6 +51,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="run record directory")
     parser.add_argument(
         "--engine", choices=ENGINES, default="inproc", help="how the robots run (default inproc)"
+    )
+    parser.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        help="--engine processes: the run's zenoh router endpoint "
+        "(default tcp/127.0.0.1:<a free port>)",
     )
     parser.add_argument("--seed", type=int, help="run seed (overrides the scenario's)")
     parser.add_argument(
@@ -80,10 +89,19 @@ def main(args: argparse.Namespace) -> int:
     with RunRecorder(args.out, scn, scn.swarm.count, args.record_every) as recorder:
         recorder.write_log(f"scenario {scn.name}, seed {scn.seed}, {scn.swarm.count} robots")
         recorder.write_log(field_note)
-        engine = Engine(scn, field)
-        with tqdm(
-            total=scn.ticks, unit="tick", disable=args.quiet, desc=scn.name, leave=False
-        ) as bar:
+        if args.engine == "processes":
+            scenario_file = args.out / "scenario.toml"  # the recorder wrote the resolved one
+            launch = emulation.launched(
+                scn, field, scenario_file, args.out, args.listen, log=recorder.write_log
+            )
+        else:
+            launch = contextlib.nullcontext(Engine(scn, field))
+        with (
+            launch as engine,
+            tqdm(
+                total=scn.ticks, unit="tick", disable=args.quiet, desc=scn.name, leave=False
+            ) as bar,
+        ):
             summary = engine.run(sink=recorder, progress=bar.update)
         recorder.write_log(
             f"{summary.ticks} ticks in {summary.wall_seconds:.2f} s "

@@ -1,0 +1,295 @@
+"""One robot as a process: `fluidswarm agent --connect ENDPOINT [--run NAME]`.
+
+The process joins a run anonymously (a liveliness token named by its zenoh id), gets its
+slot, the resolved scenario and its true start position, and then holds only local
+state: its density memory and its radio (agent.radio, a `Radio` serving this one robot).
+Per lock-step tick k (docs/architecture.md, "Lock-step emulation"):
+1. state_k arrives: sensed x, v for the controller, true x for the radio layer;
+2. the radio layer hears the buffered beacons sent at k-1: every one of them has arrived
+   before state_k (the ordering argument); the range cut uses the sender's attached true
+   position and this robot's true position at k-1; loss, burst and latency are the
+   keyed draws of agent.radio, exactly as the in-process engine makes them;
+3. the radio releases its inbox for k; the field service gives E/|E| at the sensed x;
+   agent.controller.control runs for a batch of one;
+4. the beacon goes out on the sender's cell key with the true position attached (the
+   controller never sees it), then the control.
+Beacons from a later tick (a fast neighbour) wait in a buffer keyed by their send tick.
+
+Beacon cells: a robot publishes on the cell of its true position and subscribes to every
+cell within comm_range + margin of it, margin = MOVE_MARGIN comm_range. Subscriptions
+chosen at tick k are in place for the beacons of tick k+1 (declared before control_k on
+the same FIFO link), and they cover comm_range around x_(k+1) as long as a robot moves
+at most the margin in one tick; the orchestrator checks that.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import math
+import os
+import signal
+import sys
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from agent.controller import ControllerParams, ControlOutput, RobotState, control
+from agent.radio import Radio, RadioModel, squared_distance, within_range
+from common import lockstep, wire, zenohconf
+from common.scenario import Scenario, scenario_from_dict
+
+MOVE_MARGIN = 0.05
+"""How far (in comm_range) a robot may move in one tick with its beacon cells still right."""
+DEFAULT_RUN = "default"
+FIELD_TIMEOUT_S = 10.0
+FIELD_ATTEMPTS = 3
+QUEUE = 4096
+BLOCK = {
+    "congestion_control": zenoh.CongestionControl.BLOCK,
+    "reliability": zenoh.Reliability.RELIABLE,
+}
+"""Publisher options of the lock-step keys: nothing may be silently dropped."""
+
+
+def cell_size(comm_range: float) -> float:
+    """Edge of a beacon cell (m): >= the reach comm_range (1 + MOVE_MARGIN), so the reach
+    around a point touches at most 3 x 3 cells."""
+    return comm_range * (1.0 + MOVE_MARGIN)
+
+
+def cell_of(xy: np.ndarray, size: float) -> tuple[int, int]:
+    return math.floor(xy[0] / size), math.floor(xy[1] / size)
+
+
+def cells_near(xy: np.ndarray, reach: float, size: float) -> set[tuple[int, int]]:
+    """Every cell that a point within `reach` of xy can lie in (its bounding box)."""
+    x0, y0 = math.floor((xy[0] - reach) / size), math.floor((xy[1] - reach) / size)
+    x1, y1 = math.floor((xy[0] + reach) / size), math.floor((xy[1] + reach) / size)
+    return {(cx, cy) for cx in range(x0, x1 + 1) for cy in range(y0, y1 + 1)}
+
+
+@dataclass
+class RobotNode:
+    """A robot's local state and its radio layer: no zenoh, so it is testable alone."""
+
+    scn: Scenario
+    slot: int
+    n: int
+    params: ControllerParams = field(init=False)
+    radio: Radio = field(init=False)
+    rho: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.params = ControllerParams.from_scenario(self.scn)
+        self.radio = Radio(RadioModel.from_scenario(self.scn), np.array([self.slot]), self.n)
+        self.rho = np.full(1, self.scn.sph.rho0)
+        self.tick = -1
+        self.true_x = np.zeros(2)
+        self.late = 0  # beacons for a tick already heard: the ordering claim failed
+        self._buffer: dict[int, dict[int, lockstep.Beacon]] = {}
+
+    def buffer(self, b: lockstep.Beacon) -> None:
+        """Keep a received beacon until its send tick is heard (own beacons are dropped)."""
+        if b.sender == self.slot:
+            return
+        if b.tick < self.tick:
+            self.late += 1
+            return
+        self._buffer.setdefault(b.tick, {})[b.sender] = b
+
+    def _hear(self, tick: int) -> None:
+        """The radio layer's decisions on the beacons sent at `tick` (range, loss, latency)."""
+        got = self._buffer.pop(tick, {})
+        if not got:
+            return
+        senders = np.array(sorted(got), dtype=np.int64)
+        sender_x = np.array([got[s].true_x for s in senders])
+        d2 = squared_distance(sender_x, np.broadcast_to(self.true_x, sender_x.shape))
+        near = within_range(d2, self.radio.model.comm_range)
+        if not near.any():
+            return
+        senders = senders[near]
+        beacons = np.array([got[s].beacon for s in senders])
+        self.radio.hear(tick, np.zeros(len(senders), np.int64), senders, beacons)
+
+    def step(self, state: lockstep.State, direction: np.ndarray) -> ControlOutput:
+        """Tick state.tick: hear tick-1, release the inbox, compute u and the beacon."""
+        self._hear(state.tick - 1)
+        self.tick = state.tick
+        self.true_x = state.true_x
+        nbrs = self.radio.inbox(state.tick)
+        own = RobotState(state.x[None], state.v[None], self.rho)
+        out = control(self.params, own, nbrs, direction[None])
+        self.rho = out.rho
+        return out
+
+
+class Link:
+    """The zenoh side of one robot: subscriptions, publishers, the field querier."""
+
+    def __init__(self, session: zenoh.Session, run: str, node: RobotNode) -> None:
+        self.session = session
+        self.run = run
+        self.node = node
+        self.counts = wire.MessageCounts()
+        comm = node.scn.control.comm_range
+        self.size = cell_size(comm)
+        self.reach = comm * (1.0 + MOVE_MARGIN)
+        self.states = session.declare_subscriber(
+            wire.state_key(run, node.slot), zenoh.handlers.FifoChannel(QUEUE)
+        )
+        self.control = session.declare_publisher(wire.control_key(run, node.slot), **BLOCK)
+        self.querier = session.declare_querier(wire.field_key(run), timeout=FIELD_TIMEOUT_S)
+        self._cells: dict[tuple[int, int], zenoh.Subscriber] = {}
+        self._beacon_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
+
+    def subscribe_around(self, true_x: np.ndarray) -> None:
+        """Subscribe to the cells within reach of true_x, drop the others (rarely changes)."""
+        wanted = cells_near(true_x, self.reach, self.size)
+        for cell in set(self._cells) - wanted:
+            self._drain(self._cells.pop(cell))
+            # Undeclared after draining: what it still held came from out of range.
+        for cell in wanted - set(self._cells):
+            self._cells[cell] = self.session.declare_subscriber(
+                wire.beacon_cell_pattern(self.run, *cell), zenoh.handlers.FifoChannel(QUEUE)
+            )
+
+    def _drain(self, sub: zenoh.Subscriber) -> None:
+        while (sample := sub.handler.try_recv()) is not None:
+            try:
+                self.node.buffer(lockstep.decode_beacon(sample.payload.to_bytes()))
+                self.counts.count_ok()
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+
+    def drain_beacons(self) -> None:
+        for sub in self._cells.values():
+            self._drain(sub)
+
+    def next_state(self) -> lockstep.State | lockstep.Stop:
+        """Block until a well-formed state or stop arrives (malformed ones are counted)."""
+        while True:
+            sample = self.states.handler.recv()
+            try:
+                message = lockstep.decode_state(sample.payload.to_bytes())
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                continue
+            self.counts.count_ok()
+            return message
+
+    def direction(self, xy: np.ndarray) -> np.ndarray:
+        """E/|E| (2,) at xy from the field service (float64 on the wire: the same bits)."""
+        request = wire.encode_field_request(xy, batch=False)
+        problem = "no reply"
+        for _ in range(FIELD_ATTEMPTS):
+            for reply in self.querier.get(payload=request):
+                if reply.ok is None:
+                    problem = f"error reply: {reply.err.payload.to_string()}"
+                    continue
+                try:
+                    return wire.decode_field_reply(reply.ok.payload.to_bytes()).E[0]
+                except wire.MalformedMessage as err:
+                    self.counts.count_malformed(err)
+                    problem = f"malformed reply: {err}"
+        raise RuntimeError(f"field service {wire.field_key(self.run)}: {problem}")
+
+    def send(self, tick: int, out: ControlOutput, true_x: np.ndarray) -> None:
+        """Beacon on the cell of the true position (the radio layer attaches it), then u."""
+        cell = cell_of(true_x, self.size)
+        pub = self._beacon_pubs.get(cell)
+        if pub is None:
+            key = wire.beacon_key(self.run, *cell, self.node.slot)
+            pub = self._beacon_pubs[cell] = self.session.declare_publisher(key, **BLOCK)
+        pub.put(lockstep.encode_beacon(tick, self.node.slot, out.beacon[0], true_x))
+        self.report(tick, out.u[0], float(out.rho[0]))
+
+    def report(self, tick: int, u: np.ndarray, rho: float) -> None:
+        c = lockstep.Control(tick, self.node.slot, u, rho, self.counts.malformed)
+        self.control.put(lockstep.encode_control(c))
+
+
+def wait_assignment(
+    session: zenoh.Session, run: str
+) -> tuple[lockstep.Assignment, zenoh.LivelinessToken]:
+    """Declare the join token (after the assign subscriber), wait for a valid assignment.
+    The token lives as long as the returned object."""
+    zid = str(session.info.zid())
+    assign = session.declare_subscriber(wire.assign_key(run, zid), zenoh.handlers.FifoChannel(16))
+    token = session.liveliness().declare_token(wire.join_key(run, zid))
+    while True:
+        sample = assign.handler.recv()
+        try:
+            return lockstep.decode_assignment(sample.payload.to_bytes()), token
+        except wire.MalformedMessage as err:
+            print(f"agent {zid}: dropped assignment: {err}", file=sys.stderr, flush=True)
+
+
+def serve(session: zenoh.Session, run: str) -> int:
+    """Join, then run lock-step ticks until the orchestrator says stop."""
+    a, _token = wait_assignment(session, run)
+    try:
+        scn = scenario_from_dict(tomllib.loads(a.scenario), "<assignment>")
+    except (tomllib.TOMLDecodeError, ValueError) as err:
+        print(f"agent: bad scenario in the assignment: {err}", file=sys.stderr, flush=True)
+        return 2
+    node = RobotNode(scn, a.slot, a.n)
+    link = Link(session, run, node)
+    link.subscribe_around(a.x0)
+    link.report(lockstep.READY_TICK, np.zeros(2), float(node.rho[0]))
+    while True:
+        message = link.next_state()
+        if isinstance(message, lockstep.Stop):
+            break
+        link.drain_beacons()
+        out = node.step(message, link.direction(message.x))
+        link.subscribe_around(message.true_x)
+        link.send(message.tick, out, message.true_x)
+    c, cpu = link.counts, os.times()
+    print(
+        f"agent {a.slot}: stopped ({message.reason}); payloads ok {c.ok}, malformed "
+        f"{c.malformed}, late beacons {node.late}; cpu {cpu.user + cpu.system:.2f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"the run's zenoh router (repeatable; default {zenohconf.DEFAULT_ENDPOINT})",
+    )
+    parser.add_argument(
+        "--run",
+        metavar="NAME",
+        default=DEFAULT_RUN,
+        help=f"run name in the keys fluidswarm/NAME/... (default {DEFAULT_RUN})",
+    )
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGTERM this process when the process that started it dies (PR_SET_PDEATHSIG),
+    so a killed orchestrator leaves no robot behind."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
+def main(args: argparse.Namespace) -> int:
+    _die_with_parent()
+    connect = args.connect or [zenohconf.DEFAULT_ENDPOINT]
+    with zenoh.open(zenohconf.client_config(connect)) as session:
+        return serve(session, args.run)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="agent", description=__doc__)
+    configure(parser)
+    sys.exit(main(parser.parse_args()))
