@@ -5,10 +5,11 @@
 2. The zenoh round trip of one single-point query to `fluidswarm fieldsvc` running as a
    separate process (its own router, `--listen` on loopback), from a client session:
    `Session.get` and a declared `Querier`, median and p99 over Q queries after a
-   warm-up. Target median <= 250 us; platform-notes baseline get() p50 ~200 us.
-   Interleaved with them, the same query to the same service code around a constant
-   field (stub): zenoh plus the service's own work, without the field library. Both
-   vary with how idle the CPUs are (docs/benchmarks.md).
+   warm-up, in blocks of BLOCK back-to-back queries per kind, the kinds taking turns.
+   Target median <= 250 us; platform-notes baseline get() p50 ~200 us. Taking turns
+   with them, the same query to the same service code around a constant field (stub):
+   zenoh plus the service's own work, without the field library. Both vary with how
+   idle the CPUs are (docs/benchmarks.md).
 3. For reference, the round trip of one batch query at the point cap (65,536 points).
 
 Run from the repository root with the package installed (pip install -e .):
@@ -38,6 +39,9 @@ from fieldsvc.service import DEFAULT_SPIN_US
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = "fieldbench"
+BLOCK = 100
+"""Queries of one kind in a row: a client querying back to back, as a robot process does
+once per tick, while the kinds still take turns often enough to see the same machine."""
 
 
 def random_points(scn: Scenario, n: int, seed: int = 0) -> np.ndarray:
@@ -145,15 +149,17 @@ def zenoh_bench(
             "querier_poll": lambda p: first_reply(querier, p),
             "stub": lambda p: stub_s.get(stub_key, payload=p, timeout=5.0),
         }
-        xy = random_points(scn, warmup + queries, seed=1)
-        rtt = {name: np.empty(len(xy)) for name in kinds}
-        for i, point in enumerate(xy):
-            payload = wire.encode_field_request(point, batch=False)
+        payloads = [
+            wire.encode_field_request(point, batch=False)
+            for point in random_points(scn, warmup + queries, seed=1)
+        ]
+        rtt: dict[str, list[float]] = {name: [] for name in kinds}
+        for start in range(0, len(payloads), BLOCK):
             for name, get in kinds.items():
-                rtt[name][i] = timed(get, payload)
+                rtt[name] += [timed(get, p) for p in payloads[start : start + BLOCK]]
         results: dict[str, float] = {}
         for name, seconds in rtt.items():
-            us = seconds[warmup:] * 1e6
+            us = np.array(seconds[warmup:]) * 1e6
             results[f"{name}_p50_us"] = float(np.median(us))
             results[f"{name}_p99_us"] = float(np.percentile(us, 99))
         big = wire.encode_field_request(random_points(scn, wire.MAX_POINTS, 2), batch=True)

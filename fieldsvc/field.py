@@ -151,10 +151,12 @@ class Field:
 
     def sample(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(V (n,), E/|E| (n, 2), region (n,) int8) at points xy (n, 2), in one pass."""
+        if isinstance(xy, np.ndarray) and xy.shape == (1, 2) and xy.dtype == np.float64:
+            return self._sample_one(float(xy[0, 0]), float(xy[0, 1]))
         x, y = _points(xy)
         n = len(x)
         if n == 1:
-            return self._sample_one(x, y)
+            return self._sample_one(float(x[0]), float(y[0]))
         v, e, code = np.empty(n), np.empty((n, 2)), np.empty(n, dtype=np.int8)
         # Blocks small enough for the CPU cache: ~3x faster than whole-batch temporaries,
         # and every operation is per point, so blocking never changes a result.
@@ -167,17 +169,17 @@ class Field:
             e[b] = self._direction(xb, yb, cb, values)
         return v, e, code
 
-    def _sample_one(
-        self, x: np.ndarray, y: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _sample_one(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`sample` of one point without array overhead (a robot's query): the same
         operations as the batch path in plain floats, so the same bits."""
-        code = self._regions.classify(x, y)
-        c = int(code[0])
-        v, ex, ey = interpolate_one(self.grid, float(x[0]), float(y[0]))
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"xy row 0 is not finite: ({x}, {y})")
+        c = self._regions.classify_one(x, y)
+        code = np.array([c], dtype=np.int8)
+        v, ex, ey = interpolate_one(self.grid, x, y)
         if c >= REGION_OBSTACLE:
             values = np.array([[v, ex, ey]])
-            return np.ones(1), self._direction(x, y, code, values), code
+            return np.ones(1), self._direction(np.array([x]), np.array([y]), code, values), code
         v = 0.0 if c == REGION_BAND else v
         magnitude = math.sqrt(ex * ex + ey * ey)
         if c == REGION_FREE and magnitude >= self.threshold:

@@ -63,6 +63,16 @@ class Regions:
         code[shapely.intersects_xy(self.band, x, y)] = REGION_BAND
         return code
 
+    def classify_one(self, x: float, y: float) -> int:
+        """`classify` of one point: the same predicates on plain floats (a robot's query)."""
+        if shapely.intersects_xy(self.band, x, y):
+            return REGION_BAND
+        if shapely.contains_xy(self.free, x, y):
+            return REGION_FREE
+        if not self.obstacles.is_empty and shapely.intersects_xy(self.obstacles, x, y):
+            return REGION_OBSTACLE
+        return REGION_OUTSIDE
+
     def toward_free(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unit vector (n, 2) from each point to its nearest point of Omega, and the distance.
 
