@@ -39,12 +39,13 @@ import zenoh
 from agent.controller import ControllerParams, ControlOutput, RobotState, control
 from agent.radio import Radio, RadioModel, squared_distance, within_range
 from common import lockstep, wire, zenohconf
+from common.faults import ChannelState
 from common.scenario import Scenario, scenario_from_dict
 
 MOVE_MARGIN = 0.05
 """How far (in comm_range) a robot may move in one tick with its beacon cells still right."""
 DEFAULT_RUN = "default"
-FIELD_TIMEOUT_S = 10.0
+FIELD_TIMEOUT_S = 5.0
 FIELD_ATTEMPTS = 3
 QUEUE = 4096
 BLOCK = {
@@ -86,9 +87,11 @@ class RobotNode:
         self.params = ControllerParams.from_scenario(self.scn)
         self.radio = Radio(RadioModel.from_scenario(self.scn), np.array([self.slot]), self.n)
         self.rho = np.full(1, self.scn.sph.rho0)
-        self.tick = -1
+        self.tick = -1  # the last tick computed; -1 before the first
         self.true_x = np.zeros(2)
+        self.direction = np.zeros(2)  # the last field answer (held during an outage)
         self.late = 0  # beacons for a tick already heard: the ordering claim failed
+        self.field_failures = 0
         self._buffer: dict[int, dict[int, lockstep.Beacon]] = {}
 
     def buffer(self, b: lockstep.Beacon) -> None:
@@ -100,29 +103,44 @@ class RobotNode:
             return
         self._buffer.setdefault(b.tick, {})[b.sender] = b
 
-    def _hear(self, tick: int) -> None:
-        """The radio layer's decisions on the beacons sent at `tick` (range, loss, latency)."""
+    def _hear(self, tick: int, channel: ChannelState, true_x: np.ndarray) -> None:
+        """The radio layer's decisions on the beacons sent at `tick` (range, loss, latency,
+        the channel's zones and cuts), with this robot's true position true_x at `tick`."""
         got = self._buffer.pop(tick, {})
         if not got:
             return
         senders = np.array(sorted(got), dtype=np.int64)
         sender_x = np.array([got[s].true_x for s in senders])
-        d2 = squared_distance(sender_x, np.broadcast_to(self.true_x, sender_x.shape))
-        near = within_range(d2, self.radio.model.comm_range)
+        receiver_x = np.broadcast_to(true_x, sender_x.shape)
+        near = within_range(squared_distance(sender_x, receiver_x), self.radio.model.comm_range)
         if not near.any():
             return
-        senders = senders[near]
+        senders, sender_x = senders[near], sender_x[near]
         beacons = np.array([got[s].beacon for s in senders])
-        self.radio.hear(tick, np.zeros(len(senders), np.int64), senders, beacons)
+        rows = np.zeros(len(senders), np.int64)
+        self.radio.hear(tick, rows, senders, beacons, channel, sender_x, receiver_x[near])
 
-    def step(self, state: lockstep.State, direction: np.ndarray) -> ControlOutput:
-        """Tick state.tick: hear tick-1, release the inbox, compute u and the beacon."""
-        self._hear(state.tick - 1)
+    def step(self, state: lockstep.State, direction: np.ndarray | None) -> ControlOutput:
+        """Tick state.tick: hear tick-1 (unless this is the robot's first tick: it was
+        not listening before), release the inbox, compute u and the beacon.
+
+        direction: the field's answer at the sensed position, None if the query failed
+        (the robot keeps its last one). Beacons of ticks before tick-1 (sent while this
+        robot was frozen) are dropped unheard, as the engine's radio never hears them.
+        """
+        if self.tick >= 0:
+            self._hear(state.tick - 1, state.channel, state.heard_x)
+        for old in [t for t in self._buffer if t < state.tick]:
+            del self._buffer[old]
         self.tick = state.tick
         self.true_x = state.true_x
+        if direction is None:
+            self.field_failures += 1
+        else:
+            self.direction = direction
         nbrs = self.radio.inbox(state.tick)
         own = RobotState(state.x[None], state.v[None], self.rho)
-        out = control(self.params, own, nbrs, direction[None])
+        out = control(self.params, own, nbrs, self.direction[None])
         self.rho = out.rho
         return out
 
@@ -143,6 +161,7 @@ class Link:
         )
         self.control = session.declare_publisher(wire.control_key(run, node.slot), **BLOCK)
         self.querier = session.declare_querier(wire.field_key(run), timeout=FIELD_TIMEOUT_S)
+        self.problem = ""  # why the last field query failed
         self._cells: dict[tuple[int, int], zenoh.Subscriber] = {}
         self._beacon_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
 
@@ -181,21 +200,27 @@ class Link:
             self.counts.count_ok()
             return message
 
-    def direction(self, xy: np.ndarray) -> np.ndarray:
-        """E/|E| (2,) at xy from the field service (float64 on the wire: the same bits)."""
+    def direction(self, xy: np.ndarray) -> np.ndarray | None:
+        """E/|E| (2,) at xy from the field service (float64 on the wire: the same bits),
+        or None when it does not answer (down, or FIELD_ATTEMPTS timeouts)."""
         request = wire.encode_field_request(xy, batch=False)
-        problem = "no reply"
         for _ in range(FIELD_ATTEMPTS):
+            answered = False
             for reply in self.querier.get(payload=request):
+                answered = True
                 if reply.ok is None:
-                    problem = f"error reply: {reply.err.payload.to_string()}"
+                    self.problem = f"error reply: {reply.err.payload.to_string()}"
                     continue
                 try:
                     return wire.decode_field_reply(reply.ok.payload.to_bytes()).E[0]
                 except wire.MalformedMessage as err:
                     self.counts.count_malformed(err)
-                    problem = f"malformed reply: {err}"
-        raise RuntimeError(f"field service {wire.field_key(self.run)}: {problem}")
+                    self.problem = f"malformed reply: {err}"
+            if not answered:
+                # No queryable at all (the service is down): the router says so at once.
+                self.problem = "no field service"
+                return None
+        return None
 
     def send(self, tick: int, out: ControlOutput, true_x: np.ndarray) -> None:
         """Beacon on the cell of the true position (the radio layer attaches it), then u."""
@@ -208,7 +233,17 @@ class Link:
         self.report(tick, out.u[0], float(out.rho[0]))
 
     def report(self, tick: int, u: np.ndarray, rho: float) -> None:
-        c = lockstep.Control(tick, self.node.slot, u, rho, self.counts.malformed)
+        node = self.node
+        c = lockstep.Control(
+            tick,
+            node.slot,
+            u,
+            rho,
+            self.counts.malformed,
+            os.getpid(),
+            node.field_failures,
+            node.late,
+        )
         self.control.put(lockstep.encode_control(c))
 
 
@@ -236,6 +271,10 @@ def serve(session: zenoh.Session, run: str) -> int:
     except (tomllib.TOMLDecodeError, ValueError) as err:
         print(f"agent: bad scenario in the assignment: {err}", file=sys.stderr, flush=True)
         return 2
+    if a.mode == "realtime":
+        from agent.realtime import serve_realtime
+
+        return serve_realtime(session, run, a, scn)
     node = RobotNode(scn, a.slot, a.n)
     link = Link(session, run, node)
     link.subscribe_around(a.x0)
@@ -243,6 +282,8 @@ def serve(session: zenoh.Session, run: str) -> int:
     while True:
         message = link.next_state()
         if isinstance(message, lockstep.Stop):
+            if message.reason == lockstep.KILLED:
+                os._exit(137)  # die as abruptly as SIGKILL: no goodbye, no cleanup
             break
         link.drain_beacons()
         out = node.step(message, link.direction(message.x))
@@ -251,7 +292,8 @@ def serve(session: zenoh.Session, run: str) -> int:
     c, cpu = link.counts, os.times()
     print(
         f"agent {a.slot}: stopped ({message.reason}); payloads ok {c.ok}, malformed "
-        f"{c.malformed}, late beacons {node.late}; cpu {cpu.user + cpu.system:.2f} s",
+        f"{c.malformed}, late beacons {node.late}, field failures {node.field_failures} "
+        f"{link.problem}; cpu {cpu.user + cpu.system:.2f} s",
         file=sys.stderr,
         flush=True,
     )

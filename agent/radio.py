@@ -26,6 +26,7 @@ import numpy as np
 
 from agent.controller import BEACON_WIDTH, Neighbours
 from common import streams
+from common.faults import ChannelState
 
 if TYPE_CHECKING:
     from common.scenario import Scenario
@@ -76,9 +77,13 @@ class RadioModel:
         )
 
     @property
-    def perfect(self) -> bool:
-        """True when every beacon in range is heard at the next tick: no draws needed."""
-        return self.loss == 0.0 and self.burst is None and self.latency == 0 and self.jitter == 0
+    def channel(self) -> ChannelState:
+        """The channel of the [network] table alone (no fault active)."""
+        return ChannelState(self.loss, self.latency, self.jitter)
+
+
+_PERFECT = ChannelState(0.0, 0, 0)
+"""Every beacon in range is heard at the next tick: no draws needed (with no burst)."""
 
 
 def squared_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -193,32 +198,53 @@ class Radio:
         self._ge_bad = np.zeros(0, bool)
 
     def hear(
-        self, tick: int, rows: np.ndarray, senders: np.ndarray, beacons: np.ndarray
+        self,
+        tick: int,
+        rows: np.ndarray,
+        senders: np.ndarray,
+        beacons: np.ndarray,
+        channel: ChannelState | None = None,
+        sender_x: np.ndarray | None = None,
+        receiver_x: np.ndarray | None = None,
     ) -> np.ndarray:
         """Receive beacons sent at `tick`, in range of receiver rows: delivered mask (M,).
 
         rows, senders (M,) with each (row, sender) at most once per tick; beacons (M, 6)
         (kept, not copied). Any order and any split over several calls give the same
         result; sorted by (row, sender) makes the next `inbox` cheapest.
+
+        channel: the channel state of `tick` (common.faults; default the model's own
+        loss, latency and jitter); with zones or cuts it needs the true positions
+        sender_x, receiver_x (M, 2) at `tick`. A link a cut separates is lost.
         """
         key = rows * self.n_slots + senders
         m = self.model
-        if m.perfect:
+        if channel is None:
+            channel = m.channel
+        if m.burst is None and channel == _PERFECT:
             delivered = np.ones(len(key), bool)
             release = np.full(len(key), tick + 1, np.int64)
         else:
             receivers = self.slots[rows]
-            p_loss = m.loss
+            if channel.plain:
+                loss, latency, jitter, cut = channel.loss, channel.latency, channel.jitter, None
+            else:
+                if sender_x is None or receiver_x is None:
+                    raise ValueError("a channel with zones or cuts needs the true positions")
+                loss, latency, jitter, cut = channel.link_values(sender_x, receiver_x)
+            p_loss = loss
             if m.burst is not None:
                 bad = self._burst_state(tick, key, senders, receivers)
-                p_loss = np.where(bad, m.burst.loss_bad, m.loss)
+                p_loss = np.where(bad, m.burst.loss_bad, loss)
             u = streams.uniform(m.seed, "radio/loss", tick, senders, receivers)
             delivered = u >= p_loss
-            delay = np.full(len(key), m.latency, np.int64)
-            if m.jitter:
-                j = streams.integers(
-                    m.seed, "radio/jitter", -m.jitter, m.jitter, tick, senders, receivers
-                )
+            if cut is not None:
+                delivered &= ~cut
+            delay = np.broadcast_to(np.asarray(latency, np.int64), key.shape)
+            if np.any(jitter):
+                span = (2 * np.asarray(jitter, np.int64) + 1).astype(np.uint64)
+                z = streams.hash64(m.seed, "radio/jitter", tick, senders, receivers)
+                j = (z % span).astype(np.int64) - jitter
                 delay = np.maximum(delay + j, 0)
             release = tick + 1 + delay
         if delivered.all():
@@ -230,6 +256,22 @@ class Radio:
             )
         self._pending = _Entries.concat(self._pending, new)
         return delivered
+
+    def forget(self, rows: np.ndarray) -> None:
+        """Empty the radios of these rows: held and in-flight beacons and link memory
+        (a restarted robot's new process starts with none)."""
+        rows = np.asarray(rows, np.int64)
+        for name in ("_pending", "_held"):
+            entries = getattr(self, name)
+            keep = ~np.isin(entries.key // self.n_slots, rows)
+            setattr(self, name, entries.take(np.flatnonzero(keep)))
+        keep = ~np.isin(self._ge_key // self.n_slots, rows)
+        self._ge_key, self._ge_tick, self._ge_bad = (
+            self._ge_key[keep],
+            self._ge_tick[keep],
+            self._ge_bad[keep],
+        )
+        self._layout = None
 
     def _burst_state(
         self, tick: int, key: np.ndarray, senders: np.ndarray, receivers: np.ndarray

@@ -16,14 +16,19 @@ from typing import Any
 import numpy as np
 
 from common import wire
+from common.faults import ChannelState, Zone
 
 BEACON_WIDTH = 6
 """Numbers in a beacon: x, y, vx, vy, rho, P (agent.controller.BEACON_WIDTH; tested equal)."""
 
 MAX_ASSIGN_BYTES = 1024 * 1024
 """An assignment carries the resolved scenario TOML (polygons included)."""
-MAX_TICK_BYTES = 1024
-"""A state, beacon or control payload is ~100 bytes."""
+MAX_TICK_BYTES = 64 * 1024
+"""A beacon or control payload is ~100 bytes, a state ~150 plus its channel's zones."""
+MODES = ("lockstep", "realtime")
+KILLED = "killed"
+"""The stop reason that makes a robot process die at once (a kill fault where the
+orchestrator cannot signal the process itself, e.g. in another container)."""
 READY_TICK = -1
 """The tick of the control a robot sends once it is subscribed and ready for tick 0."""
 
@@ -31,23 +36,32 @@ READY_TICK = -1
 @dataclass(frozen=True)
 class Assignment:
     """Orchestrator -> robot process: its slot among n, the resolved scenario TOML text
-    and its true start position (m), so it can subscribe to its beacon cells before tick 0."""
+    (without its [[faults]]: a robot does not know the schedule), its true start position
+    (m), so it can subscribe to its beacon cells before its first tick, the time mode
+    ("lockstep" or "realtime") and, for "realtime", the time scale: simulated seconds per
+    wall second (a robot loops every dt / time_scale wall seconds; lock-step ignores it)."""
 
     slot: int
     n: int
     scenario: str
     x0: np.ndarray
+    mode: str = "lockstep"
+    time_scale: float = 1.0
 
 
 @dataclass(frozen=True)
 class State:
-    """Orchestrator -> robot at tick k: sensed x, v (2,) for the controller, true x (2,)
-    for the radio layer only."""
+    """Orchestrator -> robot at tick k: sensed x, v (2,) for the controller; for the radio
+    layer only, the true x (2,) now and at tick k-1, and the channel of tick k-1: the
+    radio layer hears the beacons of tick k-1 where the robot truly was then, through
+    that channel (the orchestrator owns the channel and its faults)."""
 
     tick: int
     x: np.ndarray
     v: np.ndarray
     true_x: np.ndarray
+    heard_x: np.ndarray
+    channel: ChannelState
 
 
 @dataclass(frozen=True)
@@ -71,34 +85,98 @@ class Beacon:
 @dataclass(frozen=True)
 class Control:
     """Robot -> orchestrator: u (2,) of `tick` (READY_TICK: ready, u unused), the robot's
-    density rho for the record, and how many payloads the robot has dropped as malformed."""
+    density rho for the record, and its process's counters so far: its pid (so the
+    orchestrator can kill it for real), payloads dropped as malformed, field queries that
+    got no answer, beacons that came too late for their tick."""
 
     tick: int
     slot: int
     u: np.ndarray
     rho: float
     malformed: int
+    pid: int = 0
+    field_failures: int = 0
+    late: int = 0
+
+
+REALTIME_COUNTS = (
+    "malformed",
+    "received",
+    "out_of_range",
+    "reordered",
+    "lost",
+    "heard",
+    "expired",
+    "field_failures",
+    "overruns",
+    "skipped_states",
+)
+"""What a real-time robot counts since it started (agent/realtime.py defines each)."""
+
+
+@dataclass(frozen=True)
+class RealtimeControl:
+    """Robot -> orchestrator in real-time mode: u (2,) m/s^2 from the robot's loop
+    iteration `loop` (also the sequence number of the beacon sent with it), computed from
+    the newest state it had, of tick `state_tick`; its density rho for the record; and its
+    cumulative counts (REALTIME_COUNTS, each an integer >= 0)."""
+
+    loop: int
+    state_tick: int
+    slot: int
+    u: np.ndarray
+    rho: float
+    counts: dict[str, int]
 
 
 def encode_assignment(a: Assignment) -> bytes:
-    return wire.encode({"slot": a.slot, "n": a.n, "scenario": a.scenario, "x0": _floats(a.x0, 2)})
+    return wire.encode(
+        {
+            "slot": a.slot,
+            "n": a.n,
+            "scenario": a.scenario,
+            "x0": _floats(a.x0, 2),
+            "mode": a.mode,
+            "time_scale": float(a.time_scale),
+        }
+    )
 
 
 def decode_assignment(payload: bytes | None) -> Assignment:
     m = wire.decode_map(payload, MAX_ASSIGN_BYTES)
-    wire.require_keys(m, {"slot", "n", "scenario", "x0"})
+    wire.require_keys(m, {"slot", "n", "scenario", "x0", "mode", "time_scale"})
     n = _integer(m["n"], "n", 1)
     slot = _integer(m["slot"], "slot", 0)
     if slot >= n:
         raise wire.MalformedMessage(f"slot {slot} out of range for n = {n}")
     if type(m["scenario"]) is not str:
         raise wire.MalformedMessage("scenario must be a string (TOML text)")
-    return Assignment(slot, n, m["scenario"], _vector(m["x0"], "x0", 2))
+    if m["mode"] not in MODES:
+        raise wire.MalformedMessage(f"mode must be one of {MODES}, got {m['mode']!r}")
+    time_scale = wire.finite_float(m["time_scale"], "time_scale")
+    if time_scale <= 0.0:
+        raise wire.MalformedMessage(f"time_scale must be > 0, got {time_scale}")
+    x0 = _vector(m["x0"], "x0", 2)
+    return Assignment(slot, n, m["scenario"], x0, m["mode"], time_scale)
 
 
-def encode_state(tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> bytes:
+def encode_state(
+    tick: int,
+    x: np.ndarray,
+    v: np.ndarray,
+    true_x: np.ndarray,
+    heard_x: np.ndarray,
+    channel: ChannelState,
+) -> bytes:
     return wire.encode(
-        {"tick": tick, "x": _floats(x, 2), "v": _floats(v, 2), "true_x": _floats(true_x, 2)}
+        {
+            "tick": tick,
+            "x": _floats(x, 2),
+            "v": _floats(v, 2),
+            "true_x": _floats(true_x, 2),
+            "heard_x": _floats(heard_x, 2),
+            "channel": channel.to_wire(),
+        }
     )
 
 
@@ -113,13 +191,63 @@ def decode_state(payload: bytes | None) -> State | Stop:
         if type(m["stop"]) is not str:
             raise wire.MalformedMessage("stop must be a string")
         return Stop(m["stop"])
-    wire.require_keys(m, {"tick", "x", "v", "true_x"})
+    wire.require_keys(m, {"tick", "x", "v", "true_x", "heard_x", "channel"})
     return State(
         _integer(m["tick"], "tick", 0),
         _vector(m["x"], "x", 2),
         _vector(m["v"], "v", 2),
         _vector(m["true_x"], "true_x", 2),
+        _vector(m["heard_x"], "heard_x", 2),
+        decode_channel(m["channel"]),
     )
+
+
+def decode_channel(m: Any) -> ChannelState:
+    """A ChannelState map (common.faults.ChannelState.to_wire), every value checked."""
+    if type(m) is not dict:
+        raise wire.MalformedMessage("channel must be a map")
+    wire.require_keys(m, {"loss", "latency", "jitter", "zones", "cuts"})
+    if type(m["zones"]) is not list or type(m["cuts"]) is not list:
+        raise wire.MalformedMessage("channel zones and cuts must be arrays")
+    zones = []
+    for i, z in enumerate(m["zones"]):
+        if type(z) is not dict:
+            raise wire.MalformedMessage(f"channel zone {i} must be a map")
+        wire.require_keys(z, {"rect", "loss", "latency", "jitter"})
+        rect = None
+        if z["rect"] is not None:
+            if type(z["rect"]) is not list or len(z["rect"]) != 2:
+                raise wire.MalformedMessage(f"channel zone {i} rect must be two points")
+            a, b = (_vector(c, f"zones[{i}].rect", 2) for c in z["rect"])
+            rect = ((float(a[0]), float(a[1])), (float(b[0]), float(b[1])))
+        zones.append(
+            Zone(
+                rect,
+                None if z["loss"] is None else _probability(z["loss"], f"zones[{i}].loss"),
+                None if z["latency"] is None else _integer(z["latency"], "latency", 0),
+                None if z["jitter"] is None else _integer(z["jitter"], "jitter", 0),
+            )
+        )
+    cuts = []
+    for i, c in enumerate(m["cuts"]):
+        if type(c) is not list or len(c) != 2:
+            raise wire.MalformedMessage(f"channel cut {i} must be two points")
+        a, b = (_vector(p, f"cuts[{i}]", 2) for p in c)
+        cuts.append(((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))))
+    return ChannelState(
+        _probability(m["loss"], "loss"),
+        _integer(m["latency"], "latency", 0),
+        _integer(m["jitter"], "jitter", 0),
+        tuple(zones),
+        tuple(cuts),
+    )
+
+
+def _probability(value: Any, name: str) -> float:
+    p = wire.finite_float(value, name)
+    if not 0.0 <= p <= 1.0:
+        raise wire.MalformedMessage(f"{name} must be in [0, 1], got {p}")
+    return p
 
 
 def encode_beacon(tick: int, sender: int, beacon: np.ndarray, true_x: np.ndarray) -> bytes:
@@ -152,19 +280,55 @@ def encode_control(c: Control) -> bytes:
             "u": _floats(c.u, 2),
             "rho": float(c.rho),
             "malformed": c.malformed,
+            "pid": c.pid,
+            "field_failures": c.field_failures,
+            "late": c.late,
         }
     )
 
 
 def decode_control(payload: bytes | None) -> Control:
     m = wire.decode_map(payload, MAX_TICK_BYTES)
-    wire.require_keys(m, {"tick", "slot", "u", "rho", "malformed"})
+    wire.require_keys(m, {"tick", "slot", "u", "rho", "malformed", "pid", "field_failures", "late"})
     return Control(
         _integer(m["tick"], "tick", READY_TICK),
         _integer(m["slot"], "slot", 0),
         _vector(m["u"], "u", 2),
         wire.finite_float(m["rho"], "rho"),
         _integer(m["malformed"], "malformed", 0),
+        _integer(m["pid"], "pid", 0),
+        _integer(m["field_failures"], "field_failures", 0),
+        _integer(m["late"], "late", 0),
+    )
+
+
+def encode_realtime_control(c: RealtimeControl) -> bytes:
+    return wire.encode(
+        {
+            "loop": c.loop,
+            "state_tick": c.state_tick,
+            "slot": c.slot,
+            "u": _floats(c.u, 2),
+            "rho": float(c.rho),
+            "counts": {k: int(c.counts[k]) for k in REALTIME_COUNTS},
+        }
+    )
+
+
+def decode_realtime_control(payload: bytes | None) -> RealtimeControl:
+    m = wire.decode_map(payload, MAX_TICK_BYTES)
+    wire.require_keys(m, {"loop", "state_tick", "slot", "u", "rho", "counts"})
+    counts = m["counts"]
+    if type(counts) is not dict or set(map(type, counts)) - {str}:
+        raise wire.MalformedMessage("counts must be a map with string keys")
+    wire.require_keys(counts, set(REALTIME_COUNTS))
+    return RealtimeControl(
+        _integer(m["loop"], "loop", 0),
+        _integer(m["state_tick"], "state_tick", 0),
+        _integer(m["slot"], "slot", 0),
+        _vector(m["u"], "u", 2),
+        wire.finite_float(m["rho"], "rho"),
+        {k: _integer(counts[k], f"counts.{k}", 0) for k in REALTIME_COUNTS},
     )
 
 

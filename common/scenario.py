@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 Point = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -174,6 +174,96 @@ class Network(_Model):
     latency: int = Field(0, ge=0)
     jitter: int = Field(0, ge=0)
     max_beacon_age: int = Field(5, ge=1)
+    latency_ms: NonNegFloat = 0.0  # realtime mode only: wall-clock delivery delay
+    jitter_ms: NonNegFloat = 0.0  # realtime mode only: delay + U[-jitter, jitter] ms
+
+
+class _Fault(_Model):
+    at: NonNegFloat  # s, simulated: the fault acts from the first tick at or after it
+
+
+class _Robots(_Fault):
+    """A fault on some robots: `robots` (slots) or a `fraction` of the swarm, picked by
+    keyed draws from the seed (common.faults.pick), never both."""
+
+    robots: list[Annotated[int, Field(ge=0)]] = []
+    fraction: Probability | None = None
+
+    @model_validator(mode="after")
+    def _one_selection(self) -> _Robots:
+        if bool(self.robots) == (self.fraction is not None):
+            raise ValueError("give exactly one of robots = [slots] or fraction")
+        return self
+
+
+class KillFault(_Robots):
+    """The robots' processes die at `at` (SIGKILL); they stop where they are."""
+
+    kind: Literal["kill"]
+
+
+class RestartFault(_Robots):
+    """The robots (dead or alive) come back at `at` with empty state and rejoin."""
+
+    kind: Literal["restart"]
+
+
+class FreezeFault(_Robots):
+    """The robots compute and send nothing for `duration` s (held at zero acceleration)."""
+
+    kind: Literal["freeze"]
+    duration: PositiveFloat
+
+
+class FieldOutageFault(_Fault):
+    """The field service is down for `duration` s; robots keep their last direction."""
+
+    kind: Literal["field_outage"]
+    duration: PositiveFloat
+
+
+class ChannelFault(_Fault):
+    """From `at` for `duration` s (default: to the end), links with an end in `region`
+    ([[x0, y0], [x1, y1]], default everywhere) get this loss, latency, jitter."""
+
+    kind: Literal["channel"]
+    duration: PositiveFloat | None = None
+    region: tuple[FinitePoint, FinitePoint] | None = None
+    loss: Probability | None = None
+    latency: int | None = Field(None, ge=0)
+    jitter: int | None = Field(None, ge=0)
+
+    @model_validator(mode="after")
+    def _changes_something(self) -> ChannelFault:
+        if self.loss is None and self.latency is None and self.jitter is None:
+            raise ValueError("a channel fault sets at least one of loss, latency, jitter")
+        if self.region is not None:
+            (x0, y0), (x1, y1) = self.region
+            if not (x1 > x0 and y1 > y0):
+                raise ValueError("region must be [[x0, y0], [x1, y1]] with x1 > x0 and y1 > y0")
+        return self
+
+
+class PartitionFault(_Fault):
+    """From `at` for `duration` s (default: to the end), no beacon crosses the segment
+    `line` = [[x0, y0], [x1, y1]] (a wall in the radio, not in the world)."""
+
+    kind: Literal["partition"]
+    duration: PositiveFloat | None = None
+    line: tuple[FinitePoint, FinitePoint]
+
+    @model_validator(mode="after")
+    def _a_segment(self) -> PartitionFault:
+        if self.line[0] == self.line[1]:
+            raise ValueError("line needs two different end points")
+        return self
+
+
+Fault = Annotated[
+    KillFault | RestartFault | FreezeFault | FieldOutageFault | ChannelFault | PartitionFault,
+    Field(discriminator="kind"),
+]
+FAULT_KINDS = ("kill", "restart", "freeze", "field_outage", "channel", "partition")
 
 
 class Scenario(_Model):
@@ -187,14 +277,7 @@ class Scenario(_Model):
     time: Time = Time()
     field: FieldSettings = FieldSettings()
     network: Network = Network()
-    faults: list[dict[str, Any]] = []
-
-    @field_validator("faults")
-    @classmethod
-    def _faults_reserved(cls, v: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        if any(v):
-            raise ValueError("fault kinds are not implemented yet; leave [[faults]] empty")
-        return v
+    faults: list[Fault] = []
 
     @model_validator(mode="after")
     def _derive_defaults(self) -> Scenario:
@@ -224,6 +307,13 @@ class Scenario(_Model):
                 f"control.comm_range ({ctl.comm_range}) must be >= 2 h ({2.0 * h}): "
                 "the SPH kernel reaches 2 h"
             )
+        for i, fault in enumerate(self.faults):
+            bad = [r for r in getattr(fault, "robots", []) if r >= self.swarm.count]
+            if bad:
+                raise ValueError(
+                    f"faults[{i}].robots: slot {bad[0]} does not exist "
+                    f"(swarm.count = {self.swarm.count}, slots 0..{self.swarm.count - 1})"
+                )
         object.__setattr__(self, "sph", sph)
         object.__setattr__(self, "control", ctl)
         object.__setattr__(self, "field", fld)
@@ -265,7 +355,10 @@ def _format_errors(err: ValidationError) -> str:
 
 
 def _is_union_tag(p: Any) -> bool:
-    return isinstance(p, str) and p in {"circle", "star", "polyline", "grid", "points", "random"}
+    return isinstance(p, str) and p in {
+        *("circle", "star", "polyline", "grid", "points", "random"),
+        *FAULT_KINDS,
+    }
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scenario:

@@ -129,11 +129,6 @@ def field_key(run: str) -> str:
     return f"{_run(run)}/field"
 
 
-def channel_key(run: str) -> str:
-    """Orchestrator -> robots: changes of the channel model."""
-    return f"{_run(run)}/channel"
-
-
 # ---------------------------------------------------------------- generic payloads
 
 

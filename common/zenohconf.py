@@ -22,6 +22,8 @@ import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MAX_SESSIONS = 10_000
+RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
+"""Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
 
 
 def router_config(
@@ -29,10 +31,16 @@ def router_config(
     *,
     max_sessions: int = MAX_SESSIONS,
     lease_ms: int | None = None,
+    connect: Sequence[str] = (),
 ) -> zenoh.Config:
-    """A router that accepts client sessions on the `listen` endpoints (e.g. tcp/IP:PORT)."""
+    """A router that accepts client sessions on the `listen` endpoints (e.g. tcp/IP:PORT)
+    and links to the routers at `connect` (router-to-router, retried with back-off)."""
     conf = _base("router", lease_ms)
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/retry", json.dumps(RETRY))
     conf.insert_json5("transport/unicast/max_sessions", json.dumps(max_sessions))
     return conf
 
@@ -50,10 +58,7 @@ def client_config(
     conf = _base("client", lease_ms)
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
-    conf.insert_json5(
-        "connect/retry",
-        json.dumps({"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}),
-    )
+    conf.insert_json5("connect/retry", json.dumps(RETRY))
     return conf
 
 

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from agent.radio import Radio, within_range
+from common.faults import ChannelState
 from orchestrator.proximity import Pairs
 
 
@@ -36,6 +37,10 @@ class Links:
         return cls(sender[order], receiver[order], pair[order], pairs.generation)
 
 
+COUNTS = 3
+"""Per-link counters kept: delivered, lost, to an inactive receiver."""
+
+
 class Ledger:
     """Counts per directed link (sender -> receiver) and per robot.
 
@@ -51,39 +56,50 @@ class Ledger:
         self._keys = np.zeros(0, np.int64)  # sender * n + receiver of each current link
         self._delivered = np.zeros(0, np.int64)
         self._lost = np.zeros(0, np.int64)
+        self._inactive = np.zeros(0, np.int64)
         self._total_keys = np.zeros(0, np.int64)
-        self._total = np.zeros((0, 2), np.int64)  # delivered, lost
+        self._total = np.zeros((0, COUNTS), np.int64)  # delivered, lost, to inactive
 
     def relink(self, links: Links) -> None:
         """Start counting on a new link list (the old counts are kept in the totals)."""
         self._fold()
         self._keys = links.sender * self.n + links.receiver
-        self._delivered = np.zeros(len(self._keys), np.int64)
-        self._lost = np.zeros(len(self._keys), np.int64)
+        for name in ("_delivered", "_lost", "_inactive"):
+            setattr(self, name, np.zeros(len(self._keys), np.int64))
 
-    def count(self, near: np.ndarray, delivered: np.ndarray) -> None:
-        """near (L,): links in range this tick; delivered: hear()'s mask over those."""
-        self.sent += 1
+    def count(
+        self,
+        sending: np.ndarray,
+        near: np.ndarray,
+        heard: np.ndarray,
+        delivered: np.ndarray,
+    ) -> None:
+        """One tick. sending (N,): robots that broadcast; over the current links (L,):
+        near (its sender broadcast and the receiver is in range), heard (near and the
+        receiver listening); delivered: hear()'s mask over the heard links."""
+        self.sent += sending
         if delivered.all():
-            self._delivered += near
-            return
-        got = np.zeros(len(near), bool)
-        got[near] = delivered
-        self._delivered += got
-        self._lost += near & ~got
+            self._delivered += heard
+        else:
+            got = np.zeros(len(near), bool)
+            got[heard] = delivered
+            self._delivered += got
+            self._lost += heard & ~got
+        self._inactive += near & ~heard
 
     def _fold(self) -> None:
-        used = (self._delivered + self._lost) > 0
+        columns = np.column_stack([self._delivered, self._lost, self._inactive])
+        used = columns.sum(axis=1) > 0
         if not used.any():
             return
         keys = np.concatenate([self._total_keys, self._keys[used]])
-        counts = np.concatenate([self._total, np.column_stack([self._delivered, self._lost])[used]])
+        counts = np.concatenate([self._total, columns[used]])
         self._total_keys, inverse = np.unique(keys, return_inverse=True)
-        total = np.zeros((len(self._total_keys), 2), np.int64)
+        total = np.zeros((len(self._total_keys), COUNTS), np.int64)
         np.add.at(total, inverse, counts)
         self._total = total
-        self._delivered[:] = 0
-        self._lost[:] = 0
+        for name in ("_delivered", "_lost", "_inactive"):
+            getattr(self, name)[:] = 0
 
     def as_dict(self, heard: np.ndarray) -> dict[str, Any]:
         """The ledger as plain lists (columnar): links ever in range, robots, totals.
@@ -92,8 +108,11 @@ class Ledger:
         """
         self._fold()
         sender, receiver = np.divmod(self._total_keys, self.n)
-        delivered, lost = self._total[:, 0], self._total[:, 1]
+        delivered, lost, inactive = self._total.T
         sent = self.sent[sender]
+        # A link is only tracked while its ends are candidates of the pair list: the
+        # beacons sent while it was not are out of range as well.
+        out_of_range = sent - delivered - lost - inactive
         return {
             "links": {
                 "sender": sender.tolist(),
@@ -101,20 +120,24 @@ class Ledger:
                 "sent": sent.tolist(),
                 "delivered": delivered.tolist(),
                 "lost": lost.tolist(),
-                "out_of_range": (sent - delivered - lost).tolist(),
+                "out_of_range": out_of_range.tolist(),
+                "to_inactive": inactive.tolist(),
             },
             "robots": {"sent": self.sent.tolist(), "heard": heard.tolist()},
             "totals": {
                 "sent": int(self.sent.sum()),
                 "delivered": int(delivered.sum()),
                 "lost": int(lost.sum()),
+                "to_inactive": int(inactive.sum()),
                 "heard": int(heard.sum()),
             },
             "definitions": (
                 "per directed link that was ever in range: sent = beacons its sender "
                 "broadcast, out_of_range = sent while the receiver was farther than "
-                "comm_range, delivered / lost = in range and passed / dropped by the "
-                "radio model; per robot: heard = beacons released to it by the end"
+                "comm_range, to_inactive = in range but the receiver was dead or frozen "
+                "at the next tick, delivered / lost = in range of a listening receiver "
+                "and passed / dropped by the radio model (loss, burst, partition); per "
+                "robot: heard = beacons released to it by the end"
             ),
         }
 
@@ -128,19 +151,40 @@ class Channel:
         self.ledger = Ledger(n)
         self._links: Links | None = None
 
-    def broadcast(self, tick: int, pairs: Pairs, d2: np.ndarray, beacons: np.ndarray) -> None:
-        """Every robot's beacon (N, 6) sent at `tick`; d2 (P,) the squared true distance of
-        each candidate pair at `tick` (one value serves both directions)."""
+    def broadcast(
+        self,
+        tick: int,
+        pairs: Pairs,
+        d2: np.ndarray,
+        beacons: np.ndarray,
+        *,
+        x: np.ndarray,
+        sending: np.ndarray,
+        listening: np.ndarray,
+        channel: ChannelState,
+    ) -> None:
+        """The beacons (N, 6) sent at `tick` by the `sending` robots reach the radios of
+        the `listening` robots in range. d2 (P,): squared true distance of each candidate
+        pair at `tick` (one value serves both directions); x (N, 2) true positions at
+        `tick`, for the channel's zones and cuts."""
         links = self._links
         if links is None or links.generation != pairs.generation:
             links = self._links = Links.of(pairs, self.n)
             self.ledger.relink(links)
-        near = within_range(d2, self.radio.model.comm_range)[links.pair]
-        senders = links.sender[near]
+        link_sent = sending[links.sender]
+        near = within_range(d2, self.radio.model.comm_range)[links.pair] & link_sent
+        heard = near & listening[links.receiver]
+        senders, receivers = links.sender[heard], links.receiver[heard]
+        positions = {}
+        if not channel.plain:
+            positions = {
+                "sender_x": x.take(senders, axis=0),
+                "receiver_x": x.take(receivers, axis=0),
+            }
         delivered = self.radio.hear(
-            tick, links.receiver[near], senders, beacons.take(senders, axis=0)
+            tick, receivers, senders, beacons.take(senders, axis=0), channel, **positions
         )
-        self.ledger.count(near, delivered)
+        self.ledger.count(sending, near, heard, delivered)
 
     def ledger_dict(self) -> dict[str, Any]:
         return self.ledger.as_dict(self.radio.heard)

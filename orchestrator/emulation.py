@@ -33,14 +33,19 @@ import zenoh
 from agent.controller import BEACON_WIDTH, ControlOutput
 from agent.node import BLOCK, MOVE_MARGIN
 from common import lockstep, wire, zenohconf
+from common.faults import ChannelState
 from common.geometry import start_positions
 from common.scenario import Scenario
 from orchestrator.engine import DirectionField, Engine, RunSummary
 
 JOIN_TIMEOUT_S = 120.0
 """Starting Python, numpy and zenoh in N processes on 2 cores takes a while."""
-TICK_TIMEOUT_S = 30.0
-"""A robot that sends no control for this long is reported (the run stops with an error)."""
+TICK_DEADLINE_S = 10.0
+"""Lock-step: a robot whose control has not come this long after its state is held at zero
+acceleration for the tick and counted (a deadline miss); the run goes on."""
+TOKEN_WAIT_S = 5.0
+"""How long a kill or an outage waits for zenoh to see the process gone."""
+FIELDSVC = "fieldsvc"
 STOP_GRACE_S = 5.0
 """How long children get to exit after the stop message or SIGTERM before SIGKILL."""
 POLL_S = 0.5
@@ -63,15 +68,19 @@ class Children:
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
         self.procs: dict[str, subprocess.Popen] = {}
+        self.argv: dict[str, list[str]] = {}
+        self.tolerated: set[str] = set()  # may exit during the run (robots once admitted)
         self._services: list[str] = []
         self._logs: list[Any] = []
 
     def start(self, name: str, argv: list[str], *, stops_itself: bool = True) -> None:
-        """Start `fluidswarm ARGV...`; one that does not stop by itself at the end of a
-        run (a service) is sent SIGTERM as soon as `stop` is called."""
+        """Start `fluidswarm ARGV...` (again, if `name` ran before: its log goes on); one
+        that does not stop by itself at the end of a run (a service) is sent SIGTERM as
+        soon as `stop` is called."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "wb")
+        log = open(self.log_dir / f"{name}.log", "ab")
         self._logs.append(log)
+        self.argv[name] = argv
         # Own session: a terminal's Ctrl-C reaches the orchestrator only, which stops
         # the children in order.
         self.procs[name] = subprocess.Popen(
@@ -81,12 +90,43 @@ class Children:
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
-        if not stops_itself:
+        if not stops_itself and name not in self._services:
             self._services.append(name)
 
+    def by_pid(self, pid: int) -> str | None:
+        return next((n for n, p in self.procs.items() if p.pid == pid), None)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL a child and reap it: it dies at once, without any cleanup of its own."""
+        p = self.procs[name]
+        self.tolerated.add(name)
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+
+    def terminate(self, name: str) -> None:
+        """SIGTERM a child and wait for it (SIGKILL after STOP_GRACE_S)."""
+        p = self.procs[name]
+        self.tolerated.add(name)
+        self._terminate(p)
+        try:
+            p.wait(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+    def restart(self, name: str) -> None:
+        """Start a stopped child again with its argv."""
+        self.tolerated.discard(name)
+        self.start(name, self.argv[name], stops_itself=name not in self._services)
+
     def check(self) -> None:
-        """EmulationError naming any child that has exited."""
-        dead = {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+        """EmulationError naming any child that has exited and was not allowed to."""
+        dead = {
+            n: p.returncode
+            for n, p in self.procs.items()
+            if p.poll() is not None and n not in self.tolerated
+        }
         if dead:
             first = sorted(dead)[0]
             raise EmulationError(
@@ -135,16 +175,44 @@ class Fleet:
         self.n = len(self.x0)
         self.counts = wire.MessageCounts()
         self.unexpected = 0  # well-formed controls for a tick not being waited for
+        self.deadline = TICK_DEADLINE_S
+        self.children: Children | None = None  # set when the orchestrator owns the processes
+        self._agent_argv: list[str] = []  # how to start one more robot process
+        self.mode, self.time_scale = "lockstep", 1.0  # set by admit
+        self.zids: list[str] = []  # by slot
+        self.pids = np.zeros(self.n, np.int64)
         self.robot_malformed = np.zeros(self.n, np.int64)
+        self.field_failures = np.zeros(self.n, np.int64)
+        self.late = np.zeros(self.n, np.int64)
+        self.deadline_misses = np.zeros(self.n, np.int64)
+        self.gone: set[int] = set()  # slots whose liveliness token vanished, not yet killed
         self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self._left: queue.SimpleQueue[str] = queue.SimpleQueue()
         # A Python callback only moves bytes to a queue (no zenoh call inside it): the
         # main thread can then wait with a timeout and notice dead children.
         self._controls = session.declare_subscriber(
             wire.control_pattern(run), lambda s: self._inbox.put(s.payload.to_bytes())
         )
+        self._liveliness = session.liveliness().declare_subscriber(
+            wire.join_pattern(run), self._on_token
+        )
         self._states = [
             session.declare_publisher(wire.state_key(run, i), **BLOCK) for i in range(self.n)
         ]
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._left.put(str(sample.key_expr).rsplit("/", 1)[1])
+
+    def _notice_departures(self) -> None:
+        """Slots whose robot's liveliness token vanished (crash, kill, lost link)."""
+        while True:
+            try:
+                zid = self._left.get_nowait()
+            except queue.Empty:
+                return
+            if zid in self.zids:
+                self.gone.add(self.zids.index(zid))
 
     def wait_field(self, timeout: float = JOIN_TIMEOUT_S) -> None:
         """Block until the field service answers a query."""
@@ -158,10 +226,13 @@ class Fleet:
             time.sleep(0.1)
         raise EmulationError(f"no field service answered on {wire.field_key(self.run)}")
 
-    def admit(self, timeout: float = JOIN_TIMEOUT_S) -> list[str]:
+    def admit(
+        self, timeout: float = JOIN_TIMEOUT_S, mode: str = "lockstep", time_scale: float = 1.0
+    ) -> list[str]:
         """Wait for n join tokens; slot i goes to the i-th zid in sorted order (the slot
         only routes messages and indexes records, the control law never reads it) and
-        starts at start position i. Returns the zids by slot once all are ready."""
+        starts at start position i. Returns the zids by slot once all are ready.
+        mode and time_scale go into the assignments (lockstep.Assignment)."""
         deadline = time.monotonic() + timeout
         zids: list[str] = []
         while time.monotonic() < deadline:
@@ -174,9 +245,10 @@ class Fleet:
         else:
             raise EmulationError(f"{len(zids)} of {self.n} robots joined within {timeout:g} s")
         zids = zids[: self.n]
-        text = self.scn.to_toml()
+        self.zids, self.mode, self.time_scale = zids, mode, time_scale
+        text = robot_scenario(self.scn)
         for slot, zid in enumerate(zids):
-            a = lockstep.Assignment(slot, self.n, text, self.x0[slot])
+            a = lockstep.Assignment(slot, self.n, text, self.x0[slot], mode, time_scale)
             self.session.put(
                 wire.assign_key(self.run, zid),
                 lockstep.encode_assignment(a),
@@ -185,30 +257,51 @@ class Fleet:
         self._collect(lockstep.READY_TICK, timeout)
         return zids
 
-    def exchange(self, tick: int, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Publish state_tick (sensed = true: no sensor noise yet), wait for every control:
-        u (n, 2), rho (n,)."""
-        for i, pub in enumerate(self._states):
-            pub.put(lockstep.encode_state(tick, x[i], v[i], x[i]))
-        return self._collect(tick, TICK_TIMEOUT_S)
+    def exchange(
+        self,
+        tick: int,
+        x: np.ndarray,
+        v: np.ndarray,
+        heard_x: np.ndarray,
+        active: np.ndarray,
+        channel: ChannelState,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Publish state_tick to the active robots (sensed = true: no sensor noise yet;
+        heard_x (n, 2), `channel`: the true positions and the channel of tick - 1, for
+        the beacons they hear now) and wait for their
+        controls: u (n, 2), rho (n,) and which robots answered (n,). One that has not
+        answered within `deadline` s is a deadline miss; one whose token vanished is not
+        waited for."""
+        for i in np.flatnonzero(active):
+            state = lockstep.encode_state(tick, x[i], v[i], x[i], heard_x[i], channel)
+            self._states[i].put(state)
+        return self._collect(tick, self.deadline, active)
 
-    def _collect(self, tick: int, timeout: float) -> tuple[np.ndarray, np.ndarray]:
+    def _collect(
+        self, tick: int, timeout: float, expect: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Controls of `tick` from the `expect`ed slots (default all): u, rho, got."""
         u = np.zeros((self.n, 2))
         rho = np.zeros(self.n)
         got = np.zeros(self.n, bool)
-        missing = self.n
+        waiting = np.ones(self.n, bool) if expect is None else expect.copy()
         deadline = time.monotonic() + timeout
-        while missing:
+        while waiting.any():
             try:
                 payload = self._inbox.get(timeout=POLL_S)
             except queue.Empty:
                 self.check()
+                self._notice_departures()
+                waiting[list(self.gone)] = False
                 if time.monotonic() > deadline:
-                    late = np.flatnonzero(~got)[:10].tolist()
-                    raise EmulationError(
-                        f"{missing} robot(s) sent no control for tick {tick} within "
-                        f"{timeout:g} s, e.g. slots {late}"
-                    ) from None
+                    late = np.flatnonzero(waiting)
+                    if tick == lockstep.READY_TICK:
+                        raise EmulationError(
+                            f"{len(late)} robot(s) never got ready within {timeout:g} s, "
+                            f"e.g. slots {late[:10].tolist()}"
+                        ) from None
+                    self.deadline_misses[late] += 1
+                    break
                 continue
             try:
                 c = lockstep.decode_control(payload)
@@ -218,49 +311,182 @@ class Fleet:
                 self.counts.count_malformed(err)
                 continue
             self.counts.count_ok()
-            if c.tick != tick or got[c.slot]:
+            if c.tick != tick or not waiting[c.slot]:
                 self.unexpected += 1
                 continue
+            waiting[c.slot] = False
             got[c.slot] = True
-            missing -= 1
             u[c.slot] = c.u
             rho[c.slot] = c.rho
             self.robot_malformed[c.slot] = c.malformed
-        return u, rho
+            self.pids[c.slot] = c.pid
+            self.field_failures[c.slot] = c.field_failures
+            self.late[c.slot] = c.late
+        return u, rho, got
+
+    def kill(self, slot: int) -> None:
+        """The robot's process dies now: SIGKILL if it is our child, else a KILLED stop
+        (it exits at once); then wait (briefly) until its token is gone."""
+        name = self.children.by_pid(int(self.pids[slot])) if self.children else None
+        if name is not None:
+            self.children.kill(name)
+        else:
+            self._states[slot].put(lockstep.encode_stop(lockstep.KILLED))
+        deadline = time.monotonic() + TOKEN_WAIT_S
+        while slot not in self.gone and time.monotonic() < deadline:
+            time.sleep(0.005)
+            self._notice_departures()
+        self.gone.discard(slot)
+
+    def restart(self, slot: int, x: np.ndarray, restarts: int) -> bool:
+        """Start a new robot process and give it `slot` at true position x (it starts
+        with empty state). False if this orchestrator does not own the processes."""
+        if self.children is None:
+            return False
+        known = set(self.zids)
+        self.children.start(f"agent-{slot:04d}-restart{restarts}", self._agent_argv)
+        deadline = time.monotonic() + JOIN_TIMEOUT_S
+        while time.monotonic() < deadline:
+            replies = self.session.liveliness().get(wire.join_pattern(self.run), timeout=1)
+            new = sorted(
+                z
+                for r in replies
+                if r.ok and (z := str(r.ok.key_expr).rsplit("/", 1)[1]) not in known
+            )
+            if new:
+                break
+            self.check()
+            time.sleep(0.05)
+        else:
+            raise EmulationError(f"the restarted robot {slot} did not join in time")
+        self.zids[slot] = new[0]
+        text = robot_scenario(self.scn)
+        a = lockstep.Assignment(slot, self.n, text, x, self.mode, self.time_scale)
+        self.session.put(
+            wire.assign_key(self.run, new[0]),
+            lockstep.encode_assignment(a),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        only = np.zeros(self.n, bool)
+        only[slot] = True
+        self._collect(lockstep.READY_TICK, JOIN_TIMEOUT_S, only)
+        self.children.tolerated.update(self.children.procs)
+        return True
+
+    def field_down(self) -> None:
+        """Stop the field service and wait until the router no longer routes to it, so
+        that every query of the outage fails at once (deterministic outage)."""
+        self.children.terminate(FIELDSVC)
+        request = wire.encode_field_request(self.x0[0], batch=False)
+        deadline = time.monotonic() + TOKEN_WAIT_S
+        while time.monotonic() < deadline:
+            if not list(self.session.get(wire.field_key(self.run), payload=request, timeout=1)):
+                return
+            time.sleep(0.01)
+        raise EmulationError("the stopped field service still answers")
+
+    def field_up(self) -> None:
+        self.children.restart(FIELDSVC)
+        self.wait_field()
 
     def stop(self, reason: str) -> None:
         for pub in self._states:
             pub.put(lockstep.encode_stop(reason))
 
     def messages(self) -> dict[str, Any]:
-        """What the message layer saw, for the ledger."""
+        """What the message layer saw, for the ledger: the orchestrator's own counts and,
+        per robot process, what it last reported."""
         return {
             "controls_ok": self.counts.ok,
             "controls_malformed": self.counts.malformed,
             "controls_unexpected": self.unexpected,
             "robots_malformed": self.robot_malformed.tolist(),
+            "robots_field_failures": self.field_failures.tolist(),
+            "robots_late_beacons": self.late.tolist(),
+            "robots_deadline_misses": self.deadline_misses.tolist(),
+            "deadline_misses": int(self.deadline_misses.sum()),
             "last_error": self.counts.last_error,
         }
 
 
+def robot_scenario(scn: Scenario) -> str:
+    """The resolved scenario as a robot gets it: without the fault schedule, which only
+    the orchestrator knows (a robot learns of a channel change when it takes effect)."""
+    return scn.model_copy(update={"faults": []}).to_toml()
+
+
 class ProcessEngine(Engine):
-    """`Engine` whose think step runs in the robot processes of a `Fleet`."""
+    """`Engine` whose think step runs in the robot processes of a `Fleet`, and whose
+    faults act on real processes: a kill kills, a restart starts a new process, an
+    outage stops the field service. The orchestrator's own `Radio` only keeps the
+    ledger: the same keyed decisions the robots' radio layers take, without contents."""
 
     def __init__(self, scn: Scenario, field: DirectionField, fleet: Fleet) -> None:
         super().__init__(scn, field)
         self.fleet = fleet
         self.max_move = MOVE_MARGIN * scn.control.comm_range
         self.fast_ticks = 0  # ticks in which a robot moved farther than its cells allow
+        self._now_x = self.world.x.copy()  # true positions at this tick and the last
+        self._heard_x = self._now_x
+
+    def _apply_faults(self) -> None:
+        self.fleet._notice_departures()
+        died = sorted(s for s in self.fleet.gone if self.alive[s])
+        self.fleet.gone.clear()
+        if died:
+            # Not scheduled: the process crashed or lost its link. Noticed, never waited for.
+            super()._kill(np.array(died, np.int64))
+            self.faults.events[-1]["kind"] = "died"
+        super()._apply_faults()
+
+    def _kill(self, robots: np.ndarray) -> None:
+        for slot in robots[self.alive[robots]]:
+            self.fleet.kill(int(slot))
+        super()._kill(robots)
+
+    def _restart(self, robots: np.ndarray) -> None:
+        back = []
+        for slot in robots:
+            if self.alive[slot]:
+                self.fleet.kill(int(slot))
+            if self.fleet.restart(int(slot), self.world.x[slot], int(self.faults.restarts[slot])):
+                back.append(slot)
+        if back:
+            super()._restart(np.array(back, np.int64))
+
+    def _set_outage(self, down: bool) -> None:
+        if down and not self.outage:
+            self.fleet.field_down()
+        elif self.outage and not down:
+            self.fleet.field_up()
+        super()._set_outage(down)
 
     def _think(self) -> ControlOutput:
         self.radio.inbox(self.tick)  # the ledger's radio releases (counts what was heard)
-        u, rho = self.fleet.exchange(self.tick, self.world.x, self.world.v)
+        if self.outage:
+            self.faults.field_failures += self.active  # what the robots will report
+        heard_channel = self.schedule.channel_at(self.tick - 1)
+        u, rho, got = self.fleet.exchange(
+            self.tick, self.world.x, self.world.v, self._heard_x, self.active, heard_channel
+        )
+        # A robot that missed the deadline is held at zero acceleration, its density kept.
+        self.active = self.active & got
         beacon = np.zeros((self.n, BEACON_WIDTH))
         beacon[:, 4] = rho
         return ControlOutput(u, beacon, rho)
 
+    def _final_rho(self) -> np.ndarray:
+        self.radio.inbox(self.tick)
+        heard_channel = self.schedule.channel_at(self.tick - 1)
+        _, rho, got = self.fleet.exchange(
+            self.tick, self.world.x, self.world.v, self._now_x, self.active, heard_channel
+        )
+        return np.where(self.active & got, rho, self.rho)
+
     def step(self, sink: Any = None) -> None:
         x0 = self.world.x
+        self._heard_x = self._now_x
+        self._now_x = x0.copy()
         super().step(sink)
         d = self.world.x - x0
         if (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).max() > self.max_move * self.max_move:
@@ -280,12 +506,34 @@ def launched(
     out_dir: Path,
     listen: str | None = None,
     log: Callable[[str], None] = print,
+    deadline: float = TICK_DEADLINE_S,
 ) -> Iterator[ProcessEngine]:
     """A ProcessEngine with its router, field service and robot processes running;
     every child is stopped on leaving, whatever happened (also on KeyboardInterrupt).
 
     scenario_file: the resolved scenario as TOML (the field service's input).
     """
+    with fleet_launched(scn, scenario_file, out_dir, listen, log) as fleet:
+        fleet.deadline = deadline
+        yield ProcessEngine(scn, field, fleet)
+
+
+@contextlib.contextmanager
+def fleet_launched(
+    scn: Scenario,
+    scenario_file: Path,
+    out_dir: Path,
+    listen: str | None = None,
+    log: Callable[[str], None] = print,
+    *,
+    mode: str = "lockstep",
+    time_scale: float = 1.0,
+    make_fleet: Callable[[zenoh.Session, str, Scenario, Callable[[], None]], Fleet] = Fleet,
+) -> Iterator[Fleet]:
+    """The router, the field service and the robot processes of a run, the robots admitted
+    in `mode` (with `time_scale` for "realtime"), as a Fleet made by make_fleet(session,
+    run, scn, check); on leaving the robots are told to stop and every child is stopped,
+    whatever happened (also on KeyboardInterrupt)."""
     endpoint = listen or free_endpoint()
     run = scn.name
     children = Children(out_dir / "processes")
@@ -294,10 +542,12 @@ def launched(
     try:
         with zenoh.open(zenohconf.router_config([endpoint])) as session:
             log(f"processes: router on {endpoint}, run {run}")
-            fleet = Fleet(session, run, scn, children.check)
+            fleet = make_fleet(session, run, scn, children.check)
             connect = ["--connect", endpoint]
+            fleet.children = children  # faults act on the processes
+            fleet._agent_argv = ["agent", *connect, "--run", run]
             children.start(
-                "fieldsvc",
+                FIELDSVC,
                 # No polling after a query: with N robots on 2 cores it steals their CPU.
                 ["fieldsvc", str(scenario_file), *connect, "--run", run, "--spin-us", "0"],
                 stops_itself=False,
@@ -306,14 +556,14 @@ def launched(
                 children.start(f"agent-{i:04d}", ["agent", *connect, "--run", run])
             t0 = time.perf_counter()
             fleet.wait_field()
-            fleet.admit()
+            fleet.admit(mode=mode, time_scale=time_scale)
+            children.tolerated.update(n for n in children.procs if n != FIELDSVC)
             log(
                 f"processes: field service and {fleet.n} robots up in "
                 f"{time.perf_counter() - t0:.1f} s"
             )
-            engine = ProcessEngine(scn, field, fleet)
             try:
-                yield engine
+                yield fleet
             finally:
                 fleet.stop("run over")
                 children.stop()

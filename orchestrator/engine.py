@@ -24,6 +24,7 @@ import numpy as np
 
 from agent.controller import ControllerParams, ControlOutput, RobotState, control
 from agent.radio import Radio, RadioModel, squared_distance
+from common.faults import ChannelState, Schedule
 from common.geometry import start_positions
 from common.scenario import Scenario
 from orchestrator.channel import Channel
@@ -88,6 +89,39 @@ class Frames:
         }
 
 
+class FaultLog:
+    """What the fault schedule did: per robot counters and a time line of events."""
+
+    def __init__(self, n: int) -> None:
+        self.deaths = np.zeros(n, np.int64)
+        self.restarts = np.zeros(n, np.int64)
+        self.frozen_ticks = np.zeros(n, np.int64)
+        self.field_failures = np.zeros(n, np.int64)  # ticks a robot got no field answer
+        self.events: list[dict[str, Any]] = []
+
+    def log(self, tick: int, kind: str, robots: Any) -> None:
+        self.events.append({"tick": tick, "kind": kind, "robots": [int(r) for r in robots]})
+
+    def as_dict(self, alive: np.ndarray) -> dict[str, Any]:
+        return {
+            "events": self.events,
+            "robots": {
+                "alive_at_end": alive.tolist(),
+                "deaths": self.deaths.tolist(),
+                "restarts": self.restarts.tolist(),
+                "frozen_ticks": self.frozen_ticks.tolist(),
+                "field_failures": self.field_failures.tolist(),
+            },
+            "totals": {
+                "alive_at_end": int(alive.sum()),
+                "deaths": int(self.deaths.sum()),
+                "restarts": int(self.restarts.sum()),
+                "frozen_ticks": int(self.frozen_ticks.sum()),
+                "field_failures": int(self.field_failures.sum()),
+            },
+        }
+
+
 @dataclass(frozen=True)
 class RunSummary:
     """What a run produced besides its frames: physics events, the ledger, timing."""
@@ -102,8 +136,21 @@ class RunSummary:
         return self.ticks / self.wall_seconds if self.wall_seconds > 0 else float("inf")
 
 
+@dataclass
+class Outbox:
+    """Beacons sent at one tick, delivered at the next once it is known who listens."""
+
+    tick: int
+    pairs: Pairs
+    d2: np.ndarray
+    beacon: np.ndarray
+    x: np.ndarray
+    sending: np.ndarray
+    channel: ChannelState
+
+
 class Engine:
-    """All robots of a scenario in one process, from tick 0."""
+    """All robots of a scenario in one process, from tick 0, with its fault schedule."""
 
     def __init__(self, scn: Scenario, field: DirectionField) -> None:
         self.scn = scn
@@ -115,16 +162,87 @@ class Engine:
         self.world = World(scn, x0)
         self.radio = Radio(RadioModel.from_scenario(scn), np.arange(n), n)
         self.channel = Channel(self.radio, n)
+        self.schedule = Schedule.from_scenario(scn)
         comm = scn.control.comm_range
         self.pairs = PairList(comm, SKIN_H * scn.sph.h)
         self.rho = np.full(n, scn.sph.rho0)  # the continuity form's rho(0) (A1)
+        self.alive = np.ones(n, bool)
+        self.active = np.ones(n, bool)  # alive and not frozen at this tick
+        self.fresh = np.zeros(n, bool)  # restarted at this tick: heard nothing yet
+        self.last_direction = np.zeros((n, 2))  # what each robot last got from the field
+        self.outage = False
+        self.faults = FaultLog(n)
         self.tick = 0
+        self._outbox: Outbox | None = None
+
+    def _apply_faults(self) -> None:
+        """The schedule's changes at this tick (before anything of the tick happens)."""
+        for event in self.schedule.events_at(self.tick):
+            robots = np.array(event.robots, np.int64)
+            if event.kind == "kill":
+                self._kill(robots)
+            else:
+                self._restart(robots)
+        frozen = self.schedule.frozen_at(self.tick, self.n)
+        self.faults.frozen_ticks += frozen & self.alive
+        self.active = self.alive & ~frozen
+        self._set_outage(self.schedule.outage_at(self.tick))
+
+    def _kill(self, robots: np.ndarray) -> None:
+        robots = robots[self.alive[robots]]
+        self.alive[robots] = False
+        self.world.v[robots] = 0.0  # its motors stop: it stays where it died
+        self.faults.deaths[robots] += 1
+        self.faults.log(self.tick, "kill", robots)
+
+    def _restart(self, robots: np.ndarray) -> None:
+        """Back with empty state: density rho0, no beacons, no field answer yet."""
+        self.alive[robots] = True
+        self.fresh[robots] = True
+        self.rho[robots] = self.scn.sph.rho0
+        self.last_direction[robots] = 0.0
+        self.radio.forget(robots)
+        self.faults.restarts[robots] += 1
+        self.faults.log(self.tick, "restart", robots)
+
+    def _set_outage(self, down: bool) -> None:
+        if down != self.outage:
+            self.faults.log(self.tick, "field_outage" if down else "field_back", [])
+        self.outage = down
+
+    def deliver(self) -> None:
+        """Step 3 of the previous tick: its beacons reach the robots that listen now
+        (done by `step`; a no-op once done)."""
+        box = self._outbox
+        if box is None:
+            return
+        listening = self.active & ~self.fresh
+        self.channel.broadcast(
+            box.tick,
+            box.pairs,
+            box.d2,
+            box.beacon,
+            x=box.x,
+            sending=box.sending,
+            listening=listening,
+            channel=box.channel,
+        )
+        self._outbox = None
+
+    def _directions(self) -> np.ndarray:
+        """The field answer each robot uses: its last one during an outage."""
+        if not self.outage:
+            d = self.field.direction(self.world.x)
+            self.last_direction = np.where(self.active[:, None], d, self.last_direction)
+        else:
+            self.faults.field_failures += self.active
+        return self.last_direction
 
     def _think(self) -> ControlOutput:
         """Steps 1-2 of tick k: every robot's control and beacon from its local view."""
         nbrs = self.radio.inbox(self.tick)
         x, v = self.world.x, self.world.v
-        return control(self.params, RobotState(x, v, self.rho), nbrs, self.field.direction(x))
+        return control(self.params, RobotState(x, v, self.rho), nbrs, self._directions())
 
     def _pairs(self) -> tuple[Pairs, np.ndarray]:
         """Candidate pairs at this tick and their squared true distances (m^2)."""
@@ -132,20 +250,27 @@ class Engine:
         pairs = self.pairs.update(x)
         return pairs, squared_distance(x.take(pairs.i, axis=0), x.take(pairs.j, axis=0))
 
-    def _record(self, sink: FrameSink | None, out: ControlOutput) -> None:
+    def _record(self, sink: FrameSink | None, rho: np.ndarray) -> None:
         if sink is not None:
             t = self.tick * self.scn.time.dt
-            sink.append(self.tick, t, self.world.x, self.world.v, out.beacon[:, 4])
+            sink.append(self.tick, t, self.world.x, self.world.v, rho)
 
     def step(self, sink: FrameSink | None = None) -> None:
-        """One tick: think, broadcast, integrate; the state at the tick goes to sink."""
+        """One tick: faults, hear, think, broadcast, integrate; the state goes to sink."""
+        self._apply_faults()
+        self.deliver()
+        self.fresh[:] = False
         out = self._think()
-        self.rho = out.rho
-        self._record(sink, out)
+        acting = self.active
+        self.rho = np.where(acting, out.rho, self.rho)
+        self._record(sink, self.rho)
         pairs, d2 = self._pairs()
         self.world.account_pairs(d2)
-        self.channel.broadcast(self.tick, pairs, d2, out.beacon)
-        self.world.step(out.u)
+        channel = self.schedule.channel_at(self.tick)
+        x = self.world.x
+        self._outbox = Outbox(self.tick, pairs, d2, out.beacon, x.copy(), acting.copy(), channel)
+        u = out.u if acting.all() else np.where(acting[:, None], out.u, 0.0)
+        self.world.step(u)
         self.tick += 1
 
     def run(
@@ -166,7 +291,11 @@ class Engine:
             self.step(sink)
             if progress is not None and (k + 1) % every == 0:
                 progress(every)
-        self._record(sink, self._think())  # nothing is committed: run() may be called again
+        # The last tick's beacons go to the radios now (the final densities use them,
+        # the ledger accounts for them) with the last tick's listeners: a later run()
+        # would use the same, unless a fault falls exactly on the tick it goes on from.
+        self.deliver()
+        self._record(sink, self._final_rho())
         self.world.account_pairs(self._pairs()[1])
         wall = time.perf_counter() - start
         if progress is not None and ticks % every:
@@ -174,4 +303,14 @@ class Engine:
         events = self.world.log.as_events()
         if not np.isfinite(events["min_pair_distance"]):
             events["min_pair_distance"] = None
-        return RunSummary(events, self.channel.ledger_dict(), ticks, wall)
+        ledger = self.channel.ledger_dict() | {"faults": self.faults.as_dict(self.alive)}
+        return RunSummary(events, ledger, ticks, wall)
+
+    def _final_rho(self) -> np.ndarray:
+        """The densities of the last recorded frame: each active robot's from one more
+        evaluation with what its radio holds (nothing is committed), the others'
+        unchanged."""
+        nbrs = self.radio.inbox(self.tick)
+        x, v = self.world.x, self.world.v
+        out = control(self.params, RobotState(x, v, self.rho), nbrs, self.last_direction)
+        return np.where(self.active, out.rho, self.rho)

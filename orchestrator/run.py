@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from tqdm import tqdm
 
 from common.scenario import Scenario, load_scenario, parse_override
 from fieldsvc.field import Field
-from orchestrator import emulation
+from orchestrator import emulation, realtime
 from orchestrator.engine import Engine, RunSummary
 from orchestrator.figures import render_figures
 from orchestrator.metrics import compute_metrics
@@ -58,6 +59,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="--engine processes: the run's zenoh router endpoint "
         "(default tcp/127.0.0.1:<a free port>)",
     )
+    timing = parser.add_mutually_exclusive_group()
+    timing.add_argument(
+        "--lockstep",
+        dest="realtime",
+        action="store_false",
+        default=False,
+        help="--engine processes: lock-step ticks, the in-process trajectory bits (default)",
+    )
+    timing.add_argument(
+        "--realtime",
+        dest="realtime",
+        action="store_true",
+        help="--engine processes: physics on the wall clock, zero-order hold on the "
+        "latest controls, robots on their own loops, latency in ms (not repeatable)",
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        default=realtime.DEFAULT_TIME_SCALE,
+        metavar="S",
+        help="--realtime: simulated seconds per wall second "
+        f"(default {realtime.DEFAULT_TIME_SCALE:g})",
+    )
+    parser.add_argument(
+        "--deadline",
+        type=float,
+        default=emulation.TICK_DEADLINE_S,
+        metavar="S",
+        help="--lockstep: wall seconds a robot has for its control before it is held at "
+        f"zero acceleration for the tick and counted (default {emulation.TICK_DEADLINE_S:g})",
+    )
     parser.add_argument("--seed", type=int, help="run seed (overrides the scenario's)")
     parser.add_argument(
         "--set",
@@ -82,6 +114,9 @@ def resolve(args: argparse.Namespace) -> Scenario:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.realtime and args.engine != "processes":
+        print("fluidswarm run: --realtime needs --engine processes", file=sys.stderr)
+        return 2
     scn = resolve(args)
     t0 = time.perf_counter()
     field = Field.from_scenario(scn)
@@ -91,9 +126,26 @@ def main(args: argparse.Namespace) -> int:
         recorder.write_log(field_note)
         if args.engine == "processes":
             scenario_file = args.out / "scenario.toml"  # the recorder wrote the resolved one
-            launch = emulation.launched(
-                scn, field, scenario_file, args.out, args.listen, log=recorder.write_log
-            )
+            if args.realtime:
+                launch = realtime.launched(
+                    scn,
+                    field,
+                    scenario_file,
+                    args.out,
+                    args.listen,
+                    recorder.write_log,
+                    time_scale=args.time_scale,
+                )
+            else:
+                launch = emulation.launched(
+                    scn,
+                    field,
+                    scenario_file,
+                    args.out,
+                    args.listen,
+                    log=recorder.write_log,
+                    deadline=args.deadline,
+                )
         else:
             launch = contextlib.nullcontext(Engine(scn, field))
         with (
@@ -107,13 +159,41 @@ def main(args: argparse.Namespace) -> int:
             f"{summary.ticks} ticks in {summary.wall_seconds:.2f} s "
             f"({summary.ticks_per_second:.0f} ticks/s)"
         )
+        for line in fault_report(summary.ledger):
+            recorder.write_log(line)
         traj = recorder.close_trajectory()
         metrics = compute_metrics(scn, field, traj["t"], traj["x"], traj["v"], events(summary))
         recorder.finish(metrics, summary.ledger)
     render_figures(args.out, scn, field, traj["t"], traj["x"], metrics, gif=args.gif)
     if not args.quiet:
         print(summary_text(scn, metrics, args.out))
+        print("\n".join(fault_report(summary.ledger)))
     return 0
+
+
+def fault_report(ledger: dict[str, Any]) -> list[str]:
+    """What went wrong during the run, in a few lines (empty if nothing did)."""
+    lines = []
+    faults = ledger.get("faults", {})
+    for e in faults.get("events", []):
+        robots = f" robots {e['robots']}" if e["robots"] else ""
+        lines.append(f"  tick {e['tick']}: {e['kind']}{robots}")
+    totals = faults.get("totals", {})
+    if totals.get("frozen_ticks") or totals.get("field_failures"):
+        lines.append(
+            f"  frozen robot-ticks {totals['frozen_ticks']}, robot-ticks without a field "
+            f"answer {totals['field_failures']}"
+        )
+    m = ledger.get("messages", {})
+    bad = m.get("controls_malformed", 0) + sum(m.get("robots_malformed", []))
+    if m.get("deadline_misses") or bad or m.get("controls_unexpected"):
+        lines.append(
+            f"  deadline misses {m['deadline_misses']}, malformed messages dropped {bad}, "
+            f"late controls {m['controls_unexpected']}"
+        )
+    if lines:
+        lines.insert(0, f"faults: {totals.get('alive_at_end', '?')} robots alive at the end")
+    return lines
 
 
 def events(summary: RunSummary) -> dict[str, Any]:

@@ -1,12 +1,17 @@
 """Lock-step emulation (`run --engine processes`): one process per robot and one for the
-field, with loss, bursts and latency on, gives the in-process engine's trajectory bits;
-malformed messages injected into a run are dropped and counted and change nothing; no
-child process outlives the run."""
+field, with loss, bursts and latency on, gives the in-process engine's trajectory bits,
+also under a fault schedule that really kills, restarts and freezes robots, stops the
+field service and changes the channel; malformed messages injected into a run are
+dropped and counted and change nothing; a robot process that crashes is noticed through
+its liveliness token and the run completes; no child process outlives the run."""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -40,10 +45,22 @@ INJECT_AT_TICK = 5
 VICTIM = 3
 
 
-def run(out: Path, engine: str, listen: str | None = None) -> Path:
+FAULTS = (
+    "faults=["
+    '{kind="kill", at=0.5, robots=[2]}, '
+    '{kind="restart", at=1.5, robots=[2]}, '
+    '{kind="freeze", at=0.8, duration=0.5, fraction=0.1}, '
+    '{kind="field_outage", at=1.0, duration=0.3}, '
+    '{kind="channel", at=0.3, duration=1.5, loss=0.9, region=[[0.0, 0.0], [6.0, 40.0]]}, '
+    '{kind="partition", at=2.0, line=[[0.0, 19.0], [60.0, 19.0]]}'
+    "]"
+)
+
+
+def run(out: Path, engine: str, listen: str | None = None, extra: tuple[str, ...] = ()) -> Path:
     argv = ["run", str(SCENARIO), "--out", str(out), "--engine", engine]
     argv += ["--record-every", "1", "--quiet"]
-    argv += [a for s in SETTINGS for a in ("--set", s)]
+    argv += [a for s in (*SETTINGS, *extra) for a in ("--set", s)]
     if listen:
         argv += ["--listen", listen]
     assert cli.main(argv) == 0
@@ -98,6 +115,65 @@ def injected(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str]]
     return out, sent
 
 
+@pytest.fixture(scope="module")
+def faults_inproc(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return run(tmp_path_factory.mktemp("faults_inproc"), "inproc", extra=(FAULTS,))
+
+
+@pytest.fixture(scope="module")
+def faults_processes(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return run(tmp_path_factory.mktemp("faults_processes"), "processes", extra=(FAULTS,))
+
+
+def crash_and_stall(endpoint: str, done: threading.Event, hurt: list[int]) -> None:
+    """Once the run is at tick HURT_AT_TICK, SIGKILL one robot process and stop another
+    for STALL_S."""
+    with zenoh.open(zenohconf.client_config([endpoint])) as session:
+        controls = session.declare_subscriber(
+            wire.control_pattern(RUN), zenoh.handlers.RingChannel(64)
+        )
+        while not done.is_set():
+            sample = controls.handler.try_recv()
+            if sample is None:
+                done.wait(0.01)
+                continue
+            if lockstep.decode_control(sample.payload.to_bytes()).tick < HURT_AT_TICK:
+                continue
+            agents = [
+                p for p in live_children() if b"agent" in Path(f"/proc/{p}/cmdline").read_bytes()
+            ]
+            os.kill(agents[7], signal.SIGKILL)
+            os.kill(agents[3], signal.SIGSTOP)
+            hurt += [agents[7], agents[3]]
+            time.sleep(STALL_S)
+            os.kill(agents[3], signal.SIGCONT)
+            return
+
+
+HURT_AT_TICK = 100
+STALL_S = 3.0
+DEADLINE_S = 0.5
+
+
+@pytest.fixture(scope="module")
+def crashed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[int]]:
+    endpoint = free_endpoint()
+    done, hurt = threading.Event(), []
+    crasher = threading.Thread(target=crash_and_stall, args=(endpoint, done, hurt))
+    crasher.start()
+    out = tmp_path_factory.mktemp("crashed")
+    argv = ["run", str(SCENARIO), "--out", str(out), "--engine", "processes", "--quiet"]
+    argv += ["--listen", endpoint]
+    argv += ["--deadline", str(DEADLINE_S), "--record-every", "1"]
+    argv += [a for s in (*SETTINGS, "time.duration=6") for a in ("--set", s)]
+    try:
+        assert cli.main(argv) == 0
+    finally:
+        done.set()
+        crasher.join(timeout=30)
+    return out, hurt
+
+
 def assert_same_arrays(a: Path, b: Path) -> None:
     ta, tb = load_trajectory(a), load_trajectory(b)
     for key in ARRAYS:
@@ -140,3 +216,48 @@ def test_no_child_process_outlives_a_run(injected: tuple[Path, list[str]]) -> No
     logs = sorted((out / "processes").glob("*.log"))
     assert len(logs) == 21  # 20 robots and the field service
     assert all("stopped (run over)" in p.read_text() for p in logs if "agent" in p.name)
+
+
+def test_faults_act_on_real_processes_and_keep_the_bits(
+    faults_inproc: Path, faults_processes: Path
+) -> None:
+    assert_same_arrays(faults_inproc, faults_processes)
+    a = json.loads((faults_inproc / "ledger.json").read_text())
+    b = json.loads((faults_processes / "ledger.json").read_text())
+    assert a["totals"] == b["totals"] and a["faults"] == b["faults"]
+    kinds = [e["kind"] for e in b["faults"]["events"]]
+    assert kinds == ["kill", "field_outage", "field_back", "restart"]
+    assert b["totals"]["to_inactive"] > 0
+    logs = faults_processes / "processes"
+    # Robot 2's first process died without a word; its replacement ran to the end.
+    assert len(list(logs.glob("agent-*.log"))) == 21
+    restarted = next(logs.glob("agent-0002-restart*.log")).read_text()
+    assert "stopped (run over)" in restarted
+    # Every live robot got no field answer during the 30 outage ticks, unless frozen.
+    failures = b["messages"]["robots_field_failures"]
+    assert sorted(set(failures)) == [0, 30]
+
+
+def test_a_crashed_robot_is_noticed_and_a_stalled_one_misses_deadlines(
+    crashed: tuple[Path, list[int]],
+) -> None:
+    out, hurt = crashed
+    assert hurt, "the crasher never found the robot processes"
+    assert json.loads((out / "status.json").read_text())["state"] == "complete"
+    ledger = json.loads((out / "ledger.json").read_text())
+    faults, messages = ledger["faults"], ledger["messages"]
+    died = [e for e in faults["events"] if e["kind"] == "died"]
+    assert len(died) == 1 and len(died[0]["robots"]) == 1
+    assert faults["totals"]["alive_at_end"] == 19
+    traj = load_trajectory(out)
+    slot, k = died[0]["robots"][0], died[0]["tick"]
+    assert np.abs(traj["x"][k:, slot] - traj["x"][k, slot]).max() == 0.0  # stopped there
+    # The stalled robot missed deadlines (held at zero acceleration), then caught up:
+    # its stale controls arrived late and were counted, and it ran to the end.
+    misses = np.array(messages["robots_deadline_misses"])
+    stalled = int(np.argmax(misses))
+    assert misses[stalled] >= 2 and misses.sum() == misses[stalled]
+    assert messages["controls_unexpected"] >= 1
+    assert faults["robots"]["alive_at_end"][stalled] is True
+    assert "deadline misses" in (out / "log.txt").read_text()
+    assert live_children() == []

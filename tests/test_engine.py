@@ -93,6 +93,7 @@ def test_beacons_arrive_one_tick_after_they_are_sent() -> None:
     eng.step(frames)  # tick 0: nobody has heard anything yet
     m = scn.sph.mass
     np.testing.assert_array_equal(frames.rho[0], np.full(16, m * kernel(np.zeros(1), 1.0)[0]))
+    eng.deliver()  # what step 1 does first
     nbrs = eng.radio.inbox(1)
     assert nbrs.valid.sum(0).min() >= 3  # a corner of the 4 x 4 grid hears 3+ robots
     assert np.all(nbrs.age[nbrs.valid] == 1)

@@ -21,7 +21,6 @@ def test_keys_follow_the_architecture_table() -> None:
     assert wire.beacon_key("r1", -2, 3, 7) == "fluidswarm/r1/beacon/-2/3/7"
     assert wire.beacon_cell_pattern("r1", -2, 3) == "fluidswarm/r1/beacon/-2/3/*"
     assert wire.field_key("fig2_field") == "fluidswarm/fig2_field/field"
-    assert wire.channel_key("r1") == "fluidswarm/r1/channel"
     assert wire.state_key("r1", np.int64(4)) == "fluidswarm/r1/state/4"
 
 

@@ -1,0 +1,391 @@
+"""One robot in real-time mode (`run --engine processes --realtime`): its own loop, its own
+radio layer, wall-clock latency (docs/architecture.md, "Real-time mode").
+
+The robot loops every period = dt / time_scale wall seconds (time_scale: simulated seconds
+per wall second, from the assignment), whatever the orchestrator's physics does. Per
+iteration it:
+1. takes the newest state it has received (sensed x, v for the controller, true x for the
+   radio layer; a RingChannel keeps only the newest few, so a slow robot has no backlog);
+2. drains its beacon subscriptions into its radio layer (`RealtimeRadio`), which cuts by
+   true range, draws loss from the keyed streams and holds each beacon until its release
+   wall time (latency_ms + keyed jitter_ms);
+3. asks the field service for E/|E| at the sensed x (only when the state is new; on
+   failure it counts and keeps the last direction rather than stall its loop);
+4. computes its control with agent.controller.control (a batch of one, the same law);
+5. publishes its beacon on the cell of its true position (as the lock-step robot does),
+   with its true position and its loop number as sequence number, then its control
+   (lockstep.RealtimeControl, with its cumulative counts).
+A robot that overruns its period counts it and starts the next iteration at once, without
+trying to catch up: a late control is held by the physics (zero-order hold) either way.
+
+Nothing here uses a process-global RNG: every draw is common.streams keyed by (seed,
+sender, receiver, the sender's beacon sequence number). Which beacons arrive and when
+depends on the wall clock, so a real-time run is not repeatable; given the beacons a robot
+received, its loss decisions are.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from agent.controller import BEACON_WIDTH, ControllerParams, ControlOutput, Neighbours, RobotState
+from agent.controller import control as control_law
+from agent.node import FIELD_ATTEMPTS, Link
+from agent.radio import RadioModel, burst_bad_probability, squared_distance, within_range
+from common import lockstep, streams, wire
+from common.scenario import Scenario
+
+STATE_RING = 8
+"""States a robot's subscriber keeps (oldest dropped): only the newest is used, and the
+stop message is the last one the orchestrator sends."""
+
+RADIO_COUNTS = ("received", "out_of_range", "reordered", "lost", "heard", "expired")
+"""The radio layer's counts, each since the robot started:
+received: well-formed beacons of other robots taken from the subscriptions;
+out_of_range: of those, farther than comm_range (sender's attached true position at send
+  time, this robot's newest true position when it took the beacon);
+reordered: not newer than a beacon already received from the same sender (dropped);
+lost: in range and dropped by the loss draw (burst state included);
+heard: released to the controller at or after their release time;
+expired: due, but already older than max_beacon_age periods when released (dropped).
+Beacons still in flight are the rest: received - out_of_range - reordered - lost - heard
+- expired."""
+
+
+@dataclass(frozen=True)
+class RealtimeTiming:
+    """Wall-clock times of one robot's radio and loop, in seconds."""
+
+    period: float
+    latency: float
+    jitter: float
+
+    @classmethod
+    def from_scenario(cls, scn: Scenario, time_scale: float) -> RealtimeTiming:
+        n = scn.network
+        return cls(scn.time.dt / time_scale, n.latency_ms * 1e-3, n.jitter_ms * 1e-3)
+
+
+@dataclass(frozen=True)
+class _Flight:
+    """A delivered beacon waiting for its release wall time (s)."""
+
+    release: float
+    received: float
+    sender: int
+    seq: int
+    beacon: np.ndarray
+
+
+class RealtimeRadio:
+    """The receiving radio layer of one robot (slot `slot`) in real time. Pure: no zenoh,
+    no clock of its own (every call gets `now`, wall seconds on one monotonic clock).
+
+    Per beacon of sender s with sequence number q (its loop number), in range:
+    - loss: lost if uniform(seed, "radio/loss", q, s, slot) < loss, the lock-step
+      stream with the sequence number in place of the send tick; with a Gilbert-Elliott
+      burst model the chain steps once per sender sequence number (one period ~ one tick);
+    - latency: released at receipt + max(0, latency + (2 uniform(seed, "radio/jitter_ms",
+      q, s, slot) - 1) jitter) wall seconds. Receipt is when the robot took the beacon
+      from its subscription, so it lags the arrival by up to one period.
+    Released beacons are held latest per sender and forgotten once older than
+    max_beacon_age periods (age from receipt: the receiver's only clock for the send).
+    """
+
+    def __init__(self, model: RadioModel, slot: int, timing: RealtimeTiming) -> None:
+        self.model = model
+        self.slot = slot
+        self.timing = timing
+        self.max_age = model.max_age * timing.period
+        self.counts = dict.fromkeys(RADIO_COUNTS, 0)
+        self._newest: dict[int, int] = {}  # sender -> newest sequence number received
+        self._flight: list[_Flight] = []
+        self._held: dict[int, _Flight] = {}  # sender -> latest released beacon
+        self._burst: dict[int, tuple[int, bool]] = {}  # sender -> (seq observed, bad)
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._flight)
+
+    def receive(
+        self, beacons: Sequence[lockstep.Beacon], now: float, own_true_x: np.ndarray
+    ) -> None:
+        """Take beacons drained at wall time `now`; own_true_x (2,) is this robot's newest
+        true position (m). The robot's own beacons are ignored (not counted)."""
+        fresh = []
+        for b in sorted(beacons, key=lambda b: (b.sender, b.tick)):
+            if b.sender == self.slot:
+                continue
+            self.counts["received"] += 1
+            if b.tick <= self._newest.get(b.sender, -1):
+                self.counts["reordered"] += 1
+                continue
+            self._newest[b.sender] = b.tick
+            fresh.append(b)
+        if not fresh:
+            return
+        sender_x = np.array([b.true_x for b in fresh])
+        d2 = squared_distance(sender_x, np.broadcast_to(own_true_x, sender_x.shape))
+        near = within_range(d2, self.model.comm_range)
+        self.counts["out_of_range"] += int(len(fresh) - near.sum())
+        fresh = [b for b, ok in zip(fresh, near, strict=True) if ok]
+        if not fresh:
+            return
+        senders = np.array([b.sender for b in fresh], np.int64)
+        seqs = np.array([b.tick for b in fresh], np.int64)
+        delivered = self._delivered(senders, seqs)
+        self.counts["lost"] += int(len(fresh) - delivered.sum())
+        delay = np.full(len(fresh), self.timing.latency)
+        if self.timing.jitter > 0.0:
+            u = streams.uniform(self.model.seed, "radio/jitter_ms", seqs, senders, self.slot)
+            delay = np.maximum(delay + (2.0 * u - 1.0) * self.timing.jitter, 0.0)
+        for b, ok, d in zip(fresh, delivered, delay, strict=True):
+            if ok:
+                self._flight.append(_Flight(now + float(d), now, b.sender, b.tick, b.beacon))
+
+    def _delivered(self, senders: np.ndarray, seqs: np.ndarray) -> np.ndarray:
+        """The loss decision per beacon (senders, seqs sorted by sender then seq)."""
+        m = self.model
+        if m.loss == 0.0 and m.burst is None:
+            return np.ones(len(senders), bool)
+        p_loss = np.full(len(senders), m.loss)
+        if m.burst is not None:
+            p_loss = np.where(self._burst_states(senders, seqs), m.burst.loss_bad, m.loss)
+        u = streams.uniform(m.seed, "radio/loss", seqs, senders, self.slot)
+        return u >= p_loss
+
+    def _burst_states(self, senders: np.ndarray, seqs: np.ndarray) -> np.ndarray:
+        """Gilbert-Elliott state of each link at each beacon, stepping each sender's chain
+        in sequence order (the same exact dk-step rule as agent.radio)."""
+        bad = np.zeros(len(senders), bool)
+        for i, (s, q) in enumerate(zip(senders.tolist(), seqs.tolist(), strict=True)):
+            last = self._burst.get(s)
+            seen = np.array([last is not None])
+            last_bad = np.array([last is not None and last[1]])
+            since = np.array([0 if last is None else q - last[0]])
+            p_bad = burst_bad_probability(self.model.burst, seen, last_bad, since)[0]
+            u = streams.uniform(self.model.seed, "radio/burst", q, s, self.slot)
+            bad[i] = bool(u < p_bad)
+            self._burst[s] = (q, bool(bad[i]))
+        return bad
+
+    def inbox(self, now: float) -> Neighbours:
+        """Release what is due at `now`, forget what is too old, give the held beacons as
+        a batch of one (ascending sender; age in whole periods since receipt)."""
+        due = [f for f in self._flight if f.release <= now]
+        if due:
+            self._flight = [f for f in self._flight if f.release > now]
+            for f in sorted(due, key=lambda f: f.seq):
+                if now - f.received > self.max_age:
+                    self.counts["expired"] += 1
+                    continue
+                self.counts["heard"] += 1
+                held = self._held.get(f.sender)
+                if held is None or f.seq > held.seq:
+                    self._held[f.sender] = f
+        for s in [s for s, f in self._held.items() if now - f.received > self.max_age]:
+            del self._held[s]
+        senders = sorted(self._held)
+        k = len(senders)
+        if not k:
+            return Neighbours.empty(1)
+        rows = np.array([self._held[s].beacon for s in senders])
+        age = np.array([(now - self._held[s].received) // self.timing.period for s in senders])
+        return Neighbours(
+            np.ascontiguousarray(rows.T).reshape(BEACON_WIDTH, k, 1),
+            np.ones((k, 1), bool),
+            age.astype(np.int64).reshape(k, 1),
+        )
+
+
+class RealtimeRobot:
+    """A real-time robot's local state: controller memory, newest state, radio. No zenoh."""
+
+    def __init__(self, scn: Scenario, slot: int, n: int, time_scale: float, x0: np.ndarray) -> None:
+        self.scn = scn
+        self.slot = slot
+        self.n = n
+        self.timing = RealtimeTiming.from_scenario(scn, time_scale)
+        self.params = ControllerParams.from_scenario(scn)
+        self.radio = RealtimeRadio(RadioModel.from_scenario(scn), slot, self.timing)
+        self.rho = np.full(1, scn.sph.rho0)
+        self.state: lockstep.State | None = None
+        self.true_x = np.asarray(x0, dtype=float)
+        self.direction = np.zeros(2)
+        self.direction_tick = -1  # the state tick `direction` was asked for
+        self.field_failures = 0
+        self.overruns = 0
+        self.skipped_states = 0
+
+    def take(self, state: lockstep.State) -> bool:
+        """Keep `state` if it is newer than the one held; True if it was kept."""
+        if self.state is not None:
+            if state.tick <= self.state.tick:
+                return False
+            self.skipped_states += state.tick - self.state.tick - 1
+        self.state = state
+        self.true_x = state.true_x
+        return True
+
+    def step(self, now: float) -> ControlOutput:
+        """The control of the held state, with what the radio has released at `now`."""
+        assert self.state is not None
+        own = RobotState(self.state.x[None], self.state.v[None], self.rho)
+        out = control_law(self.params, own, self.radio.inbox(now), self.direction[None])
+        self.rho = out.rho
+        return out
+
+    def counts(self, malformed: int) -> dict[str, int]:
+        """lockstep.REALTIME_COUNTS of this robot; `malformed` from its message layer."""
+        return self.radio.counts | {
+            "malformed": malformed,
+            "field_failures": self.field_failures,
+            "overruns": self.overruns,
+            "skipped_states": self.skipped_states,
+        }
+
+
+class RealtimeLink(Link):
+    """node.Link for a real-time robot: the same beacon cells, publishers and field
+    querier logic, with a newest-state ring instead of a FIFO of states, a field timeout
+    that fits in one period, beacons handed to the radio with their receipt time, and
+    RealtimeControl reports."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run: str,
+        robot: RealtimeRobot,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        # The robot stands in for a RobotNode: Link reads only its scn and slot.
+        super().__init__(session, run, robot)
+        self.robot = robot
+        self.clock = clock
+        self._taken: list[lockstep.Beacon] = []
+        self.states.undeclare()
+        self.states = session.declare_subscriber(
+            wire.state_key(run, robot.slot), zenoh.handlers.RingChannel(STATE_RING)
+        )
+        # A lock-step robot waits up to FIELD_ATTEMPTS x 10 s; a real-time one must not
+        # stall its loop: all attempts together take at most one period.
+        self.querier.undeclare()
+        self.querier = session.declare_querier(
+            wire.field_key(run), timeout=robot.timing.period / FIELD_ATTEMPTS
+        )
+        self.stop: lockstep.Stop | None = None
+
+    def _drain(self, sub: zenoh.Subscriber) -> None:
+        while (sample := sub.handler.try_recv()) is not None:
+            try:
+                self._taken.append(lockstep.decode_beacon(sample.payload.to_bytes()))
+                self.counts.count_ok()
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+
+    def drain_beacons(self) -> None:
+        """Every beacon waiting in the subscriptions goes to the radio, stamped now."""
+        super().drain_beacons()
+        taken, self._taken = self._taken, []
+        self.robot.radio.receive(taken, self.clock(), self.robot.true_x)
+
+    def drain_states(self) -> bool:
+        """Take the newest well-formed state (or note the stop): True if it is new."""
+        new = False
+        while (sample := self.states.handler.try_recv()) is not None:
+            try:
+                message = lockstep.decode_state(sample.payload.to_bytes())
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                continue
+            self.counts.count_ok()
+            if isinstance(message, lockstep.Stop):
+                self.stop = message
+            else:
+                new = self.robot.take(message) or new
+        return new
+
+    def ask_field(self) -> None:
+        """E/|E| at the held state's sensed x, once per state; the last one on failure."""
+        state = self.robot.state
+        if state is None or state.tick == self.robot.direction_tick:
+            return
+        direction = self.direction(state.x)
+        if direction is None:
+            self.robot.field_failures += 1
+        else:
+            self.robot.direction = direction
+        self.robot.direction_tick = state.tick  # a failure is not retried for this state
+
+    def ready(self) -> None:
+        """The lock-step ready control: subscribed, waiting for the first state (with the
+        pid, so the orchestrator can signal this process)."""
+        rho = float(self.robot.rho[0])
+        c = lockstep.Control(
+            lockstep.READY_TICK,
+            self.robot.slot,
+            np.zeros(2),
+            rho,
+            self.counts.malformed,
+            pid=os.getpid(),
+        )
+        self.control.put(lockstep.encode_control(c))
+
+    def report(self, tick: int, u: np.ndarray, rho: float) -> None:
+        state = self.robot.state
+        assert state is not None
+        counts = self.robot.counts(self.counts.malformed)
+        c = lockstep.RealtimeControl(tick, state.tick, self.robot.slot, u, rho, counts)
+        self.control.put(lockstep.encode_realtime_control(c))
+
+
+def serve_realtime(
+    session: zenoh.Session, run: str, assignment: lockstep.Assignment, scn: Scenario
+) -> int:
+    """Run the robot's own loop until the orchestrator says stop."""
+    a = assignment
+    robot = RealtimeRobot(scn, a.slot, a.n, a.time_scale, a.x0)
+    link = RealtimeLink(session, run, robot)
+    link.subscribe_around(a.x0)
+    link.ready()
+    period = robot.timing.period
+    loop = 0
+    deadline = time.monotonic()
+    while True:
+        link.drain_states()
+        if link.stop is not None:
+            break
+        if robot.state is not None:
+            link.drain_beacons()
+            link.ask_field()
+            out = robot.step(time.monotonic())
+            link.subscribe_around(robot.true_x)
+            link.send(loop, out, robot.true_x)
+            loop += 1
+        deadline += period
+        now = time.monotonic()
+        if now > deadline:
+            if robot.state is not None:
+                robot.overruns += 1
+            deadline = now  # no catching up: the next iteration starts at once
+        else:
+            time.sleep(deadline - now)
+    c, cpu = robot.counts(link.counts.malformed), os.times()
+    print(
+        f"agent {a.slot}: stopped ({link.stop.reason}); realtime, {loop} loops of "
+        f"{period * 1e3:.1f} ms; "
+        + ", ".join(f"{k.replace('_', ' ')} {c[k]}" for k in lockstep.REALTIME_COUNTS)
+        + f", beacons in flight {robot.radio.in_flight}"
+        + (f" (last field failure: {link.problem})" if c["field_failures"] else "")
+        + f"; cpu {cpu.user + cpu.system:.2f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 0

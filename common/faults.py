@@ -1,0 +1,233 @@
+"""The fault schedule of a scenario (`[[faults]]`, docs/scenarios.md) as ticks and states.
+
+Times in the scenario are simulated seconds; a fault acts from the first tick at or
+after its `at` (tick = ceil(at / dt)) and, with a duration, up to but not including the
+first tick at or after `at + duration`. Both engines read the schedule through this
+module, so they agree to the tick:
+
+- robot faults (kill, restart, freeze) change who is *active* at a tick: an active robot
+  thinks, sends its beacon and its control, and hears the beacons sent at the previous
+  tick; a frozen or dead robot does none of these and is held at zero acceleration
+  (a dead one also stops: its velocity is set to zero when it dies);
+- a field outage makes every field query of its ticks fail: robots keep the last
+  direction they got;
+- channel faults and partitions make the `ChannelState` of a tick, which the receiving
+  radio layer (agent.radio) applies to the beacons sent at that tick. Robots do not read
+  this schedule: the orchestrator hands them the channel state when it changes.
+
+A `fraction` of the swarm is picked by keyed draws (pick): the same scenario and seed
+always pick the same robots, whatever the engine.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from common import streams
+
+if TYPE_CHECKING:
+    from common.scenario import Scenario
+
+Segment = tuple[tuple[float, float], tuple[float, float]]
+Rect = tuple[tuple[float, float], tuple[float, float]]
+
+
+def tick_at(t: float, dt: float) -> int:
+    """The first tick at or after simulated time t (s); robust to t / dt rounding."""
+    return max(0, math.ceil(t / dt - 1e-9))
+
+
+def pick(seed: int, index: int, n: int, fraction: float) -> list[int]:
+    """round(fraction n) slots of n, chosen by keyed draws for fault `index`, ascending."""
+    k = round(fraction * n)
+    draws = streams.uniform(seed, "faults/pick", index, np.arange(n), 0)
+    return sorted(np.argsort(draws, kind="stable")[:k].tolist())
+
+
+@dataclass(frozen=True)
+class Zone:
+    """A channel change for the links with an end in `rect` (None: every link)."""
+
+    rect: Rect | None
+    loss: float | None
+    latency: int | None
+    jitter: int | None
+
+
+@dataclass(frozen=True)
+class ChannelState:
+    """The channel for beacons sent at one tick: the [network] base values, then every
+    active zone in schedule order (a later one wins where zones overlap), and the
+    partition segments no beacon crosses."""
+
+    loss: float
+    latency: int
+    jitter: int
+    zones: tuple[Zone, ...] = ()
+    cuts: tuple[Segment, ...] = ()
+
+    @property
+    def plain(self) -> bool:
+        """No zone and no cut: every link sees the base values."""
+        return not self.zones and not self.cuts
+
+    def to_wire(self) -> dict[str, Any]:
+        return {
+            "loss": self.loss,
+            "latency": self.latency,
+            "jitter": self.jitter,
+            "zones": [
+                {
+                    "rect": None if z.rect is None else [list(z.rect[0]), list(z.rect[1])],
+                    "loss": z.loss,
+                    "latency": z.latency,
+                    "jitter": z.jitter,
+                }
+                for z in self.zones
+            ],
+            "cuts": [[list(a), list(b)] for a, b in self.cuts],
+        }
+
+    def link_values(
+        self, sender_x: np.ndarray, receiver_x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per link (M,): loss probability, latency, jitter (ticks) and whether a cut
+        separates its ends; true positions (M, 2) at the send tick, metres."""
+        m = len(sender_x)
+        loss = np.full(m, self.loss)
+        latency = np.full(m, self.latency, np.int64)
+        jitter = np.full(m, self.jitter, np.int64)
+        for z in self.zones:
+            if z.rect is None:
+                hit = np.ones(m, bool)
+            else:
+                hit = in_rect(sender_x, z.rect) | in_rect(receiver_x, z.rect)
+            if z.loss is not None:
+                loss[hit] = z.loss
+            if z.latency is not None:
+                latency[hit] = z.latency
+            if z.jitter is not None:
+                jitter[hit] = z.jitter
+        cut = np.zeros(m, bool)
+        for segment in self.cuts:
+            cut |= crosses(sender_x, receiver_x, segment)
+        return loss, latency, jitter, cut
+
+
+def channel_from_wire(m: dict[str, Any]) -> ChannelState:
+    """Inverse of ChannelState.to_wire; raises ValueError/KeyError/TypeError on bad input
+    (common.lockstep turns them into MalformedMessage)."""
+    zones = tuple(
+        Zone(
+            None if z["rect"] is None else (tuple(z["rect"][0]), tuple(z["rect"][1])),
+            z["loss"],
+            z["latency"],
+            z["jitter"],
+        )
+        for z in m["zones"]
+    )
+    cuts = tuple((tuple(a), tuple(b)) for a, b in m["cuts"])
+    return ChannelState(m["loss"], m["latency"], m["jitter"], zones, cuts)  # type: ignore[arg-type]
+
+
+def in_rect(xy: np.ndarray, rect: Rect) -> np.ndarray:
+    """Points (M, 2) inside the closed axis-aligned rectangle [[x0, y0], [x1, y1]]."""
+    (x0, y0), (x1, y1) = rect
+    x, y = xy[:, 0], xy[:, 1]
+    return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+
+
+def crosses(a: np.ndarray, b: np.ndarray, segment: Segment) -> np.ndarray:
+    """Whether each segment a-b (M, 2 each) properly crosses or touches `segment`.
+
+    Orientation tests in plain float arithmetic, elementwise: the same link gives the
+    same answer in a batch of one or of all.
+    """
+    (px, py), (qx, qy) = segment
+    ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+
+    def orient(x1: Any, y1: Any, x2: Any, y2: Any, x3: Any, y3: Any) -> np.ndarray:
+        return np.sign((x2 - x1) * (y3 - y1) - (y2 - y1) * (x3 - x1))
+
+    o1 = orient(px, py, qx, qy, ax, ay)
+    o2 = orient(px, py, qx, qy, bx, by)
+    o3 = orient(ax, ay, bx, by, px, py)
+    o4 = orient(ax, ay, bx, by, qx, qy)
+    return (o1 * o2 <= 0) & (o3 * o4 <= 0) & ~((o1 == 0) & (o2 == 0) & (o3 == 0) & (o4 == 0))
+
+
+@dataclass(frozen=True)
+class RobotEvent:
+    """Robots killed or restarted at a tick (slots ascending)."""
+
+    tick: int
+    kind: str
+    robots: tuple[int, ...]
+
+
+@dataclass
+class Schedule:
+    """The faults of a scenario in ticks."""
+
+    base: ChannelState
+    events: list[RobotEvent] = field(default_factory=list)
+    freezes: list[tuple[int, int, tuple[int, ...]]] = field(default_factory=list)
+    outages: list[tuple[int, int]] = field(default_factory=list)
+    zones: list[tuple[int, int, Zone]] = field(default_factory=list)
+    cuts: list[tuple[int, int, Segment]] = field(default_factory=list)
+
+    @classmethod
+    def from_scenario(cls, scn: Scenario) -> Schedule:
+        net, dt, n = scn.network, scn.time.dt, scn.swarm.count
+        end_of_run = scn.ticks + 1
+        sched = cls(ChannelState(net.loss, net.latency, net.jitter))
+        for i, f in enumerate(scn.faults):
+            start = tick_at(f.at, dt)
+            duration = getattr(f, "duration", None)
+            stop = end_of_run if duration is None else tick_at(f.at + duration, dt)
+            if f.kind in ("kill", "restart", "freeze"):
+                robots = tuple(f.robots) if f.robots else tuple(pick(scn.seed, i, n, f.fraction))
+                if f.kind == "freeze":
+                    sched.freezes.append((start, stop, robots))
+                else:
+                    sched.events.append(RobotEvent(start, f.kind, tuple(sorted(set(robots)))))
+            elif f.kind == "field_outage":
+                sched.outages.append((start, stop))
+            elif f.kind == "channel":
+                zone = Zone(f.region, f.loss, f.latency, f.jitter)
+                sched.zones.append((start, stop, zone))
+            elif f.kind == "partition":
+                sched.cuts.append((start, stop, f.line))
+        sched.events.sort(key=lambda e: e.tick)  # stable: same-tick events in file order
+        return sched
+
+    @property
+    def empty(self) -> bool:
+        return not (self.events or self.freezes or self.outages or self.zones or self.cuts)
+
+    def events_at(self, tick: int) -> list[RobotEvent]:
+        return [e for e in self.events if e.tick == tick]
+
+    def frozen_at(self, tick: int, n: int) -> np.ndarray:
+        """(n,) bool: robots frozen at `tick`."""
+        frozen = np.zeros(n, bool)
+        for start, stop, robots in self.freezes:
+            if start <= tick < stop:
+                frozen[list(robots)] = True
+        return frozen
+
+    def outage_at(self, tick: int) -> bool:
+        return any(start <= tick < stop for start, stop in self.outages)
+
+    def channel_at(self, tick: int) -> ChannelState:
+        """The channel for beacons sent at `tick`."""
+        zones = tuple(z for start, stop, z in self.zones if start <= tick < stop)
+        cuts = tuple(c for start, stop, c in self.cuts if start <= tick < stop)
+        if not zones and not cuts:
+            return self.base
+        b = self.base
+        return ChannelState(b.loss, b.latency, b.jitter, zones, cuts)

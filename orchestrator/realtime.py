@@ -1,0 +1,306 @@
+"""The real-time multi-process driver (`run --engine processes --realtime`).
+
+The same processes as lock-step (orchestrator.emulation.fleet_launched: router, field
+service, one process per robot), admitted in "realtime" mode; then the physics runs on
+its own wall-clock schedule and never waits for a robot: tick k starts at
+t0 + k dt / time_scale (time_scale: simulated seconds per wall second). Per tick it
+1. publishes every robot's state_k (sensed = true x, v; true x for the radio layer) with
+   congestion control DROP: only the newest state matters, and a blocked put would stall
+   the physics clock (and possibly the router, zenoh issue #1876) for every robot because
+   of one slow link; a dropped state is superseded one period later;
+2. takes every control that has arrived (the newest per robot wins);
+3. records the frame and integrates with the newest control of each robot, held since it
+   arrived (zero-order hold; zero before a robot's first control).
+It counts overruns (ticks that ended after the next tick was due: the physics fell
+behind its schedule, then catches up by running ticks back to back) and the age of the
+controls used (tick minus the tick of the state each control was computed from).
+
+The per-link radio ledger of lock-step cannot be kept here: each robot's radio layer
+decides alone, on the wall clock, so the ledger carries the counts the robots report.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from common import lockstep, wire
+from common.faults import ChannelState
+from common.scenario import Scenario, ScenarioError
+from orchestrator.emulation import Fleet, fleet_launched
+from orchestrator.engine import SKIN_H, DirectionField, FrameSink, RunSummary
+from orchestrator.physics import World
+from orchestrator.proximity import PairList
+
+DEFAULT_TIME_SCALE = 0.25
+"""Simulated seconds per wall second: 81 robot processes on 2 cores keep a 40 ms loop."""
+AGE_BINS = 256
+"""Control ages (ticks) are histogrammed; the last bin holds every older age."""
+DROP = {
+    "congestion_control": zenoh.CongestionControl.DROP,
+    "reliability": zenoh.Reliability.RELIABLE,
+    "express": True,
+}
+"""Publisher options of the real-time states: drop rather than block, do not batch."""
+
+
+class RealtimeFleet(Fleet):
+    """A Fleet whose states go out with DROP and whose controls are taken as they come.
+    The stop message still goes out on Fleet's blocking publishers: it must arrive."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run: str,
+        scn: Scenario,
+        check: Callable[[], None],
+        time_scale: float = DEFAULT_TIME_SCALE,
+    ) -> None:
+        super().__init__(session, run, scn, check)
+        self.time_scale = time_scale
+        net = scn.network
+        # The channel every state carries (lock-step's radio reads it; a real-time robot
+        # takes its channel from the scenario: no channel faults in real time yet).
+        self.channel = ChannelState(net.loss, net.latency, net.jitter)
+        self._newest = [
+            session.declare_publisher(wire.state_key(run, i), **DROP) for i in range(self.n)
+        ]
+
+    def publish(self, tick: int, x: np.ndarray, v: np.ndarray) -> None:
+        """state_tick of every robot (sensed = true: no sensor noise yet)."""
+        for i, pub in enumerate(self._newest):
+            # heard_x (lock-step's position at tick - 1) is not read by a real-time robot.
+            state = lockstep.encode_state(
+                tick, x[i], v[i], x[i], heard_x=x[i], channel=self.channel
+            )
+            pub.put(state)
+
+    def take(self) -> list[lockstep.RealtimeControl]:
+        """Every well-formed control that has arrived (malformed ones are counted)."""
+        out = []
+        while True:
+            try:
+                payload = self._inbox.get_nowait()
+            except queue.Empty:
+                return out
+            try:
+                c = lockstep.decode_realtime_control(payload)
+                if c.slot >= self.n:
+                    raise wire.MalformedMessage(f"slot {c.slot} out of range")
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                continue
+            self.counts.count_ok()
+            out.append(c)
+
+
+class RealtimeEngine:
+    """Physics on the wall clock with zero-order hold on the robots' latest controls.
+
+    clock and sleep are injectable (seconds) for tests; the default is the monotonic clock.
+    """
+
+    def __init__(
+        self,
+        scn: Scenario,
+        field: DirectionField,
+        fleet: RealtimeFleet,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        del field  # the robots ask the field service; kept for the engines' signature
+        self.scn = scn
+        self.fleet = fleet
+        self.clock = clock
+        self.sleep = sleep
+        self.time_scale = fleet.time_scale
+        self.period = scn.time.dt / self.time_scale
+        n = self.n = fleet.n
+        self.world = World(scn, fleet.x0)
+        self.pairs = PairList(scn.control.comm_range, SKIN_H * scn.sph.h)
+        self.u = np.zeros((n, 2))
+        self.rho = np.full(n, scn.sph.rho0)
+        self.loop = np.full(n, -1, np.int64)  # robot loop of the held control
+        self.state_tick = np.full(n, -1, np.int64)  # state tick it was computed from
+        self.controls = np.zeros(n, np.int64)
+        self.counts = np.zeros((n, len(lockstep.REALTIME_COUNTS)), np.int64)
+        self.superseded = 0  # controls older than the one already held
+        self.ages = np.zeros(AGE_BINS, np.int64)
+        self.zero_held = 0  # robot-ticks integrated before the robot's first control
+        self.overruns = 0
+        self.max_lag = 0.0  # s a tick started after it was due, at most
+        self.tick = 0
+
+    def _take(self) -> None:
+        for c in self.fleet.take():
+            i = c.slot
+            self.controls[i] += 1
+            if c.loop <= self.loop[i]:
+                self.superseded += 1
+                continue
+            self.loop[i] = c.loop
+            self.state_tick[i] = c.state_tick
+            self.u[i] = c.u
+            self.rho[i] = c.rho
+            self.counts[i] = [c.counts[k] for k in lockstep.REALTIME_COUNTS]
+
+    def _account(self, tick: int) -> None:
+        """Pairs for the collision log and the ages of the controls used at `tick`."""
+        x = self.world.x
+        pairs = self.pairs.update(x)
+        d = x.take(pairs.i, axis=0) - x.take(pairs.j, axis=0)
+        self.world.account_pairs(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        held = self.state_tick >= 0
+        self.zero_held += int(self.n - held.sum())
+        age = np.minimum(tick - self.state_tick[held], AGE_BINS - 1)
+        self.ages += np.bincount(np.maximum(age, 0), minlength=AGE_BINS)
+
+    def _record(self, sink: FrameSink | None, tick: int) -> None:
+        if sink is not None:
+            sink.append(tick, tick * self.scn.time.dt, self.world.x, self.world.v, self.rho)
+
+    def run(
+        self,
+        ticks: int | None = None,
+        sink: FrameSink | None = None,
+        progress: Callable[[int], None] | None = None,
+    ) -> RunSummary:
+        """Run `ticks` ticks (default: the scenario's duration) on the wall clock, then
+        record the final state. progress(n): n ticks done since the previous call."""
+        ticks = self.scn.ticks if ticks is None else ticks
+        every = max(1, ticks // 200)
+        start = self.clock()
+        for k in range(ticks):
+            due = start + k * self.period
+            now = self.clock()
+            if now < due:
+                self.sleep(due - now)
+            else:
+                self.max_lag = max(self.max_lag, now - due)
+            self.tick = k
+            self.fleet.publish(k, self.world.x, self.world.v)
+            self._take()
+            self._record(sink, k)
+            self._account(k)
+            self.world.step(self.u)
+            if self.clock() > due + self.period:
+                self.overruns += 1
+            if progress is not None and (k + 1) % every == 0:
+                progress(every)
+        self.tick = ticks
+        self._take()
+        self._record(sink, ticks)
+        self._account(ticks)
+        wall = self.clock() - start
+        if progress is not None and ticks % every:
+            progress(ticks % every)
+        events = self.world.log.as_events()
+        if not np.isfinite(events["min_pair_distance"]):
+            events["min_pair_distance"] = None
+        return RunSummary(events, self.ledger(ticks, wall), ticks, wall)
+
+    def ledger(self, ticks: int, wall: float) -> dict[str, Any]:
+        """The run's real-time ledger: schedule, control ages, the robots' counts."""
+        per_robot = dict(zip(lockstep.REALTIME_COUNTS, self.counts.T.tolist(), strict=True))
+        totals = {k: int(sum(v)) for k, v in per_robot.items()}
+        in_range = totals["received"] - totals["out_of_range"] - totals["reordered"]
+        totals["loss_fraction"] = totals["lost"] / in_range if in_range else None
+        return {
+            "mode": "realtime",
+            "schedule": {
+                "time_scale": self.time_scale,
+                "period_ms": self.period * 1e3,
+                "ticks": ticks,
+                "scheduled_seconds": ticks * self.period,
+                "wall_seconds": wall,
+                "overruns": self.overruns,
+                "max_lag_ms": self.max_lag * 1e3,
+            },
+            "control_age": self._age_summary(),
+            "robots": {
+                "controls": self.controls.tolist(),
+                "loops": (self.loop + 1).tolist(),
+                **per_robot,
+            },
+            "totals": totals,
+            "messages": {
+                "controls_ok": self.fleet.counts.ok,
+                "controls_malformed": self.fleet.counts.malformed,
+                "controls_superseded": self.superseded,
+                "last_error": self.fleet.counts.last_error,
+            },
+            "definitions": (
+                "schedule: tick k is due at t0 + k period (period = dt / time_scale wall "
+                "s); overruns = ticks that ended after the next tick was due; max_lag_ms = "
+                "the latest a tick started after it was due. control_age: per robot and "
+                "tick, the tick minus the tick of the state the held control was computed "
+                "from (ticks; ms = wall ms); zero_held = robot-ticks before a robot's first "
+                "control (u = 0). robots: controls received, loops done (newest control), "
+                "and each robot's own counts (agent/realtime.py RADIO_COUNTS) as of its "
+                "newest control; totals.loss_fraction = lost / (received - out_of_range - "
+                "reordered)."
+            ),
+        }
+
+    def _age_summary(self) -> dict[str, Any]:
+        total = int(self.ages.sum())
+        summary: dict[str, Any] = {"samples": total, "zero_held": self.zero_held}
+        if not total:
+            return summary
+        bins = np.arange(AGE_BINS)
+        cdf = np.cumsum(self.ages) / total
+        ticks = {
+            "mean": float((bins * self.ages).sum() / total),
+            "p50": int(np.searchsorted(cdf, 0.5)),
+            "p95": int(np.searchsorted(cdf, 0.95)),
+            "max": int(bins[self.ages > 0].max()),
+        }
+        summary["ticks"] = ticks
+        summary["ms"] = {k: v * self.period * 1e3 for k, v in ticks.items()}
+        summary["histogram"] = self.ages[: ticks["max"] + 1].tolist()
+        return summary
+
+
+@contextlib.contextmanager
+def launched(
+    scn: Scenario,
+    field: DirectionField,
+    scenario_file: Path,
+    out_dir: Path,
+    listen: str | None = None,
+    log: Callable[[str], None] = print,
+    time_scale: float = DEFAULT_TIME_SCALE,
+) -> Iterator[RealtimeEngine]:
+    """A RealtimeEngine with its router, field service and robot processes running (the
+    lock-step launch, orchestrator.emulation.fleet_launched, in "realtime" mode)."""
+    if not (time_scale > 0.0 and np.isfinite(time_scale)):
+        raise ScenarioError(f"--time-scale must be a finite number > 0, got {time_scale}")
+    if scn.faults:
+        raise ScenarioError("[[faults]] are not applied in real-time mode yet: remove them")
+
+    def make_fleet(
+        session: zenoh.Session, run: str, s: Scenario, check: Callable[[], None]
+    ) -> RealtimeFleet:
+        return RealtimeFleet(session, run, s, check, time_scale)
+
+    with fleet_launched(
+        scn,
+        scenario_file,
+        out_dir,
+        listen,
+        log,
+        mode="realtime",
+        time_scale=time_scale,
+        make_fleet=make_fleet,
+    ) as fleet:
+        assert isinstance(fleet, RealtimeFleet)
+        period = scn.time.dt / time_scale
+        log(f"realtime: time scale {time_scale:g}, physics and robot period {period * 1e3:.1f} ms")
+        yield RealtimeEngine(scn, field, fleet)

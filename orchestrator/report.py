@@ -1,0 +1,523 @@
+"""The summary and report of a sweep directory (orchestrator.sweep, docs/sweeps.md).
+
+    summary.csv   one row per complete run, in grid order: the swept keys, seed, then
+                  every scalar metric of its metrics.json (nested tables flattened to
+                  dotted columns, lists left out), wall-clock metrics excluded
+    timing.csv    the same rows with the wall-clock numbers only
+    report.md     figures (figures/*.png), a table of means, the runs that did not
+                  converge, the cells that failed to run
+
+summary.csv is a function of the runs' metrics.json files only: floats are written as
+Python's shortest round-trip repr, None as an empty field, booleans as true/false, so
+the same runs give the same bytes. Figures are drawn on bare matplotlib Figures (Agg,
+no pyplot), like orchestrator.figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import math
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.figure import Figure
+from scipy import stats
+
+from orchestrator.metrics import CONVERGED_FRACTION
+from orchestrator.record import read_status
+from orchestrator.sweep import CELL_JSON, CELL_OUTPUT, SWEEP_JSON, safe_label
+
+SUMMARY_CSV, TIMING_CSV, REPORT_MD = "summary.csv", "timing.csv", "report.md"
+FIGURES_DIR = "figures"
+TIMING_KEYS = ("wall_seconds", "ticks_per_second")  # wall clock: differ between equal runs
+PLOTTED = (
+    "in_band_fraction",
+    "mean_curve_distance",
+    "t95",
+    "arc_count_cv",
+    "min_pair_distance",
+    "final_components",
+)
+CONFIDENCE = 0.95
+MAX_LINES = 6  # more combinations of the other axes than this: pool them in one line
+PANEL_INCHES = (3.7, 2.9)
+DPI = 100
+
+
+@dataclass(frozen=True)
+class Run:
+    """One cell of the grid as found on disk. `metrics` is None unless complete."""
+
+    name: str
+    params: dict[str, str]  # swept key -> value label
+    index: tuple[int, ...]
+    seed: int
+    metrics: dict[str, Any] | None
+    state: str  # "complete", or why not: "missing", "failed (exit 1)", ...
+    seconds: float | None  # the child's wall time, from sweep_cell.json
+
+    @property
+    def complete(self) -> bool:
+        return self.metrics is not None
+
+
+def load_sweep(out: Path) -> dict[str, Any]:
+    return json.loads((Path(out) / SWEEP_JSON).read_text())
+
+
+def load_runs(out: Path, sweep: dict[str, Any]) -> list[Run]:
+    """Every cell of sweep.json, in grid order, with its metrics if it completed."""
+    runs = []
+    for c in sweep["cells"]:
+        cell_dir = Path(out) / c["name"]
+        marker = _read_json(cell_dir / CELL_JSON)
+        metrics = _read_json(cell_dir / "metrics.json")
+        state = read_status(cell_dir).get("state")
+        exit_status = None if marker is None else marker.get("exit_status")
+        if exit_status == 0 and state == "complete" and metrics is not None:
+            what = "complete"
+        elif not cell_dir.exists():
+            what, metrics = "not run", None
+        elif marker is None:
+            what, metrics = f"stopped (record {state or 'absent'})", None
+        else:
+            what, metrics = f"failed (exit {exit_status}, record {state or 'absent'})", None
+        seconds = None if marker is None else marker.get("seconds")
+        runs.append(
+            Run(c["name"], dict(c["params"]), tuple(c["index"]), c["seed"], metrics, what, seconds)
+        )
+    return runs
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+# ---------------------------------------------------------------------- summary.csv
+
+
+def flatten(metrics: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """Scalar metrics with nested tables as dotted keys
+    ({"pass_side_fractions": {"left": ..}} -> "pass_side_fractions.left"), and the keys
+    of the lists left out (per-robot or per-edge lists have no fixed column set)."""
+    scalars: dict[str, Any] = {}
+    skipped: list[str] = []
+
+    def walk(obj: dict[str, Any], prefix: str) -> None:
+        for k, v in obj.items():
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                walk(v, key + ".")
+            elif isinstance(v, list):
+                skipped.append(key)
+            else:
+                scalars[key] = v
+
+    walk(metrics, "")
+    return scalars, skipped
+
+
+def csv_text(value: Any) -> str:
+    """A field of summary.csv: deterministic for equal values."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def summary_table(
+    sweep: dict[str, Any], runs: list[Run]
+) -> tuple[list[str], list[list[str]], list[str]]:
+    """(header, rows, skipped non-scalar metric keys) of summary.csv. Metric columns are
+    the union over the runs, in the order they first appear (grid order)."""
+    keys = [a["key"] for a in sweep["axes"]]
+    flat = [flatten(r.metrics) for r in runs if r.metrics is not None]
+    columns: dict[str, None] = {}
+    skipped: dict[str, None] = {}
+    for scalars, lists in flat:
+        columns.update((k, None) for k in scalars if k not in TIMING_KEYS)
+        skipped.update((k, None) for k in lists)
+    metric_cols = [k for k in columns if k not in skipped]
+    done = [r for r in runs if r.complete]
+    rows = [
+        [r.params[k] for k in keys]
+        + [str(r.seed)]
+        + [csv_text(scalars.get(k)) for k in metric_cols]
+        for r, (scalars, _) in zip(done, flat, strict=True)
+    ]
+    return [*keys, "seed", *metric_cols], rows, list(skipped)
+
+
+def timing_table(sweep: dict[str, Any], runs: list[Run]) -> tuple[list[str], list[list[str]]]:
+    keys = [a["key"] for a in sweep["axes"]]
+    rows = [
+        [r.params[k] for k in keys]
+        + [str(r.seed)]
+        + [csv_text((r.metrics or {}).get(k)) for k in TIMING_KEYS]
+        + [csv_text(r.seconds)]
+        for r in runs
+        if r.complete
+    ]
+    return [*keys, "seed", *TIMING_KEYS, "run_seconds"], rows
+
+
+def write_csv(path: Path, header: list[str], rows: list[list[str]]) -> None:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    path.write_text(buf.getvalue(), encoding="utf-8")
+
+
+# ----------------------------------------------------------------------- statistics
+
+
+def mean_ci(values: list[float], confidence: float = CONFIDENCE) -> tuple[float, float, int]:
+    """Mean, half-width of the Student-t confidence interval of the mean, and n, over
+    the finite values; the half-width is NaN with fewer than two (no spread to use)."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    n = len(v)
+    if n == 0:
+        return math.nan, math.nan, 0
+    mean = float(v.mean())
+    if n < 2:
+        return mean, math.nan, 1
+    t = float(stats.t.ppf(0.5 + confidence / 2.0, n - 1))
+    return mean, t * float(v.std(ddof=1)) / math.sqrt(n), n
+
+
+def _number(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value)
+
+
+def _metric(run: Run, key: str) -> float | None:
+    return None if run.metrics is None else _number(run.metrics.get(key))
+
+
+def _numeric_axis(axis: dict[str, Any]) -> bool:
+    return all(_number(v) is not None for v in axis["values"])
+
+
+def _order(axis: dict[str, Any]) -> list[int]:
+    """Value indices in plotting order: by value on a numeric axis, else as given."""
+    idx = list(range(len(axis["values"])))
+    return sorted(idx, key=lambda i: axis["values"][i]) if _numeric_axis(axis) else idx
+
+
+def _wrapped(label: str, width: int = 24) -> str:
+    """A value label as a tick label: whole (values may differ only at the end), wrapped."""
+    return textwrap.fill(label, width, break_on_hyphens=False)
+
+
+# -------------------------------------------------------------------------- figures
+
+
+def _panels(n: int) -> tuple[Figure, list[Any]]:
+    cols = min(3, n)
+    rows = -(-n // cols)
+    fig = Figure(figsize=(PANEL_INCHES[0] * cols, PANEL_INCHES[1] * rows), layout="constrained")
+    axs = fig.subplots(rows, cols, squeeze=False).ravel().tolist()
+    for ax in axs[n:]:
+        ax.set_visible(False)
+    return fig, axs[:n]
+
+
+def metric_figure(
+    path: Path, sweep: dict[str, Any], runs: list[Run], which: int
+) -> tuple[Path, bool]:
+    """PLOTTED metrics against swept axis `which`: mean over seeds and its 95 % band, one
+    line per combination of the other axes' values, or (more than MAX_LINES of them)
+    one line pooling them all. Returns (path, pooled)."""
+    axes = sweep["axes"]
+    axis = axes[which]
+    others = [j for j in range(len(axes)) if j != which]
+    combos = list(itertools.product(*(range(len(axes[j]["values"])) for j in others)))
+    pooled = len(combos) > MAX_LINES
+    groups: list[tuple[str, Any]] = []
+    if pooled:
+        groups = [(f"mean over {', '.join(axes[j]['key'] for j in others)}", None)]
+    else:
+        for combo in combos:
+            label = ", ".join(
+                f"{axes[j]['key']}={axes[j]['labels'][i]}"
+                for j, i in zip(others, combo, strict=True)
+            )
+            groups.append((label, combo))
+    order = _order(axis)
+    numeric = _numeric_axis(axis)
+    xs = [float(axis["values"][i]) for i in order] if numeric else list(range(len(order)))
+    fig, panels = _panels(len(PLOTTED))
+    for ax, key in zip(panels, PLOTTED, strict=True):
+        if all(_metric(r, key) is None for r in runs):
+            _no_values(ax)
+        for label, combo in groups:
+            mean, half = [], []
+            for i in order:
+                sel = [
+                    r
+                    for r in runs
+                    if r.complete
+                    and r.index[which] == i
+                    and (combo is None or tuple(r.index[j] for j in others) == combo)
+                ]
+                m, h, _ = mean_ci([_metric(r, key) for r in sel])
+                mean.append(m)
+                half.append(h)
+            mu, hw = np.asarray(mean), np.asarray(half)
+            (line,) = ax.plot(xs, mu, marker="o", ms=3.5, label=label or None)
+            ax.fill_between(xs, mu - hw, mu + hw, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_title(key, fontsize=9)
+        ax.set_xlabel(axis["key"], fontsize=8)
+        ax.tick_params(labelsize=7)
+        if not numeric:
+            ax.set_xticks(xs, [_wrapped(axis["labels"][i]) for i in order], fontsize=6)
+        ax.grid(alpha=0.3)
+    if any(label for label, _ in groups):
+        handles, labels = panels[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=7)
+    fig.suptitle(
+        f"against {axis['key']}: mean over seeds, {CONFIDENCE:.0%} Student-t band", fontsize=10
+    )
+    fig.savefig(path, dpi=DPI)
+    return path, pooled
+
+
+def heatmap_figure(path: Path, sweep: dict[str, Any], runs: list[Run], a: int, b: int) -> Path:
+    """PLOTTED metrics' mean over seeds (and over any other axes) on the (a, b) grid."""
+    axes = sweep["axes"]
+    ax_a, ax_b = axes[a], axes[b]
+    oa, ob = _order(ax_a), _order(ax_b)
+    cmap = colormaps["viridis"].with_extremes(bad="0.85")  # a copy: grey for no run
+    fig, panels = _panels(len(PLOTTED))
+    for ax, key in zip(panels, PLOTTED, strict=True):
+        grid = np.full((len(ob), len(oa)), np.nan)
+        for row, j in enumerate(ob):
+            for col, i in enumerate(oa):
+                sel = [r for r in runs if r.complete and r.index[a] == i and r.index[b] == j]
+                grid[row, col] = mean_ci([_metric(r, key) for r in sel])[0]
+        image = ax.imshow(np.ma.masked_invalid(grid), origin="lower", aspect="auto", cmap=cmap)
+        fig.colorbar(image, ax=ax, shrink=0.85).ax.tick_params(labelsize=7)
+        if not np.isfinite(grid).any():
+            _no_values(ax)
+        for row, col in itertools.product(range(len(ob)), range(len(oa))):
+            value = grid[row, col]
+            if math.isfinite(value):
+                dark = float(image.norm(value)) < 0.5  # the lower half of viridis is dark
+                colour = "white" if dark else "black"
+                ax.text(col, row, f"{value:.3g}", ha="center", va="center", fontsize=6, c=colour)
+        ax.set_xticks(range(len(oa)), [_wrapped(ax_a["labels"][i], 14) for i in oa], fontsize=6)
+        ax.set_yticks(range(len(ob)), [_wrapped(ax_b["labels"][j], 14) for j in ob], fontsize=6)
+        ax.set_xlabel(ax_a["key"], fontsize=8)
+        ax.set_ylabel(ax_b["key"], fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.set_title(key, fontsize=9)
+    fig.suptitle(f"mean over seeds: {ax_b['key']} against {ax_a['key']}", fontsize=10)
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def _no_values(ax: Any) -> None:
+    ax.text(0.5, 0.5, "null in every run", transform=ax.transAxes, ha="center", va="center")
+
+
+# ------------------------------------------------------------------------ report.md
+
+
+def not_converged(run: Run) -> bool:
+    """in_band_fraction < 0.95 at the end, or t95 null (never 95 % in band)."""
+    frac = _metric(run, "in_band_fraction")
+    return frac is None or frac < CONVERGED_FRACTION or _metric(run, "t95") is None
+
+
+def _fmt(value: float | None) -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:.4g}"
+
+
+def _fmt_ci(mean: float, half: float) -> str:
+    """`mean ± half`; a half-width that is rounding noise on equal values shows as 0."""
+    if not math.isfinite(half):
+        return _fmt(mean)
+    if half <= 1e-12 * max(abs(mean), 1e-300):
+        half = 0.0
+    return f"{_fmt(mean)} ± {_fmt(half)}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    esc = [[c.replace("|", "\\|") for c in row] for row in [header, *rows]]
+    out = ["| " + " | ".join(esc[0]) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(row) + " |" for row in esc[1:]]
+    return out
+
+
+def report_text(
+    sweep: dict[str, Any],
+    runs: list[Run],
+    skipped: list[str],
+    figures: list[tuple[str, Path, bool]],
+    heatmaps: list[tuple[str, Path]],
+    out: Path,
+) -> str:
+    axes = sweep["axes"]
+    keys = [a["key"] for a in axes]
+    done = [r for r in runs if r.complete]
+    broken = [r for r in runs if not r.complete]
+    lines = [
+        f"# Sweep report: {sweep['scenario_name']}",
+        "",
+        f"Command: `{sweep['command']}`",
+        "",
+        f"- scenario: `{sweep['scenario']}`, engine `{sweep['engine']}`, "
+        f"record every {sweep['record_every']} ticks",
+    ]
+    for a in axes:
+        lines.append(f"- swept `{a['key']}`: {', '.join(f'`{v}`' for v in a['labels'])}")
+    for a in sweep["fixed"]:
+        lines.append(f"- fixed `{a['key']}` = `{a['labels'][0]}`")
+    seeds = sweep["seeds"]
+    lines += [
+        f"- seeds: {seeds[0]} .. {seeds[-1]} ({len(seeds)} per grid point)",
+        f"- runs: {len(runs)}; {len(done)} complete, {len(broken)} failed or not run",
+        "",
+        f"`{SUMMARY_CSV}` has one row per complete run in grid order: the swept keys, "
+        "`seed`, then every scalar metric of the run's metrics.json (docs/metrics.md), nested "
+        f"tables as dotted columns; `{TIMING_CSV}` has the wall-clock numbers "
+        f"({', '.join(TIMING_KEYS)}, run_seconds), left out of the summary so that the same "
+        "runs give the same file.",
+    ]
+    if skipped:
+        lines.append(f"Lists not in the summary: {', '.join(f'`{k}`' for k in skipped)}.")
+    lines += ["", "## Metrics against each swept parameter", ""]
+    if figures:
+        lines.append(
+            f"Each point is the mean over the seeds of a cell, the band its {CONFIDENCE:.0%} "
+            "confidence interval (mean ± t(0.975, n-1) s/√n, Student t, s the sample standard "
+            "deviation; no band where n < 2). Runs whose metric is null are left out of that "
+            "metric's mean: `t95` is averaged over the runs that reached 95 % in band only "
+            "(see the table of runs that did not converge). With other swept axes, each "
+            f"combination of their values is its own line, unless there are more than "
+            f"{MAX_LINES} combinations: then one line pools them (the band then also spans "
+            "the other axes)."
+        )
+        lines.append("")
+        for key, path, pooled in figures:
+            how = " (other axes pooled)" if pooled else ""
+            lines += [f"![{key}{how}]({path.relative_to(out)})", ""]
+    else:
+        lines += ["No swept parameter: see the table of means.", ""]
+    if heatmaps:
+        lines += [
+            "## Heatmaps",
+            "",
+            "Mean over seeds"
+            + (", and over the other swept axes," if len(axes) > 2 else "")
+            + " of each metric on the grid of two swept parameters (grey: no complete run).",
+            "",
+        ]
+        for title, path in heatmaps:
+            lines += [f"![{title}]({path.relative_to(out)})", ""]
+    lines += ["## Means over seeds", ""]
+    mean_rows = []
+    for combo in itertools.product(*(range(len(a["values"])) for a in axes)):
+        sel = [r for r in done if r.index == combo]
+        row = [a["labels"][i] for a, i in zip(axes, combo, strict=True)] + [str(len(sel))]
+        for key in PLOTTED:
+            m, h, _ = mean_ci([_metric(r, key) for r in sel])
+            row.append(_fmt_ci(m, h))
+        mean_rows.append(row)
+    lines += _table([*keys, "runs", *PLOTTED], mean_rows)
+    lines += [
+        "",
+        "## Runs that did not converge",
+        "",
+        f"Complete runs with in_band_fraction < {CONVERGED_FRACTION} at the end or t95 null "
+        "(never that share in band).",
+        "",
+    ]
+    bad = [r for r in done if not_converged(r)]
+    if bad:
+        lines += _table(
+            ["run", "in_band_fraction", "t95", "final_components"],
+            [
+                [
+                    f"`{r.name}`",
+                    _fmt(_metric(r, "in_band_fraction")),
+                    _fmt(_metric(r, "t95")),
+                    _fmt(_metric(r, "final_components")),
+                ]
+                for r in bad
+            ],
+        )
+    else:
+        lines.append("None.")
+    lines += ["", "## Cells that failed to run", ""]
+    if broken:
+        lines += _table(
+            ["run", "state", "last output line"],
+            [[f"`{r.name}`", r.state, _last_line(out / r.name / CELL_OUTPUT)] for r in broken],
+        )
+        lines += ["", f"Each cell's output is in its `{CELL_OUTPUT}`."]
+    else:
+        lines.append("None.")
+    return "\n".join(lines) + "\n"
+
+
+def _last_line(path: Path) -> str:
+    """The last line of a child's output that is not the sweep's own note."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return "-"
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    lines = [ln for ln in lines if not ln.startswith("fluidswarm sweep:")] or lines
+    return f"`{lines[-1][:120]}`" if lines else "-"
+
+
+def build(out: Path) -> dict[str, Path]:
+    """Write summary.csv, timing.csv, figures/*.png and report.md from the cells of the
+    sweep directory `out`; returns their paths (figures as the directory)."""
+    out = Path(out)
+    sweep = load_sweep(out)
+    runs = load_runs(out, sweep)
+    header, rows, skipped = summary_table(sweep, runs)
+    write_csv(out / SUMMARY_CSV, header, rows)
+    write_csv(out / TIMING_CSV, *timing_table(sweep, runs))
+    fig_dir = out / FIGURES_DIR
+    fig_dir.mkdir(exist_ok=True)
+    for old in fig_dir.glob("*.png"):  # figures of a previous grid shape
+        old.unlink()
+    axes = sweep["axes"]
+    figures, heatmaps = [], []
+    if any(r.complete for r in runs):
+        for k, a in enumerate(axes):
+            path, pooled = metric_figure(fig_dir / f"vs_{safe_label(a['key'])}.png", sweep, runs, k)
+            figures.append((a["key"], path, pooled))
+        for i, j in itertools.combinations(range(len(axes)), 2):
+            name = f"heatmap_{safe_label(axes[i]['key'])}__{safe_label(axes[j]['key'])}.png"
+            title = f"{axes[j]['key']} against {axes[i]['key']}"
+            heatmaps.append((title, heatmap_figure(fig_dir / name, sweep, runs, i, j)))
+    (out / REPORT_MD).write_text(
+        report_text(sweep, runs, skipped, figures, heatmaps, out), encoding="utf-8"
+    )
+    return {
+        "summary": out / SUMMARY_CSV,
+        "timing": out / TIMING_CSV,
+        "report": out / REPORT_MD,
+        "figures": fig_dir,
+    }

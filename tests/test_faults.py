@@ -1,0 +1,206 @@
+"""The fault schedule (common/faults.py) and what the in-process engine does with it: kill,
+restart, freeze, field outage, channel changes by region, partitions; and the scenario
+validation of [[faults]]."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.faults import ChannelState, Schedule, Zone, crosses, pick, tick_at
+from common.scenario import ScenarioError, scenario_from_dict
+from orchestrator.engine import Engine, Frames
+
+BASE = {
+    "name": "t",
+    "seed": 5,
+    "domain": {"outer": [[0, 0], [30, 0], [30, 30], [0, 30]]},
+    "pattern": {"kind": "circle", "center": [20, 15], "radius": 3.0},
+    "swarm": {
+        "count": 16,
+        "start": {"kind": "grid", "origin": [4, 13], "rows": 4, "cols": 4, "spacing": 1.0},
+    },
+    "time": {"dt": 0.01, "duration": 1.0},
+}
+
+
+class Toward:
+    """Unit vectors toward a point (elementwise, like fieldsvc's)."""
+
+    def __init__(self, target: tuple[float, float]) -> None:
+        self.target = np.array(target)
+
+    def direction(self, xy: np.ndarray) -> np.ndarray:
+        d = self.target - xy
+        n = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        return d / np.maximum(n, 1e-12)[:, None]
+
+
+def scenario(faults: list[dict], **changes: object):
+    return scenario_from_dict({**BASE, **changes, "faults": faults})
+
+
+def run(scn) -> tuple[dict, Engine, dict]:
+    eng = Engine(scn, Toward((20.0, 15.0)))
+    frames = Frames(1)
+    summary = eng.run(sink=frames)
+    return frames.arrays(scn.time.dt), eng, summary.ledger
+
+
+def test_times_become_ticks_and_fractions_pick_the_same_robots() -> None:
+    assert tick_at(0.5, 0.01) == 50  # 0.5 / 0.01 = 49.999... in floats
+    assert tick_at(0.505, 0.01) == 51
+    picked = pick(7, 0, 100, 0.1)
+    assert len(picked) == 10 and picked == sorted(set(picked))
+    assert pick(7, 0, 100, 0.1) == picked
+    assert pick(8, 0, 100, 0.1) != picked  # another seed, other robots
+    assert pick(7, 1, 100, 0.1) != picked  # another fault, other robots
+
+
+def test_partition_test_is_a_segment_crossing() -> None:
+    wall = ((0.0, 0.0), (0.0, 10.0))
+    a = np.array([[-1.0, 5.0], [-1.0, 5.0], [-1.0, 11.0], [1.0, 5.0]])
+    b = np.array([[1.0, 5.0], [-2.0, 5.0], [1.0, 11.0], [2.0, 1.0]])
+    assert crosses(a, b, wall).tolist() == [True, False, False, False]
+    # The same links one at a time give the same answers (elementwise).
+    assert [bool(crosses(a[i : i + 1], b[i : i + 1], wall)[0]) for i in range(4)] == [
+        True,
+        False,
+        False,
+        False,
+    ]
+
+
+def test_channel_state_of_a_tick_has_the_active_zones_and_cuts() -> None:
+    scn = scenario(
+        [
+            {"kind": "channel", "at": 0.2, "duration": 0.3, "loss": 0.5},
+            {"kind": "channel", "at": 0.4, "loss": 1.0, "region": [[0, 0], [5, 30]]},
+            {"kind": "partition", "at": 0.6, "duration": 0.1, "line": [[10, 0], [10, 30]]},
+        ],
+        network={"loss": 0.1},
+    )
+    sched = Schedule.from_scenario(scn)
+    assert sched.channel_at(0) == ChannelState(0.1, 0, 0)
+    assert sched.channel_at(20).zones == (Zone(None, 0.5, None, None),)
+    assert len(sched.channel_at(45).zones) == 2
+    assert sched.channel_at(50).zones == (Zone(((0.0, 0.0), (5.0, 30.0)), 1.0, None, None),)
+    assert sched.channel_at(65).cuts == (((10.0, 0.0), (10.0, 30.0)),)
+    assert sched.channel_at(70).cuts == ()
+    # Per link: a later zone wins where both apply; a cut separates the two sides.
+    state = sched.channel_at(45)
+    sx = np.array([[1.0, 1.0], [20.0, 1.0], [9.0, 1.0]])
+    rx = np.array([[20.0, 1.0], [21.0, 1.0], [11.0, 1.0]])
+    loss, latency, _, cut = sched.channel_at(65).link_values(sx, rx)
+    assert loss.tolist() == [1.0, 0.1, 0.1] and latency.tolist() == [0, 0, 0]
+    assert cut.tolist() == [True, False, True]
+    assert state.link_values(sx, rx)[0].tolist() == [1.0, 0.5, 0.5]
+
+
+def test_a_killed_robot_stops_and_falls_silent() -> None:
+    traj, _, ledger = run(scenario([{"kind": "kill", "at": 0.3, "robots": [5]}]))
+    x = traj["x"]
+    assert np.abs(x[30:, 5] - x[30, 5]).max() == 0.0  # it stays where it died
+    assert np.abs(x[-1, 6] - x[30, 6]).max() > 0.05  # its neighbour goes on
+    assert ledger["robots"]["sent"][5] == 30  # beacons of ticks 0..29 only
+    assert ledger["faults"]["robots"]["alive_at_end"][5] is False
+    assert ledger["faults"]["events"] == [{"tick": 30, "kind": "kill", "robots": [5]}]
+    assert ledger["totals"]["to_inactive"] > 0  # neighbours kept sending to it
+
+
+def test_a_frozen_robot_coasts_then_resumes() -> None:
+    traj, _, ledger = run(scenario([{"kind": "freeze", "at": 0.2, "duration": 0.3, "robots": [0]}]))
+    v = traj["v"]
+    assert np.array_equal(v[21:51, 0], np.repeat(v[20:21, 0], 30, axis=0))  # zero acceleration
+    assert not np.array_equal(v[52, 0], v[51, 0])  # it thinks again
+    assert ledger["faults"]["robots"]["frozen_ticks"][0] == 30
+    assert ledger["robots"]["sent"][0] == 100 - 30
+
+
+def test_a_restarted_robot_comes_back_with_empty_state() -> None:
+    faults = [
+        {"kind": "kill", "at": 0.2, "robots": [3]},
+        {"kind": "restart", "at": 0.5, "robots": [3]},
+    ]
+    traj, _, ledger = run(scenario(faults))
+    x, rho = traj["x"], traj["rho"]
+    assert np.abs(x[20:51, 3] - x[20, 3]).max() == 0.0  # dead from tick 20
+    assert np.abs(x[-1, 3] - x[50, 3]).max() > 0.01  # moving again (it was at rest)
+    # Its first tick back: nothing heard yet, so its density is its own kernel term.
+    assert rho[50, 3] < rho[50, 2]
+    assert ledger["faults"]["robots"]["restarts"][3] == 1
+    assert ledger["faults"]["robots"]["alive_at_end"][3] is True
+
+
+def test_during_a_field_outage_robots_keep_their_last_direction() -> None:
+    class Counting(Toward):
+        calls = 0
+
+        def direction(self, xy: np.ndarray) -> np.ndarray:
+            Counting.calls += 1
+            return super().direction(xy)
+
+    scn = scenario([{"kind": "field_outage", "at": 0.4, "duration": 0.2}])
+    eng = Engine(scn, Counting((20.0, 15.0)))
+    eng.run()
+    assert Counting.calls == 100 - 20
+    assert eng.faults.field_failures.tolist() == [20] * 16
+
+
+def test_channel_zone_and_partition_decide_what_is_heard() -> None:
+    # Left half of the grid (x <= 5.5) loses everything for a while; later a wall at
+    # x = 5.5 cuts every link across it.
+    left = [[0, 0], [5.5, 30]]
+    wall = [[5.5, 0], [5.5, 30]]
+    faults = [
+        {"kind": "channel", "at": 0.1, "duration": 0.2, "loss": 1.0, "region": left},
+        {"kind": "partition", "at": 0.5, "duration": 0.2, "line": wall},
+    ]
+    scn = scenario(faults, time={"dt": 0.01, "duration": 0.8})
+    eng = Engine(scn, Toward((20.0, 15.0)))
+    frames = Frames(1)
+    heard_from: dict[int, np.ndarray] = {}
+
+    for k in range(80):
+        eng.step(frames)
+        if k in (15, 60):
+            eng.deliver()
+            nbrs = eng.radio.inbox(k + 1)
+            # Beacon column 0 is the sender's x; fresh (age 1) beacons only.
+            fresh = nbrs.valid & (nbrs.age == 1)
+            heard_from[k] = np.where(fresh, nbrs.beacons[0], np.nan)
+    x0 = frames.x[0][:, 0]
+    left_robots = np.flatnonzero(x0 <= 5.5)
+    right_robots = np.flatnonzero(x0 > 5.5)
+    assert len(left_robots) and len(right_robots)
+    # Tick 15: links with an end on the left are all lost; right-right links are not.
+    at15 = heard_from[15]
+    assert np.isnan(at15[:, left_robots]).all()
+    assert (~np.isnan(at15[:, right_robots])).any()
+    # Tick 60: nobody hears across the wall, but both sides hear their own.
+    at60 = heard_from[60]
+    side = frames.x[60][:, 0] > 5.5
+    for r in range(16):
+        senders_x = at60[:, r][~np.isnan(at60[:, r])]
+        assert ((senders_x > 5.5) == side[r]).all()
+    assert (~np.isnan(at60)).sum() > 0
+
+
+@pytest.mark.parametrize(
+    ("fault", "message"),
+    [
+        ({"kind": "kill", "at": 1.0}, "give exactly one of robots"),
+        ({"kind": "kill", "at": 1.0, "robots": [1], "fraction": 0.5}, "give exactly one"),
+        ({"kind": "kill", "at": 1.0, "robots": [16]}, "slot 16 does not exist"),
+        ({"kind": "freeze", "at": 1.0, "robots": [1]}, "faults.0.duration: required key"),
+        ({"kind": "channel", "at": 1.0}, "sets at least one of loss"),
+        ({"kind": "channel", "at": 1.0, "loss": 1.5}, "less than or equal to 1"),
+        ({"kind": "partition", "at": 1.0, "line": [[1, 1], [1, 1]]}, "two different end points"),
+        ({"kind": "explode", "at": 1.0}, "does not match any of the expected tags"),
+        ({"kind": "kill", "at": -1.0, "robots": [1]}, "greater than or equal to 0"),
+        ({"kind": "kill", "at": 1.0, "robots": [1], "when": 2}, "unknown key"),
+    ],
+)
+def test_bad_faults_are_refused_with_a_message(fault: dict, message: str) -> None:
+    with pytest.raises(ScenarioError, match=message):
+        scenario([fault])

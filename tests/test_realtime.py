@@ -1,0 +1,339 @@
+"""Real-time mode (`run --engine processes --realtime`): the robot's radio layer holds
+beacons for latency_ms, cuts by true range and draws loss from the keyed streams (tested
+pure, with an injected clock); the physics holds the latest control (tested with a fake
+fleet and clock); and a real run of 9 robot processes moves the swarm toward its pattern,
+applies the loss, records everything and leaves no process behind."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.controller import ControllerParams, RobotState, control
+from agent.radio import Radio, RadioModel
+from agent.realtime import RealtimeRadio, RealtimeTiming
+from common import lockstep, streams, wire
+from common.geometry import start_positions
+from common.scenario import load_scenario, parse_override
+from orchestrator import cli
+from orchestrator.emulation import live_children
+from orchestrator.metrics import curve_distance
+from orchestrator.physics import World
+from orchestrator.realtime import RealtimeEngine
+from orchestrator.record import load_trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
+SMALL = ["swarm.count=9", "swarm.start.rows=3", "swarm.start.cols=3", "time.duration=3"]
+LOSSY = [*SMALL, "network.loss=0.5", "network.latency_ms=20", "network.jitter_ms=10"]
+SEED = 11
+SLOT = 0
+PERIOD = 0.04  # s
+
+
+def model(loss: float = 0.0, burst: object = None, max_age: int = 5) -> RadioModel:
+    return RadioModel(SEED, 2.0, loss, burst, 0, 0, max_age)
+
+
+def radio(latency_ms: float = 0.0, jitter_ms: float = 0.0, **kw: object) -> RealtimeRadio:
+    timing = RealtimeTiming(PERIOD, latency_ms * 1e-3, jitter_ms * 1e-3)
+    return RealtimeRadio(model(**kw), SLOT, timing)
+
+
+def beacon(sender: int, seq: int, true_x: tuple[float, float] = (0.5, 0.0)) -> lockstep.Beacon:
+    row = np.array([true_x[0], true_x[1], 0.1 * sender, 0.0, 1000.0 + sender, 3.0])
+    return lockstep.Beacon(seq, sender, row, np.array(true_x, dtype=float))
+
+
+HERE = np.zeros(2)
+
+
+# ------------------------------------------------------------------ the radio layer
+
+
+def test_a_beacon_is_held_for_latency_ms_then_released() -> None:
+    r = radio(latency_ms=50.0)
+    r.receive([beacon(1, 0)], 10.0, HERE)
+    assert r.inbox(10.0).valid.shape == (0, 1)
+    assert r.inbox(10.0499).valid.shape == (0, 1)
+    assert r.counts["heard"] == 0 and r.in_flight == 1
+    got = r.inbox(10.05)
+    assert got.valid.shape == (1, 1) and got.beacons[4, 0, 0] == 1001.0
+    assert r.counts["heard"] == 1 and r.in_flight == 0
+
+
+def test_jitter_is_keyed_and_stays_within_its_bounds() -> None:
+    seqs = range(200)
+
+    def release_times() -> np.ndarray:
+        r = radio(latency_ms=30.0, jitter_ms=10.0)
+        out = []
+        for q in seqs:
+            r.receive([beacon(2, q)], 0.0, HERE)
+            out.append(r._flight[-1].release)
+        return np.array(out)
+
+    a, b = release_times(), release_times()
+    assert np.array_equal(a, b)  # keyed draws: the same beacons, the same delays
+    assert a.min() >= 0.020 and a.max() <= 0.040
+    assert a.max() - a.min() > 0.015  # jitter is applied
+    u = streams.uniform(SEED, "radio/jitter_ms", np.arange(200), 2, SLOT)
+    assert np.allclose(a, 0.030 + (2 * u - 1) * 0.010)
+
+
+def test_range_cut_uses_both_true_positions() -> None:
+    r = radio()
+    r.receive([beacon(1, 0, (1.9, 0.0)), beacon(2, 0, (2.1, 0.0))], 0.0, HERE)
+    assert r.counts["out_of_range"] == 1
+    assert r.inbox(0.0).valid.shape == (1, 1)
+    r.receive([beacon(2, 1, (2.1, 0.0))], 0.1, np.array([0.5, 0.0]))  # receiver moved
+    assert r.counts["out_of_range"] == 1 and r.inbox(0.1).valid.shape == (2, 1)
+
+
+def test_loss_is_the_keyed_lockstep_stream_by_sequence_number() -> None:
+    senders, seqs = np.repeat([1, 2, 3], 400), np.tile(np.arange(400), 3)
+    expected = streams.uniform(SEED, "radio/loss", seqs, senders, SLOT) < 0.5
+    at_once, one_by_one = radio(loss=0.5), radio(loss=0.5)
+    at_once.receive([beacon(s, q) for s, q in zip(senders, seqs, strict=True)], 0.0, HERE)
+    for q in range(400):  # interleaved senders, one beacon per call: the same decisions
+        for s in (3, 1, 2):
+            one_by_one.receive([beacon(s, q)], 0.0, HERE)
+    for r in (at_once, one_by_one):
+        assert r.counts["received"] == len(seqs)
+        assert r.counts["lost"] == int(expected.sum())
+        r.inbox(0.0)
+        assert r.counts["heard"] == len(seqs) - int(expected.sum())
+    assert 0.45 < expected.mean() < 0.55
+
+
+def test_burst_states_at_the_extremes() -> None:
+    from agent.radio import Burst
+
+    always_bad = radio(burst=Burst(1.0, 0.0, 1.0))
+    never_bad = radio(burst=Burst(0.0, 1.0, 1.0))
+    for q in range(50):
+        always_bad.receive([beacon(1, q)], 0.0, HERE)
+        never_bad.receive([beacon(1, q)], 0.0, HERE)
+    assert always_bad.counts["lost"] == 50
+    assert never_bad.counts["lost"] == 0
+
+
+def test_old_beacons_are_forgotten_and_late_ones_expire() -> None:
+    r = radio(max_age=5)
+    r.receive([beacon(1, 0)], 0.0, HERE)
+    assert r.inbox(0.0).valid.shape == (1, 1)
+    assert r.inbox(5 * PERIOD).valid.shape == (1, 1)  # exactly max_age periods: kept
+    assert r.inbox(5 * PERIOD + 1e-6).valid.shape == (0, 1)
+    slow = radio(latency_ms=1000 * 6 * PERIOD, max_age=5)
+    slow.receive([beacon(1, 0)], 0.0, HERE)
+    assert slow.inbox(1.0).valid.shape == (0, 1)
+    assert slow.counts["expired"] == 1 and slow.counts["heard"] == 0
+
+
+def test_reordered_and_own_beacons_are_dropped() -> None:
+    r = radio()
+    r.receive([beacon(SLOT, 0), beacon(1, 5)], 0.0, HERE)
+    r.receive([beacon(1, 5), beacon(1, 3)], 0.01, HERE)
+    assert r.counts["received"] == 3  # its own beacon is not counted
+    assert r.counts["reordered"] == 2
+    assert r.inbox(0.02).beacons.shape == (6, 1, 1)
+    assert r.counts["heard"] == 1
+
+
+def test_the_radio_gives_the_controller_what_the_lockstep_radio_gives() -> None:
+    """The same beacons held: the same Neighbours, hence the same control bits."""
+    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SMALL))
+    beacons = [beacon(s, 3, (0.2 * s, 0.2)) for s in (4, 1, 7, 2)]  # all in range
+    rt = radio()
+    rt.receive(beacons, 1.0, HERE)
+    lock = Radio(model(), np.array([SLOT]), 9)
+    order = sorted(beacons, key=lambda b: b.sender)
+    senders = np.array([b.sender for b in order])
+    lock.hear(3, np.zeros(4, np.int64), senders, np.array([b.beacon for b in order]))
+    a, b = rt.inbox(1.0), lock.inbox(4)
+    assert np.array_equal(a.beacons, b.beacons) and np.array_equal(a.valid, b.valid)
+    params = ControllerParams.from_scenario(scn)
+    own = RobotState(np.array([[0.1, 0.1]]), np.array([[0.2, 0.0]]), np.array([1000.0]))
+    direction = np.array([[0.6, 0.8]])
+    ua = control(params, own, a, direction).u
+    ub = control(params, own, b, direction).u
+    assert np.array_equal(ua, ub)
+
+
+# ------------------------------------------------------------------ the messages
+
+
+def test_realtime_control_round_trip_and_strictness() -> None:
+    counts = {k: i for i, k in enumerate(lockstep.REALTIME_COUNTS)}
+    c = lockstep.RealtimeControl(7, 5, 3, np.array([0.5, -1.0]), 1001.5, counts)
+    back = lockstep.decode_realtime_control(lockstep.encode_realtime_control(c))
+    assert (back.loop, back.state_tick, back.slot, back.rho) == (7, 5, 3, 1001.5)
+    assert np.array_equal(back.u, c.u) and back.counts == counts
+    good = wire.decode_map(lockstep.encode_realtime_control(c), 4096)
+    bad_counts = [
+        {k: v for k, v in counts.items() if k != "lost"},
+        counts | {"lost": -1},
+        counts | {"lost": True},
+        counts | {"extra": 1},
+        counts | {1: 2},
+        [1, 2],
+    ]
+    for bad in bad_counts:
+        with pytest.raises(wire.MalformedMessage):
+            lockstep.decode_realtime_control(wire.encode(good | {"counts": bad}))
+    for key, value in [("loop", -1), ("u", [0.0, float("nan")]), ("rho", "x")]:
+        with pytest.raises(wire.MalformedMessage):
+            lockstep.decode_realtime_control(wire.encode(good | {key: value}))
+    with pytest.raises(wire.MalformedMessage):  # a lock-step control is not one
+        lockstep.decode_realtime_control(
+            lockstep.encode_control(lockstep.Control(0, 0, np.zeros(2), 1.0, 0))
+        )
+
+
+def test_assignment_carries_a_valid_time_scale() -> None:
+    a = lockstep.Assignment(1, 4, "name = 'x'", np.array([1.0, 2.0]), "realtime", 0.25)
+    back = lockstep.decode_assignment(lockstep.encode_assignment(a))
+    assert (back.mode, back.time_scale) == ("realtime", 0.25)
+    good = wire.decode_map(lockstep.encode_assignment(a), 1 << 20)
+    for value in (0.0, -1.0, float("inf"), True, "1"):
+        with pytest.raises(wire.MalformedMessage):
+            lockstep.decode_assignment(wire.encode(good | {"time_scale": value}))
+    with pytest.raises(wire.MalformedMessage):
+        lockstep.decode_assignment(wire.encode({k: v for k, v in good.items() if k != "mode"}))
+
+
+# ------------------------------------------------------------------ the physics clock
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+        self.stall_at: dict[int, float] = {}  # publish of tick k takes this long (s)
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += s
+
+
+class FakeFleet:
+    """Controls scripted by tick: at tick k, `script[k]` arrives (after the state)."""
+
+    def __init__(self, scn: object, clock: FakeClock, script: dict) -> None:
+        self.x0 = start_positions(scn)
+        self.n = len(self.x0)
+        self.time_scale = 0.5
+        self.counts = wire.MessageCounts()
+        self.clock = clock
+        self.script = script
+        self.published: list[int] = []
+        self._tick = -1
+
+    def publish(self, tick: int, x: np.ndarray, v: np.ndarray) -> None:
+        self.published.append(tick)
+        self._tick = tick
+        self.clock.t += self.clock.stall_at.get(tick, 0.0)
+
+    def take(self) -> list[lockstep.RealtimeControl]:
+        return self.script.pop(self._tick, [])
+
+
+def rt_control(slot: int, loop: int, state_tick: int, u: tuple) -> lockstep.RealtimeControl:
+    counts = dict.fromkeys(lockstep.REALTIME_COUNTS, 0) | {"lost": 2, "heard": 3}
+    return lockstep.RealtimeControl(loop, state_tick, slot, np.array(u), 999.0, counts)
+
+
+def test_physics_holds_the_latest_control_and_counts_overruns_and_ages() -> None:
+    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SMALL))
+    clock = FakeClock()
+    clock.stall_at = {5: 0.105}  # tick 5 takes 0.105 s, more than 5 periods of 0.02 s
+    script = {
+        2: [rt_control(0, 0, 1, (1.0, 0.0))],
+        6: [rt_control(0, 1, 5, (0.0, 2.0)), rt_control(0, 0, 1, (9.0, 9.0))],  # stale 2nd
+    }
+    fleet = FakeFleet(scn, clock, script)
+    engine = RealtimeEngine(scn, None, fleet, clock=clock, sleep=clock.sleep)
+    summary = engine.run(ticks=12)
+    assert fleet.published == list(range(12))
+    # The same physics with the held controls: zero, then (1, 0) from tick 2, (0, 2) from 6.
+    world = World(scn, fleet.x0)
+    for k in range(12):
+        u = np.zeros((fleet.n, 2))
+        u[0] = (0.0, 0.0) if k < 2 else (1.0, 0.0) if k < 6 else (0.0, 2.0)
+        world.step(u)
+    assert np.array_equal(engine.world.x, world.x)
+    sched = summary.ledger["schedule"]
+    assert sched["period_ms"] == pytest.approx(20.0)
+    # Tick 5 ends after ticks 6..10 were due; ticks 6..10 run back to back to catch up,
+    # 6..9 ending after their successor was due, tick 10 in time.
+    assert sched["overruns"] == 5
+    assert sched["max_lag_ms"] == pytest.approx(85.0)
+    age = summary.ledger["control_age"]
+    assert age["samples"] + age["zero_held"] == fleet.n * 13
+    assert age["samples"] == 13 - 2  # robot 0 from tick 2 (final record included)
+    # ages: ticks 2-5 from state 1 (1, 2, 3, 4), ticks 6-12 from state 5 (1..7)
+    assert age["ticks"]["max"] == 7
+    assert summary.ledger["messages"]["controls_superseded"] == 1
+    assert summary.ledger["robots"]["lost"][0] == 2
+    assert summary.ledger["totals"]["heard"] == 3
+
+
+# ------------------------------------------------------------------ a real run
+
+
+@pytest.fixture(scope="module")
+def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("realtime")
+    argv = ["run", str(SCENARIO), "--out", str(out), "--engine", "processes", "--realtime"]
+    argv += ["--seed", str(SEED), "--record-every", "1", "--quiet"]
+    argv += [a for s in LOSSY for a in ("--set", s)]
+    assert cli.main(argv) == 0
+    return out
+
+
+def test_realtime_run_moves_the_swarm_and_records_everything(lossy_run: Path) -> None:
+    assert json.loads((lossy_run / "status.json").read_text())["state"] == "complete"
+    traj = load_trajectory(lossy_run)
+    assert traj["x"].shape == (301, 9, 2)
+    assert np.array_equal(traj["tick"], np.arange(301))
+    assert np.isfinite(traj["x"]).all()
+    scn = load_scenario(lossy_run / "scenario.toml", {})
+    d0 = curve_distance(scn, traj["x"][0]).mean()
+    d1 = curve_distance(scn, traj["x"][-1]).mean()
+    assert d1 < d0 - 0.5  # toward the circle
+    metrics = json.loads((lossy_run / "metrics.json").read_text())
+    assert metrics["n_robots"] == 9 and metrics["ticks"] == 300
+    assert (lossy_run / "snapshots.png").stat().st_size > 0
+
+
+def test_realtime_run_applies_loss_and_reports_counts(lossy_run: Path) -> None:
+    ledger = json.loads((lossy_run / "ledger.json").read_text())
+    assert ledger["mode"] == "realtime"
+    totals = ledger["totals"]
+    assert totals["heard"] > 0  # latency holds beacons, it does not lose them
+    assert 0.35 < totals["loss_fraction"] < 0.65
+    assert totals["malformed"] == 0
+    robots = ledger["robots"]
+    assert min(robots["loops"]) > 0 and min(robots["controls"]) > 0
+    age = ledger["control_age"]
+    assert age["samples"] + age["zero_held"] == 9 * 301
+    assert age["samples"] > 0
+    assert ledger["schedule"]["ticks"] == 300 and ledger["schedule"]["overruns"] >= 0
+
+
+def test_no_child_outlives_a_realtime_run(lossy_run: Path) -> None:
+    assert live_children() == []
+    logs = sorted((lossy_run / "processes").glob("agent-*.log"))
+    assert len(logs) == 9
+    for p in logs:
+        text = p.read_text()
+        assert "stopped (run over); realtime" in text, text[-500:]
+
+
+def test_realtime_needs_the_processes_engine(tmp_path: Path) -> None:
+    argv = ["run", str(SCENARIO), "--out", str(tmp_path), "--realtime", "--quiet"]
+    assert cli.main(argv) == 2
