@@ -25,10 +25,8 @@ at most the margin in one tick; the orchestrator checks that.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import math
 import os
-import signal
 import sys
 import tomllib
 from dataclasses import dataclass, field
@@ -315,17 +313,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _die_with_parent() -> None:
-    """Linux: SIGTERM this process when the process that started it dies (PR_SET_PDEATHSIG),
-    so a killed orchestrator leaves no robot behind."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
-
-
 def main(args: argparse.Namespace) -> int:
-    _die_with_parent()
     connect = args.connect or [zenohconf.DEFAULT_ENDPOINT]
     with zenoh.open(zenohconf.client_config(connect)) as session:
         return serve(session, args.run)

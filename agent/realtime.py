@@ -26,22 +26,26 @@ received, its loss decisions are.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from agent.controller import BEACON_WIDTH, ControllerParams, ControlOutput, Neighbours, RobotState
 from agent.controller import control as control_law
-from agent.node import FIELD_ATTEMPTS, Link
-from agent.radio import RadioModel, burst_bad_probability, squared_distance, within_range
+from agent.node import Link
+from agent.radio import RadioModel, burst_bad_probability
 from common import lockstep, streams, wire
 from common.scenario import Scenario
 
+ROBOT_NICE = 19
+"""How much a real-time robot lowers its own CPU priority (see `yield_to_the_world`)."""
 STATE_RING = 8
 """States a robot's subscriber keeps (oldest dropped): only the newest is used, and the
 stop message is the last one the orchestrator sends."""
@@ -119,6 +123,10 @@ class RealtimeRadio:
     ) -> None:
         """Take beacons drained at wall time `now`; own_true_x (2,) is this robot's newest
         true position (m). The robot's own beacons are ignored (not counted)."""
+        # Most beacons of the 3 x 3 cells are out of range: cut them in plain Python
+        # floats (the range rule of agent.radio, the same IEEE operations) before numpy.
+        ox, oy = own_true_x.tolist()
+        reach2 = self.model.comm_range * self.model.comm_range
         fresh = []
         for b in sorted(beacons, key=lambda b: (b.sender, b.tick)):
             if b.sender == self.slot:
@@ -128,14 +136,12 @@ class RealtimeRadio:
                 self.counts["reordered"] += 1
                 continue
             self._newest[b.sender] = b.tick
-            fresh.append(b)
-        if not fresh:
-            return
-        sender_x = np.array([b.true_x for b in fresh])
-        d2 = squared_distance(sender_x, np.broadcast_to(own_true_x, sender_x.shape))
-        near = within_range(d2, self.model.comm_range)
-        self.counts["out_of_range"] += int(len(fresh) - near.sum())
-        fresh = [b for b, ok in zip(fresh, near, strict=True) if ok]
+            sx, sy = b.true_x.tolist()
+            dx, dy = sx - ox, sy - oy
+            if dx * dx + dy * dy <= reach2:
+                fresh.append(b)
+            else:
+                self.counts["out_of_range"] += 1
         if not fresh:
             return
         senders = np.array([b.sender for b in fresh], np.int64)
@@ -223,6 +229,7 @@ class RealtimeRobot:
         self.field_failures = 0
         self.overruns = 0
         self.skipped_states = 0
+        self.idle_loops = 0
 
     def take(self, state: lockstep.State) -> bool:
         """Keep `state` if it is newer than the one held; True if it was kept."""
@@ -249,13 +256,14 @@ class RealtimeRobot:
             "field_failures": self.field_failures,
             "overruns": self.overruns,
             "skipped_states": self.skipped_states,
+            "idle_loops": self.idle_loops,
         }
 
 
 class RealtimeLink(Link):
-    """node.Link for a real-time robot: the same beacon cells, publishers and field
-    querier logic, with a newest-state ring instead of a FIFO of states, a field timeout
-    that fits in one period, beacons handed to the radio with their receipt time, and
+    """node.Link for a real-time robot: the same beacon cells and publishers, with a
+    newest-state ring instead of a FIFO of states, one field query attempt per state that
+    may take at most one period, beacons handed to the radio with their receipt time, and
     RealtimeControl reports."""
 
     def __init__(
@@ -274,12 +282,11 @@ class RealtimeLink(Link):
         self.states = session.declare_subscriber(
             wire.state_key(run, robot.slot), zenoh.handlers.RingChannel(STATE_RING)
         )
-        # A lock-step robot waits up to FIELD_ATTEMPTS x 10 s; a real-time one must not
-        # stall its loop: all attempts together take at most one period.
+        # A lock-step robot retries up to FIELD_ATTEMPTS long timeouts; a real-time one
+        # asks once per state and waits one period at most. Retries would only add load
+        # to a service that is late because it is overloaded.
         self.querier.undeclare()
-        self.querier = session.declare_querier(
-            wire.field_key(run), timeout=robot.timing.period / FIELD_ATTEMPTS
-        )
+        self.querier = session.declare_querier(wire.field_key(run), timeout=robot.timing.period)
         self.stop: lockstep.Stop | None = None
 
     def _drain(self, sub: zenoh.Subscriber) -> None:
@@ -311,6 +318,22 @@ class RealtimeLink(Link):
             else:
                 new = self.robot.take(message) or new
         return new
+
+    def direction(self, xy: np.ndarray) -> np.ndarray | None:
+        """E/|E| (2,) at xy from the field service, or None (no answer within the period,
+        an error reply or a malformed one; why is in `problem`)."""
+        request = wire.encode_field_request(xy, batch=False)
+        self.problem = "no field service"
+        for reply in self.querier.get(payload=request):
+            if reply.ok is None:
+                self.problem = f"error reply: {reply.err.payload.to_string()}"
+                continue
+            try:
+                return wire.decode_field_reply(reply.ok.payload.to_bytes()).E[0]
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                self.problem = f"malformed reply: {err}"
+        return None
 
     def ask_field(self) -> None:
         """E/|E| at the held state's sensed x, once per state; the last one on failure."""
@@ -346,11 +369,25 @@ class RealtimeLink(Link):
         self.control.put(lockstep.encode_realtime_control(c))
 
 
+def yield_to_the_world(nice: int = ROBOT_NICE) -> None:
+    """Lower this process's CPU priority: its nice value and, under Linux autogroup
+    scheduling (every robot is its own session, hence its own group), its group's. In
+    real time the world must not wait: when the robots ask for more CPU than there is,
+    the physics clock, the router (in the orchestrator) and the field service keep their
+    schedule and the robots fall behind, as slow robots would. Lowering one's own priority
+    needs no privilege; where it is not possible the robot runs as it is."""
+    with contextlib.suppress(OSError):
+        os.nice(nice)
+    with contextlib.suppress(OSError):
+        Path("/proc/self/autogroup").write_text(f"{nice}\n")
+
+
 def serve_realtime(
     session: zenoh.Session, run: str, assignment: lockstep.Assignment, scn: Scenario
 ) -> int:
     """Run the robot's own loop until the orchestrator says stop."""
     a = assignment
+    yield_to_the_world()
     robot = RealtimeRobot(scn, a.slot, a.n, a.time_scale, a.x0)
     link = RealtimeLink(session, run, robot)
     link.subscribe_around(a.x0)
@@ -359,16 +396,21 @@ def serve_realtime(
     loop = 0
     deadline = time.monotonic()
     while True:
-        link.drain_states()
+        new = link.drain_states()
         if link.stop is not None:
             break
         if robot.state is not None:
             link.drain_beacons()
+        if new:
             link.ask_field()
             out = robot.step(time.monotonic())
             link.subscribe_around(robot.true_x)
             link.send(loop, out, robot.true_x)
             loop += 1
+        elif robot.state is not None:
+            # Nothing new to sense (the world is behind): no control, no beacon. A robot
+            # never outruns the world, so a slow world is not flooded by its robots.
+            robot.idle_loops += 1
         deadline += period
         now = time.monotonic()
         if now > deadline:
@@ -379,8 +421,8 @@ def serve_realtime(
             time.sleep(deadline - now)
     c, cpu = robot.counts(link.counts.malformed), os.times()
     print(
-        f"agent {a.slot}: stopped ({link.stop.reason}); realtime, {loop} loops of "
-        f"{period * 1e3:.1f} ms; "
+        f"agent {a.slot}: stopped ({link.stop.reason}); realtime, {loop} controls, loop "
+        f"period {period * 1e3:.1f} ms; "
         + ", ".join(f"{k.replace('_', ' ')} {c[k]}" for k in lockstep.REALTIME_COUNTS)
         + f", beacons in flight {robot.radio.in_flight}"
         + (f" (last field failure: {link.problem})" if c["field_failures"] else "")

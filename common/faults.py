@@ -202,6 +202,10 @@ class Schedule:
                 sched.zones.append((start, stop, zone))
             elif f.kind == "partition":
                 sched.cuts.append((start, stop, f.line))
+        if scn.failure.fraction > 0:
+            # The [failure] shorthand acts as one more kill fault after the listed ones.
+            robots = tuple(pick(scn.seed, len(scn.faults), n, scn.failure.fraction))
+            sched.events.append(RobotEvent(tick_at(scn.failure.at, dt), "kill", robots))
         sched.events.sort(key=lambda e: e.tick)  # stable: same-tick events in file order
         return sched
 

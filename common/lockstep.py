@@ -110,6 +110,7 @@ REALTIME_COUNTS = (
     "field_failures",
     "overruns",
     "skipped_states",
+    "idle_loops",
 )
 """What a real-time robot counts since it started (agent/realtime.py defines each)."""
 

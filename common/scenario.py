@@ -178,6 +178,21 @@ class Network(_Model):
     jitter_ms: NonNegFloat = 0.0  # realtime mode only: delay + U[-jitter, jitter] ms
 
 
+class Sensing(_Model):
+    """Localisation noise: Gaussian, per axis, drawn from keyed streams (seed, tick, robot)."""
+
+    position_noise: NonNegFloat = 0.0  # m, standard deviation of each sensed coordinate
+    velocity_noise: NonNegFloat = 0.0  # m/s, standard deviation of each sensed component
+
+
+class Failure(_Model):
+    """A fraction of the swarm killed at one time: a sweepable shorthand for a kill fault
+    whose robots are picked by keyed draws (common.faults)."""
+
+    fraction: Probability = 0.0
+    at: NonNegFloat = 0.0  # s, simulated
+
+
 class _Fault(_Model):
     at: NonNegFloat  # s, simulated: the fault acts from the first tick at or after it
 
@@ -277,6 +292,8 @@ class Scenario(_Model):
     time: Time = Time()
     field: FieldSettings = FieldSettings()
     network: Network = Network()
+    sensing: Sensing = Sensing()
+    failure: Failure = Failure()
     faults: list[Fault] = []
 
     @model_validator(mode="after")

@@ -15,6 +15,7 @@ the draws are keyed per link and tick, so it counts the decisions the robots mad
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import queue
 import signal
@@ -89,6 +90,7 @@ class Children:
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            preexec_fn=_die_with_parent,
         )
         if not stops_itself and name not in self._services:
             self._services.append(name)
@@ -262,18 +264,19 @@ class Fleet:
         tick: int,
         x: np.ndarray,
         v: np.ndarray,
+        true_x: np.ndarray,
         heard_x: np.ndarray,
         active: np.ndarray,
         channel: ChannelState,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Publish state_tick to the active robots (sensed = true: no sensor noise yet;
-        heard_x (n, 2), `channel`: the true positions and the channel of tick - 1, for
-        the beacons they hear now) and wait for their
+        """Publish state_tick to the active robots: sensed x, v (n, 2); for their radio
+        layers true_x (n, 2) now, heard_x (n, 2) and `channel` of tick - 1, for the
+        beacons they hear now. Then wait for their
         controls: u (n, 2), rho (n,) and which robots answered (n,). One that has not
         answered within `deadline` s is a deadline miss; one whose token vanished is not
         waited for."""
         for i in np.flatnonzero(active):
-            state = lockstep.encode_state(tick, x[i], v[i], x[i], heard_x[i], channel)
+            state = lockstep.encode_state(tick, x[i], v[i], true_x[i], heard_x[i], channel)
             self._states[i].put(state)
         return self._collect(tick, self.deadline, active)
 
@@ -466,8 +469,9 @@ class ProcessEngine(Engine):
         if self.outage:
             self.faults.field_failures += self.active  # what the robots will report
         heard_channel = self.schedule.channel_at(self.tick - 1)
+        x, v = self.sensed()
         u, rho, got = self.fleet.exchange(
-            self.tick, self.world.x, self.world.v, self._heard_x, self.active, heard_channel
+            self.tick, x, v, self.world.x, self._heard_x, self.active, heard_channel
         )
         # A robot that missed the deadline is held at zero acceleration, its density kept.
         self.active = self.active & got
@@ -478,8 +482,9 @@ class ProcessEngine(Engine):
     def _final_rho(self) -> np.ndarray:
         self.radio.inbox(self.tick)
         heard_channel = self.schedule.channel_at(self.tick - 1)
+        x, v = self.sensed()
         _, rho, got = self.fleet.exchange(
-            self.tick, self.world.x, self.world.v, self._now_x, self.active, heard_channel
+            self.tick, x, v, self.world.x, self._now_x, self.active, heard_channel
         )
         return np.where(self.active & got, rho, self.rho)
 
@@ -570,6 +575,16 @@ def fleet_launched(
     finally:
         children.stop(grace=0.0)
         signal.signal(signal.SIGTERM, previous)
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: Linux sends it SIGKILL when the orchestrator dies
+    (PR_SET_PDEATHSIG), so even a SIGKILLed orchestrator leaves no child behind."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+PR_SET_PDEATHSIG = 1
 
 
 def _interrupt(_signum: int, _frame: Any) -> None:

@@ -2,8 +2,9 @@
 
 One tick k (docs/architecture.md, "A lock-step tick"):
 1. each robot's radio releases the beacons due at k (sent at k-1 or earlier);
-2. each robot senses its state (the true state: no sensor noise yet), gets the field
-   direction at its sensed position and computes its control and beacon_k
+2. each robot senses its state (the true state plus `[sensing]` noise,
+   orchestrator.sensing), gets the field direction at its sensed position and
+   computes its control and beacon_k
    (agent.controller, all robots as one batch);
 3. the channel hands beacon_k to the radios of the robots in range at k (true
    distance), which draw loss and latency (agent.radio);
@@ -30,6 +31,7 @@ from common.scenario import Scenario
 from orchestrator.channel import Channel
 from orchestrator.physics import World
 from orchestrator.proximity import PairList, Pairs
+from orchestrator.sensing import sense
 
 SKIN_H = 0.5
 """Verlet skin of the pair list, in h: larger means fewer rebuilds but more candidates."""
@@ -229,10 +231,15 @@ class Engine:
         )
         self._outbox = None
 
-    def _directions(self) -> np.ndarray:
-        """The field answer each robot uses: its last one during an outage."""
+    def sensed(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the robots sense of their own state now (orchestrator.sensing)."""
+        return sense(self.scn.sensing, self.scn.seed, self.tick, self.world.x, self.world.v)
+
+    def _directions(self, x: np.ndarray) -> np.ndarray:
+        """The field answer each robot uses at its sensed position x: its last one during
+        an outage."""
         if not self.outage:
-            d = self.field.direction(self.world.x)
+            d = self.field.direction(x)
             self.last_direction = np.where(self.active[:, None], d, self.last_direction)
         else:
             self.faults.field_failures += self.active
@@ -241,8 +248,8 @@ class Engine:
     def _think(self) -> ControlOutput:
         """Steps 1-2 of tick k: every robot's control and beacon from its local view."""
         nbrs = self.radio.inbox(self.tick)
-        x, v = self.world.x, self.world.v
-        return control(self.params, RobotState(x, v, self.rho), nbrs, self._directions())
+        x, v = self.sensed()
+        return control(self.params, RobotState(x, v, self.rho), nbrs, self._directions(x))
 
     def _pairs(self) -> tuple[Pairs, np.ndarray]:
         """Candidate pairs at this tick and their squared true distances (m^2)."""
@@ -311,6 +318,6 @@ class Engine:
         evaluation with what its radio holds (nothing is committed), the others'
         unchanged."""
         nbrs = self.radio.inbox(self.tick)
-        x, v = self.world.x, self.world.v
+        x, v = self.sensed()
         out = control(self.params, RobotState(x, v, self.rho), nbrs, self.last_direction)
         return np.where(self.active, out.rho, self.rho)

@@ -22,7 +22,6 @@ decides alone, on the wall clock, so the ledger carries the counts the robots re
 from __future__ import annotations
 
 import contextlib
-import queue
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -34,13 +33,18 @@ import zenoh
 from common import lockstep, wire
 from common.faults import ChannelState
 from common.scenario import Scenario, ScenarioError
-from orchestrator.emulation import Fleet, fleet_launched
+from orchestrator.emulation import JOIN_TIMEOUT_S, Fleet, fleet_launched
 from orchestrator.engine import SKIN_H, DirectionField, FrameSink, RunSummary
 from orchestrator.physics import World
 from orchestrator.proximity import PairList
 
-DEFAULT_TIME_SCALE = 0.25
-"""Simulated seconds per wall second: 81 robot processes on 2 cores keep a 40 ms loop."""
+DEFAULT_TIME_SCALE = 0.1
+"""Simulated seconds per wall second. With dt = 0.01 s: a 100 ms loop, which 81 robot
+processes on 2 cores keep (a robot iteration costs ~2 ms of CPU, most of it zenoh and
+the kernel); at 0.15 they saturate the machine (docs/architecture.md, "Real-time mode")."""
+CONTROL_RING = 1 << 14
+"""Controls the orchestrator's ring keeps between two ticks (at most one per robot and
+state are sent, so it only overflows, dropping the oldest, after a long stall)."""
 AGE_BINS = 256
 """Control ages (ticks) are histogrammed; the last bin holds every older age."""
 DROP = {
@@ -53,7 +57,12 @@ DROP = {
 
 class RealtimeFleet(Fleet):
     """A Fleet whose states go out with DROP and whose controls are taken as they come.
-    The stop message still goes out on Fleet's blocking publishers: it must arrive."""
+    The stop message still goes out on Fleet's blocking publishers: it must arrive.
+
+    Once the robots are admitted, controls come through a RingChannel drained with
+    try_recv instead of Fleet's Python callback: this process is the router, and a zenoh
+    thread that calls into Python waits for the GIL (up to the 5 ms switch interval while
+    the physics loop runs), stalling the routing of every robot's messages."""
 
     def __init__(
         self,
@@ -73,6 +82,17 @@ class RealtimeFleet(Fleet):
             session.declare_publisher(wire.state_key(run, i), **DROP) for i in range(self.n)
         ]
 
+    def admit(
+        self, timeout: float = JOIN_TIMEOUT_S, mode: str = "realtime", time_scale: float = 1.0
+    ) -> list[str]:
+        zids = super().admit(timeout, mode, time_scale)
+        # The ring first, then the callback goes: no control falls between the two.
+        self._ring = self.session.declare_subscriber(
+            wire.control_pattern(self.run), zenoh.handlers.RingChannel(CONTROL_RING)
+        )
+        self._controls.undeclare()
+        return zids
+
     def publish(self, tick: int, x: np.ndarray, v: np.ndarray) -> None:
         """state_tick of every robot (sensed = true: no sensor noise yet)."""
         for i, pub in enumerate(self._newest):
@@ -85,13 +105,9 @@ class RealtimeFleet(Fleet):
     def take(self) -> list[lockstep.RealtimeControl]:
         """Every well-formed control that has arrived (malformed ones are counted)."""
         out = []
-        while True:
+        while (sample := self._ring.handler.try_recv()) is not None:
             try:
-                payload = self._inbox.get_nowait()
-            except queue.Empty:
-                return out
-            try:
-                c = lockstep.decode_realtime_control(payload)
+                c = lockstep.decode_realtime_control(sample.payload.to_bytes())
                 if c.slot >= self.n:
                     raise wire.MalformedMessage(f"slot {c.slot} out of range")
             except wire.MalformedMessage as err:
@@ -99,6 +115,7 @@ class RealtimeFleet(Fleet):
                 continue
             self.counts.count_ok()
             out.append(c)
+        return out
 
 
 class RealtimeEngine:

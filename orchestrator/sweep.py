@@ -393,7 +393,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="a swept scenario key (TOML values, split on top-level commas); "
         "one value is a fixed override (repeatable)",
     )
-    parser.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds per grid point (1)")
+    parser.add_argument(
+        "--seeds", type=int, default=1, metavar="N", help="seeds per grid point (1)"
+    )
     parser.add_argument(
         "--seed-base",
         type=int,

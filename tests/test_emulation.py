@@ -57,6 +57,15 @@ FAULTS = (
 )
 
 
+FAULTY = (
+    FAULTS,
+    "failure.fraction=0.1",
+    "failure.at=2.5",
+    "sensing.position_noise=0.02",
+    "sensing.velocity_noise=0.01",
+)
+
+
 def run(out: Path, engine: str, listen: str | None = None, extra: tuple[str, ...] = ()) -> Path:
     argv = ["run", str(SCENARIO), "--out", str(out), "--engine", engine]
     argv += ["--record-every", "1", "--quiet"]
@@ -117,12 +126,12 @@ def injected(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str]]
 
 @pytest.fixture(scope="module")
 def faults_inproc(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return run(tmp_path_factory.mktemp("faults_inproc"), "inproc", extra=(FAULTS,))
+    return run(tmp_path_factory.mktemp("faults_inproc"), "inproc", extra=FAULTY)
 
 
 @pytest.fixture(scope="module")
 def faults_processes(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return run(tmp_path_factory.mktemp("faults_processes"), "processes", extra=(FAULTS,))
+    return run(tmp_path_factory.mktemp("faults_processes"), "processes", extra=FAULTY)
 
 
 def crash_and_stall(endpoint: str, done: threading.Event, hurt: list[int]) -> None:
@@ -226,13 +235,16 @@ def test_faults_act_on_real_processes_and_keep_the_bits(
     b = json.loads((faults_processes / "ledger.json").read_text())
     assert a["totals"] == b["totals"] and a["faults"] == b["faults"]
     kinds = [e["kind"] for e in b["faults"]["events"]]
-    assert kinds == ["kill", "field_outage", "field_back", "restart"]
+    assert kinds == ["kill", "field_outage", "field_back", "restart", "kill"]
+    assert len(b["faults"]["events"][-1]["robots"]) == 2  # [failure]: 10% of 20 at 2.5 s
     assert b["totals"]["to_inactive"] > 0
     logs = faults_processes / "processes"
     # Robot 2's first process died without a word; its replacement ran to the end.
-    assert len(list(logs.glob("agent-*.log"))) == 21
-    restarted = next(logs.glob("agent-0002-restart*.log")).read_text()
-    assert "stopped (run over)" in restarted
+    assert len(list(logs.glob("agent-*.log"))) == 21  # 20 and robot 2's second process
+    assert len(list(logs.glob("agent-0002-restart*.log"))) == 1
+    # Only the processes of robots alive at the end said goodbye; the killed ones died.
+    stopped = [p for p in logs.glob("agent-*.log") if "stopped (run over)" in p.read_text()]
+    assert len(stopped) == b["faults"]["totals"]["alive_at_end"] == 18
     # Every live robot got no field answer during the 30 outage ticks, unless frozen.
     failures = b["messages"]["robots_field_failures"]
     assert sorted(set(failures)) == [0, 30]

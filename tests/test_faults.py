@@ -204,3 +204,31 @@ def test_channel_zone_and_partition_decide_what_is_heard() -> None:
 def test_bad_faults_are_refused_with_a_message(fault: dict, message: str) -> None:
     with pytest.raises(ScenarioError, match=message):
         scenario([fault])
+
+
+def test_failure_shorthand_kills_a_fraction_at_a_time() -> None:
+    scn = scenario([], failure={"fraction": 0.25, "at": 0.5})
+    _, eng, ledger = run(scn)
+    events = ledger["faults"]["events"]
+    assert [e["tick"] for e in events] == [50] and len(events[0]["robots"]) == 4
+    assert int(eng.alive.sum()) == 12
+    again = run(scn)[2]["faults"]["events"]
+    assert again == events  # the same robots every time
+
+
+def test_localisation_noise_is_keyed_gaussian_and_reaches_the_controller() -> None:
+    from orchestrator.sensing import sense
+
+    scn = scenario([], sensing={"position_noise": 0.05, "velocity_noise": 0.02})
+    x = np.zeros((20_000, 2))
+    sx, sv = sense(scn.sensing, scn.seed, 7, x, x)
+    assert abs(sx.std() - 0.05) < 0.002 and abs(sv.std() - 0.02) < 0.001
+    assert abs(sx.mean()) < 0.002 and abs(np.corrcoef(sx[:, 0], sx[:, 1])[0, 1]) < 0.03
+    assert np.array_equal(sense(scn.sensing, scn.seed, 7, x, x)[0], sx)  # keyed: repeatable
+    assert not np.array_equal(sense(scn.sensing, scn.seed, 8, x, x)[0], sx)  # per tick
+    # One robot's draw does not depend on how many robots are sensed at once.
+    assert np.array_equal(sense(scn.sensing, scn.seed, 7, x[:3], x[:3])[0], sx[:3])
+    noisy, _, _ = run(scn)
+    clean, _, _ = run(scenario([]))
+    assert not np.array_equal(noisy["x"][-1], clean["x"][-1])
+    assert np.abs(noisy["x"][-1] - clean["x"][-1]).max() < 0.5  # a perturbation, not chaos

@@ -31,7 +31,6 @@ TINY = [
     *("--set", "swarm.count=9"),
     *("--set", "swarm.start.rows=3"),
     *("--set", "swarm.start.cols=3"),
-    *("--set", "time.duration=2"),
 ]
 GRID = ["--set", "network.loss=0,0.3", "--set", "network.latency=0,2"]  # seed 1 only
 GRID_CELLS = [
@@ -42,8 +41,10 @@ GRID_CELLS = [
 WAIT_S = 180.0  # upper bound on waiting for a child to get somewhere (not a speed check)
 
 
-def sweep_args(out: Path, *extra: str) -> list[str]:
-    return ["sweep", str(SCENARIO), *TINY, *extra, "--engine", "inproc", "--out", str(out)]
+def sweep_args(out: Path, *extra: str, duration: str | None = "2") -> list[str]:
+    """A sweep of the tiny runs (duration s, or pass duration=None and sweep it)."""
+    fixed = [*TINY, "--set", f"time.duration={duration}"] if duration else TINY
+    return ["sweep", str(SCENARIO), *fixed, *extra, "--engine", "inproc", "--out", str(out)]
 
 
 def fluidswarm(*argv: str) -> subprocess.CompletedProcess:
@@ -289,7 +290,9 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
     tmp_path: Path, sig: signal.Signals
 ) -> None:
     out = tmp_path / "stop"
-    argv = sweep_args(out, "--seeds", "2", "--jobs", "1")
+    # the second run is long enough (15 s simulated, a few s of wall time) to be caught
+    argv = sweep_args(out, "--set", "time.duration=2,15", "--jobs", "1", duration=None)
+    short, long = out / "time.duration=2,seed=1", out / "time.duration=15,seed=1"
     proc = subprocess.Popen(
         [sys.executable, "-m", "orchestrator.cli", *argv],
         cwd=ROOT,
@@ -298,12 +301,15 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
         text=True,
     )
     try:
-        first = out / "seed=1" / sweep.CELL_JSON
         deadline = time.monotonic() + WAIT_S
-        while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        while (
+            not (long / "status.json").exists()  # the second run is under way
+            and proc.poll() is None
+            and time.monotonic() < deadline
+        ):
             time.sleep(0.02)
-        assert first.exists()
-        proc.send_signal(sig)  # the second cell has just started
+        assert (short / sweep.CELL_JSON).exists()
+        proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=WAIT_S)
     finally:
         if proc.poll() is None:
@@ -312,17 +318,20 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
     assert proc.returncode == 130
     assert "interrupted; 1 of 2 runs are complete" in stderr
     assert processes_mentioning(str(out)) == []  # the running child was stopped
+    # ... by the sweep's SIGINT: its record says so and its output keeps the note
+    assert json.loads((long / "status.json").read_text())["state"] == "interrupted"
+    assert "fluidswarm sweep: stopped (exit status 130)" in (long / sweep.CELL_OUTPUT).read_text()
     assert not (out / "summary.csv").exists()
-    assert json.loads((out / "seed=1" / "status.json").read_text())["state"] == "complete"
-    before = mtimes(out, ["seed=1"])
+    assert json.loads((short / "status.json").read_text())["state"] == "complete"
+    before = mtimes(out, [short.name])
     if sig == signal.SIGTERM:
         return  # resuming is the same either way; once is enough
     done = fluidswarm(*argv)
     assert done.returncode == 0, done.stderr
     assert "2 runs, 1 already complete, 1 to run" in done.stderr
-    assert mtimes(out, ["seed=1"]) == before
+    assert mtimes(out, [short.name]) == before
     with open(out / "summary.csv", newline="") as f:
-        assert [r["seed"] for r in csv.DictReader(f)] == ["1", "2"]
+        assert [r["time.duration"] for r in csv.DictReader(f)] == ["2", "15"]
 
 
 # ---------------------------------------------------------------------- failed cells
