@@ -9,12 +9,13 @@ iteration it:
 2. drains its beacon subscriptions into its radio layer (`RealtimeRadio`), which cuts by
    true range, draws loss from the keyed streams and holds each beacon until its release
    wall time (latency_ms + keyed jitter_ms);
-3. asks the field service for E/|E| at the sensed x (only when the state is new; on
-   failure it counts and keeps the last direction rather than stall its loop);
-4. computes its control with agent.controller.control (a batch of one, the same law);
-5. publishes its beacon on the cell of its true position (as the lock-step robot does),
-   with its true position and its loop number as sequence number, then its control
-   (lockstep.RealtimeControl, with its cumulative counts).
+3. if the state is new: asks the field service for E/|E| at the sensed x (one attempt of
+   at most one period; on failure it counts and keeps the last direction), computes its
+   control with agent.controller.control (a batch of one, the same law), publishes its
+   beacon on the cell of its true position (node.Link, as the lock-step robot does) with
+   its true position and its control count as sequence number, then its control
+   (lockstep.RealtimeControl, with its cumulative counts). Without a new state it
+   publishes nothing: a robot never outruns the world.
 A robot that overruns its period counts it and starts the next iteration at once, without
 trying to catch up: a late control is held by the physics (zero-order hold) either way.
 
@@ -92,7 +93,7 @@ class RealtimeRadio:
     """The receiving radio layer of one robot (slot `slot`) in real time. Pure: no zenoh,
     no clock of its own (every call gets `now`, wall seconds on one monotonic clock).
 
-    Per beacon of sender s with sequence number q (its loop number), in range:
+    Per beacon of sender s with sequence number q (its control count), in range:
     - loss: lost if uniform(seed, "radio/loss", q, s, slot) < loss, the lock-step
       stream with the sequence number in place of the send tick; with a Gilbert-Elliott
       burst model the chain steps once per sender sequence number (one period ~ one tick);
@@ -212,7 +213,12 @@ class RealtimeRadio:
 
 
 class RealtimeRobot:
-    """A real-time robot's local state: controller memory, newest state, radio. No zenoh."""
+    """A real-time robot's local state: controller memory, newest state, radio. No zenoh.
+
+    Its own counts: field_failures (queries without a usable answer within a period),
+    overruns (iterations that ended after the next was due), skipped_states (states that
+    were never used: a newer one came first), idle_loops (iterations without a new
+    state, which publish nothing)."""
 
     def __init__(self, scn: Scenario, slot: int, n: int, time_scale: float, x0: np.ndarray) -> None:
         self.scn = scn

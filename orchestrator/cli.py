@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "field": ("fieldsvc.command", "solve a scenario's field: plot it (paper Fig. 2) or sample it"),
     "fieldsvc": ("fieldsvc.service", "serve a scenario's field as a zenoh queryable"),
     "router": ("orchestrator.router", "a standalone zenoh router (for deployments)"),
+    "deploy": ("orchestrator.deploy", "run a scenario as containers: one per robot (docker)"),
     "agent": (
         "agent.node",
         "one robot process of a lock-step run (started by run --engine processes)",

@@ -385,7 +385,9 @@ def compute_metrics(
     `events` are counts the physics kept on every tick (obstacle_penetrations,
     min_pair_distance, ticks, wall_seconds, ticks_per_second, ...); they are merged in
     and take precedence over the values this function can only estimate from the
-    recorded frames. `field` is accepted for field-dependent metrics; none needs it yet.
+    recorded frames. events["alive_at_end"] (N,) bool, if given, restricts every metric
+    computed here to the robots alive at the end. `field` is accepted for
+    field-dependent metrics; none needs it yet.
     """
     del field
     t = np.asarray(t, dtype=float)
@@ -393,7 +395,17 @@ def compute_metrics(
     v = np.asarray(v, dtype=float)
     if x.ndim != 3 or x.shape[2] != 2 or len(t) != len(x) or v.shape != x.shape or not len(t):
         raise ValueError(f"need t (T,), x and v (T, N, 2) with T >= 1; got {t.shape}, {x.shape}")
+    events = dict(events)
+    alive = np.asarray(events.pop("alive_at_end", np.ones(x.shape[1], bool)), dtype=bool)
+    if alive.shape != (x.shape[1],):
+        raise ValueError(f"alive_at_end: need {x.shape[1]} flags, got {alive.shape}")
+    n_robots = x.shape[1]
+    # The pattern is what the survivors form: robots dead at the end are left out of
+    # every metric computed here; collisions with them are in the physics' events.
+    x, v = x[:, alive], v[:, alive]
     n = x.shape[1]
+    if n == 0:
+        raise ValueError("no robot is alive at the end: there is no pattern to measure")
     h = scn.sph.h
     curve = scenario_curve(scn)
     dist, arc = nearest_on_curve(curve, x)  # (T, N)
@@ -406,7 +418,8 @@ def compute_metrics(
     speed = np.hypot(v[-1, :, 0], v[-1, :, 1])
 
     m: dict[str, Any] = {
-        "n_robots": n,
+        "n_robots": n_robots,
+        "n_alive": n,
         "frames": len(t),
         "duration": float(t[-1]),
         "in_band_distance": in_band_distance(scn),
@@ -444,4 +457,4 @@ def compute_metrics(
     }
     if "min_pair_distance" not in events:
         m["min_pair_distance"] = min_pair_distance(x)
-    return m | dict(events)
+    return m | events

@@ -37,6 +37,7 @@ from orchestrator.emulation import JOIN_TIMEOUT_S, Fleet, fleet_launched
 from orchestrator.engine import SKIN_H, DirectionField, FrameSink, RunSummary
 from orchestrator.physics import World
 from orchestrator.proximity import PairList
+from orchestrator.sensing import sense
 
 DEFAULT_TIME_SCALE = 0.1
 """Simulated seconds per wall second. With dt = 0.01 s: a 100 ms loop, which 81 robot
@@ -45,6 +46,8 @@ the kernel); at 0.15 they saturate the machine (docs/architecture.md, "Real-time
 CONTROL_RING = 1 << 14
 """Controls the orchestrator's ring keeps between two ticks (at most one per robot and
 state are sent, so it only overflows, dropping the oldest, after a long stall)."""
+POLL_S = 1.0
+"""How often (wall s) the physics loop checks the children and the robots' tokens."""
 AGE_BINS = 256
 """Control ages (ticks) are histogrammed; the last bin holds every older age."""
 DROP = {
@@ -85,7 +88,7 @@ class RealtimeFleet(Fleet):
     def admit(
         self, timeout: float = JOIN_TIMEOUT_S, mode: str = "realtime", time_scale: float = 1.0
     ) -> list[str]:
-        zids = super().admit(timeout, mode, time_scale)
+        zids = super().admit(timeout=timeout, mode=mode, time_scale=time_scale)
         # The ring first, then the callback goes: no control falls between the two.
         self._ring = self.session.declare_subscriber(
             wire.control_pattern(self.run), zenoh.handlers.RingChannel(CONTROL_RING)
@@ -93,14 +96,18 @@ class RealtimeFleet(Fleet):
         self._controls.undeclare()
         return zids
 
-    def publish(self, tick: int, x: np.ndarray, v: np.ndarray) -> None:
-        """state_tick of every robot (sensed = true: no sensor noise yet)."""
+    def publish(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
+        """state_tick of every robot: sensed x, v and true x, each (n, 2)."""
         for i, pub in enumerate(self._newest):
             # heard_x (lock-step's position at tick - 1) is not read by a real-time robot.
-            state = lockstep.encode_state(
-                tick, x[i], v[i], x[i], heard_x=x[i], channel=self.channel
-            )
-            pub.put(state)
+            t = true_x[i]
+            pub.put(lockstep.encode_state(tick, x[i], v[i], t, heard_x=t, channel=self.channel))
+
+    def poll(self) -> None:
+        """EmulationError if a child that must live died (the field service); note the
+        robots whose liveliness token vanished (in `gone`)."""
+        self.check()
+        self._notice_departures()
 
     def take(self) -> list[lockstep.RealtimeControl]:
         """Every well-formed control that has arrived (malformed ones are counted)."""
@@ -154,6 +161,12 @@ class RealtimeEngine:
         self.overruns = 0
         self.max_lag = 0.0  # s a tick started after it was due, at most
         self.tick = 0
+        self.poll_every = max(1, round(POLL_S / self.period))
+
+    def sensed(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
+        """What the robots sense of their own state at `tick` (orchestrator.sensing: the
+        true state plus the scenario's keyed localisation noise, as in the other engines)."""
+        return sense(self.scn.sensing, self.scn.seed, tick, self.world.x, self.world.v)
 
     def _take(self) -> None:
         for c in self.fleet.take():
@@ -202,7 +215,7 @@ class RealtimeEngine:
             else:
                 self.max_lag = max(self.max_lag, now - due)
             self.tick = k
-            self.fleet.publish(k, self.world.x, self.world.v)
+            self.fleet.publish(k, *self.sensed(k), self.world.x)
             self._take()
             self._record(sink, k)
             self._account(k)
@@ -211,6 +224,8 @@ class RealtimeEngine:
                 self.overruns += 1
             if progress is not None and (k + 1) % every == 0:
                 progress(every)
+            if k % self.poll_every == 0:
+                self.fleet.poll()
         self.tick = ticks
         self._take()
         self._record(sink, ticks)
@@ -247,6 +262,7 @@ class RealtimeEngine:
                 **per_robot,
             },
             "totals": totals,
+            "departed": sorted(self.fleet.gone),
             "messages": {
                 "controls_ok": self.fleet.counts.ok,
                 "controls_malformed": self.fleet.counts.malformed,
@@ -259,7 +275,9 @@ class RealtimeEngine:
                 "the latest a tick started after it was due. control_age: per robot and "
                 "tick, the tick minus the tick of the state the held control was computed "
                 "from (ticks; ms = wall ms); zero_held = robot-ticks before a robot's first "
-                "control (u = 0). robots: controls received, loops done (newest control), "
+                "control (u = 0). departed: robots whose liveliness token vanished (their "
+                "last control stays held). robots: controls received, loops done (newest "
+                "control), "
                 "and each robot's own counts (agent/realtime.py RADIO_COUNTS) as of its "
                 "newest control; totals.loss_fraction = lost / (received - out_of_range - "
                 "reordered)."
@@ -299,8 +317,10 @@ def launched(
     lock-step launch, orchestrator.emulation.fleet_launched, in "realtime" mode)."""
     if not (time_scale > 0.0 and np.isfinite(time_scale)):
         raise ScenarioError(f"--time-scale must be a finite number > 0, got {time_scale}")
-    if scn.faults:
-        raise ScenarioError("[[faults]] are not applied in real-time mode yet: remove them")
+    if scn.faults or scn.failure.fraction > 0:
+        raise ScenarioError(
+            "[[faults]] and [failure] are not applied in real-time mode yet: remove them"
+        )
 
     def make_fleet(
         session: zenoh.Session, run: str, s: Scenario, check: Callable[[], None]

@@ -59,6 +59,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="--engine processes: the run's zenoh router endpoint "
         "(default tcp/127.0.0.1:<a free port>)",
     )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="--engine processes: be a client of the zenoh router at ENDPOINT (e.g. "
+        "`fluidswarm router` in a container) instead of opening one (repeatable)",
+    )
+    parser.add_argument(
+        "--external-robots",
+        action="store_true",
+        help="--engine processes: start no robot processes; wait for swarm.count robots "
+        "(`fluidswarm agent`, e.g. containers) to join",
+    )
+    parser.add_argument(
+        "--external-fieldsvc",
+        action="store_true",
+        help="--engine processes: start no field service; wait for one to answer",
+    )
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument(
         "--lockstep",
@@ -118,6 +137,17 @@ def main(args: argparse.Namespace) -> int:
         print("fluidswarm run: --realtime needs --engine processes", file=sys.stderr)
         return 2
     scn = resolve(args)
+    external = {
+        "connect": args.connect,
+        "spawn_robots": not args.external_robots,
+        "spawn_fieldsvc": not args.external_fieldsvc,
+    }
+    if args.realtime and (args.connect or args.external_robots or args.external_fieldsvc):
+        print(
+            "fluidswarm run: --realtime with external processes is not supported yet",
+            file=sys.stderr,
+        )
+        return 2
     t0 = time.perf_counter()
     field = Field.from_scenario(scn)
     field_note = f"field: {field.info.source} in {time.perf_counter() - t0:.2f} s"
@@ -145,6 +175,7 @@ def main(args: argparse.Namespace) -> int:
                     args.listen,
                     log=recorder.write_log,
                     deadline=args.deadline,
+                    **external,
                 )
         else:
             launch = contextlib.nullcontext(Engine(scn, field))
@@ -198,10 +229,12 @@ def fault_report(ledger: dict[str, Any]) -> list[str]:
 
 def events(summary: RunSummary) -> dict[str, Any]:
     """What the engine counted on every tick, for compute_metrics (they take precedence)."""
+    alive = summary.ledger.get("faults", {}).get("robots", {}).get("alive_at_end")
     return summary.events | {
         "ticks": summary.ticks,
         "wall_seconds": summary.wall_seconds,
         "ticks_per_second": summary.ticks_per_second,
+        **({} if alive is None else {"alive_at_end": alive}),
     }
 
 

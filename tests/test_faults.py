@@ -232,3 +232,20 @@ def test_localisation_noise_is_keyed_gaussian_and_reaches_the_controller() -> No
     clean, _, _ = run(scenario([]))
     assert not np.array_equal(noisy["x"][-1], clean["x"][-1])
     assert np.abs(noisy["x"][-1] - clean["x"][-1]).max() < 0.5  # a perturbation, not chaos
+
+
+def test_pattern_metrics_count_the_survivors_only() -> None:
+    from orchestrator.metrics import compute_metrics
+
+    scn = scenario([], failure={"fraction": 0.25, "at": 0.5})
+    traj, _, ledger = run(scn)
+    alive = ledger["faults"]["robots"]["alive_at_end"]
+    m = compute_metrics(scn, None, traj["t"], traj["x"], traj["v"], {"alive_at_end": alive})
+    assert m["n_robots"] == 16 and m["n_alive"] == 12
+    assert "alive_at_end" not in m
+    everyone = compute_metrics(scn, None, traj["t"], traj["x"], traj["v"], {})
+    survivors = np.array(alive)
+    assert m["max_curve_distance"] <= everyone["max_curve_distance"]
+    assert m["final_mean_speed"] == pytest.approx(
+        np.hypot(*traj["v"][-1][survivors].T).mean(), rel=1e-12
+    )

@@ -230,13 +230,20 @@ class FakeFleet:
         self.counts = wire.MessageCounts()
         self.clock = clock
         self.script = script
+        self.gone: set[int] = set()
+        self.polls = 0
         self.published: list[int] = []
+        self.noise: list[float] = []  # largest |sensed x - true x| of each state (m)
         self._tick = -1
 
-    def publish(self, tick: int, x: np.ndarray, v: np.ndarray) -> None:
+    def publish(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
         self.published.append(tick)
+        self.noise.append(float(np.abs(x - true_x).max()))
         self._tick = tick
         self.clock.t += self.clock.stall_at.get(tick, 0.0)
+
+    def poll(self) -> None:
+        self.polls += 1
 
     def take(self) -> list[lockstep.RealtimeControl]:
         return self.script.pop(self._tick, [])
@@ -280,6 +287,28 @@ def test_physics_holds_the_latest_control_and_counts_overruns_and_ages() -> None
     assert summary.ledger["messages"]["controls_superseded"] == 1
     assert summary.ledger["robots"]["lost"][0] == 2
     assert summary.ledger["totals"]["heard"] == 3
+    assert max(fleet.noise) == 0.0  # no [sensing] noise: sensed = true
+    assert fleet.polls == 1  # the children are checked once a wall second (tick 0 here)
+    assert summary.ledger["departed"] == []
+
+
+def test_states_carry_the_sensing_noise_and_the_true_position() -> None:
+    scn = load_scenario(
+        SCENARIO, dict(parse_override(s) for s in [*SMALL, "sensing.position_noise=0.05"])
+    )
+    clock = FakeClock()
+    fleet = FakeFleet(scn, clock, {})
+    RealtimeEngine(scn, None, fleet, clock=clock, sleep=clock.sleep).run(ticks=3)
+    assert len(fleet.noise) == 3 and 0.0 < min(fleet.noise) and max(fleet.noise) < 0.5
+
+
+def test_realtime_refuses_what_it_does_not_apply(tmp_path: Path) -> None:
+    argv = ["run", str(SCENARIO), "--out", str(tmp_path), "--engine", "processes"]
+    argv += ["--realtime", "--quiet", "--set", "failure.fraction=0.1"]
+    argv += [a for s in SMALL for a in ("--set", s)]
+    assert cli.main(argv) == 2
+    assert live_children() == []
+    assert not (tmp_path / "processes").exists()  # refused before anything started
 
 
 # ------------------------------------------------------------------ a real run
@@ -289,7 +318,7 @@ def test_physics_holds_the_latest_control_and_counts_overruns_and_ages() -> None
 def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("realtime")
     argv = ["run", str(SCENARIO), "--out", str(out), "--engine", "processes", "--realtime"]
-    argv += ["--seed", str(SEED), "--record-every", "1", "--quiet"]
+    argv += ["--time-scale", "0.25", "--seed", str(SEED), "--record-every", "1", "--quiet"]
     argv += [a for s in LOSSY for a in ("--set", s)]
     assert cli.main(argv) == 0
     return out

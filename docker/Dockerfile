@@ -1,0 +1,26 @@
+# One image for every role of a fluidswarm deployment: the entrypoint is `fluidswarm`,
+# the compose service chooses the subcommand (router, fieldsvc, run, agent).
+#
+# The project and its dependencies are installed from wheels in the build context
+# (docker/wheels/, made on the host by `pip wheel`), never from the network, so the
+# same file builds on a host without a registry or package index:
+#   offline (this machine): docker/build-base.sh, then
+#     docker build --pull=false --build-arg BASE_IMAGE=fluidswarm-base:bookworm ...
+#   with a registry: the default base, an official slim Python 3.11 image.
+# `fluidswarm deploy` does all of it (docs/deploy.md).
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
+
+COPY wheels/ /tmp/wheels/
+RUN python3 -m venv /opt/fluidswarm \
+    && /opt/fluidswarm/bin/pip install --no-cache-dir --no-index --find-links /tmp/wheels \
+        --disable-pip-version-check fluidswarm \
+    && rm -rf /tmp/wheels
+
+ENV PATH=/opt/fluidswarm/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    MPLBACKEND=Agg \
+    LANG=C.UTF-8
+WORKDIR /work
+ENTRYPOINT ["fluidswarm"]
+CMD ["--help"]

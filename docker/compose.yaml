@@ -1,0 +1,81 @@
+# A fluidswarm run as containers: one zenoh router, the field service, the orchestrator
+# (physics, faults, run record) and anonymous robot replicas that get their slot from
+# the orchestrator when they join. One image for every role (docker/Dockerfile), built
+# locally: nothing is ever pulled. `fluidswarm deploy` drives this file; by hand:
+#
+#   FS_SCENARIO_DIR=$PWD/scenarios FS_SCENARIO=fig3_circle_obstacle.toml FS_ROBOTS=81 \
+#     docker-compose -f docker/compose.yaml -p fs1 up --scale agent=81 --abort-on-container-exit
+#
+# Environment (docs/deploy.md):
+#   FS_IMAGE         image of every service (default fluidswarm:local)
+#   FS_SCENARIO_DIR  host directory with the scenario, mounted read-only at /scenario
+#   FS_SCENARIO      scenario file name inside it
+#   FS_ROBOTS        robots the orchestrator waits for (scale `agent` to the same number)
+#   FS_RUN           run name: the zenoh keys fluidswarm/FS_RUN/... (default: fluidswarm)
+#   FS_MODE          lockstep (the in-process trajectory bits) or realtime
+#   FS_ARGS          extra `fluidswarm run` options for the orchestrator, e.g. --deadline 20
+# The run record goes to the volume `record` (/record/run in the orchestrator).
+
+x-role: &role
+  image: ${FS_IMAGE:-fluidswarm:local}
+  pull_policy: never
+  init: true # a real PID 1: SIGTERM from `down` reaches fluidswarm at once
+  restart: "no"
+  labels:
+    org.fluidswarm.run: ${FS_RUN:-fluidswarm}
+
+services:
+  router:
+    <<: *role
+    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+
+  fieldsvc:
+    <<: *role
+    depends_on: [router]
+    volumes:
+      - ${FS_SCENARIO_DIR:?set FS_SCENARIO_DIR}:/scenario:ro
+    command:
+      - fieldsvc
+      - /scenario/${FS_SCENARIO:?set FS_SCENARIO}
+      - --connect
+      - tcp/router:7447
+      - --run
+      - ${FS_RUN:-fluidswarm}
+      - --spin-us
+      - "0"
+
+  orchestrator:
+    <<: *role
+    depends_on: [router]
+    volumes:
+      - ${FS_SCENARIO_DIR:?set FS_SCENARIO_DIR}:/scenario:ro
+      - record:/record
+    entrypoint: ["sh", "-c", "exec fluidswarm \"$$@\" $$FS_ARGS", "fluidswarm"]
+    environment:
+      FS_ARGS: ${FS_ARGS:-}
+    command:
+      - run
+      - /scenario/${FS_SCENARIO:?set FS_SCENARIO}
+      - --out
+      - /record/run
+      - --engine
+      - processes
+      - --${FS_MODE:-lockstep}
+      - --connect
+      - tcp/router:7447
+      - --external-robots
+      - --external-fieldsvc
+      - --set
+      - swarm.count=${FS_ROBOTS:-81}
+      - --set
+      - name=${FS_RUN:-fluidswarm}
+
+  agent:
+    <<: *role
+    depends_on: [router]
+    command: ["agent", "--connect", "tcp/router:7447", "--run", "${FS_RUN:-fluidswarm}"]
+
+volumes:
+  record:
+    labels:
+      org.fluidswarm.run: ${FS_RUN:-fluidswarm}

@@ -1,0 +1,365 @@
+"""`fluidswarm deploy`: run a scenario as containers (docker/compose.yaml, docs/deploy.md).
+
+    fluidswarm deploy scenarios/fig3_circle_obstacle.toml --robots 20 --out runs/fig3-docker
+
+One container per robot (anonymous replicas of the `agent` service, slots given by the
+orchestrator when they join), one for the field service, one for the orchestrator and
+one zenoh router, on a compose project of their own. The command:
+1. builds what is missing, never pulling: the local Debian base (docker/build-base.sh)
+   unless --base-image names another local one, wheels of the project on the host
+   (docker/wheels/), and the image fluidswarm:src-<hash of the sources>;
+2. writes the resolved scenario (--set overrides, --robots) to a temporary directory
+   mounted read-only, and brings the stack up with `--scale agent=N`;
+3. shows progress (the orchestrator's log and the last recorded tick) until the
+   orchestrator exits, then copies the run record out of its volume to --out;
+4. brings the project down (`down -v --remove-orphans`) and removes whatever of it is
+   left, so no container, network or volume remains; also on Ctrl-C or SIGTERM, which
+   first stop the orchestrator so the partial record is copied out too.
+Works with the `docker compose` plugin and with Debian's docker-compose 1.29.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import os
+import secrets
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from common.scenario import Scenario, ScenarioError, load_scenario, parse_override
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCKER_DIR = ROOT / "docker"
+COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
+WHEELS = DOCKER_DIR / "wheels"
+LOCAL_BASE = "fluidswarm-base:bookworm"
+"""Made by docker/build-base.sh from Debian packages; the default base here."""
+IMAGE_REPO = "fluidswarm"
+PROJECT_LABEL = "com.docker.compose.project"
+RECORD = "/record/run"
+POLL_S = 3.0
+STOP_TIMEOUT_S = 20
+"""docker stop grace: the orchestrator needs a moment to write its partial record."""
+SOURCES = ("common", "agent", "fieldsvc", "orchestrator")
+MODES = ("lockstep", "realtime")
+SUMMARY = ("in_band_fraction", "obstacle_penetrations", "t95", "domain_exits", "ticks_per_second")
+
+
+class DeployError(RuntimeError):
+    """A build or docker step failed; the message says which and what it printed."""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
+    parser.add_argument(
+        "--robots", type=int, required=True, metavar="N", help="robot containers (swarm.count)"
+    )
+    parser.add_argument(
+        "--mode", choices=MODES, default="lockstep", help="how the robots run (default lockstep)"
+    )
+    parser.add_argument(
+        "--out", type=Path, help="where the run record is copied (default runs/deploy-NAME)"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. --set time.duration=40 (repeatable)",
+    )
+    parser.add_argument("--seed", type=int, help="run seed (overrides the scenario's)")
+    parser.add_argument(
+        "--deadline", type=float, metavar="S", help="lock-step control deadline (fluidswarm run)"
+    )
+    parser.add_argument(
+        "--base-image",
+        default=LOCAL_BASE,
+        metavar="IMAGE",
+        help=f"base of the image: a local image, never pulled (default {LOCAL_BASE}, built "
+        "by docker/build-base.sh if missing); e.g. python:3.11-slim where a registry exists "
+        "and it has been pulled",
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=3600.0, metavar="S", help="wall seconds for the run"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        return deploy(args)
+    except DeployError as err:
+        print(f"fluidswarm deploy: {err}", file=sys.stderr)
+        return 1
+
+
+def deploy(args: argparse.Namespace) -> int:
+    """Build, up, wait, copy out, down (module docstring); the orchestrator's exit code."""
+    if args.robots < 1:
+        raise ScenarioError(f"--robots must be >= 1, got {args.robots}")
+    if args.mode == "realtime":
+        # orchestrator/realtime.launched does not pass the external-process flags yet.
+        raise ScenarioError("--mode realtime is not supported by deploy yet: use lockstep")
+    scn = resolve(args)
+    out = args.out or ROOT / "runs" / f"deploy-{scn.name}"
+    compose = compose_command()
+    image = ensure_image(args.base_image)
+    project = f"fluidswarm-{secrets.token_hex(4)}"
+    with tempfile.TemporaryDirectory(prefix="fluidswarm-deploy-") as tmp:
+        scenario_dir = Path(tmp)
+        (scenario_dir / "scenario.toml").write_text(scn.to_toml())
+        scenario_dir.chmod(0o755)
+        env = os.environ | {
+            "FS_IMAGE": image,
+            "FS_SCENARIO_DIR": str(scenario_dir),
+            "FS_SCENARIO": "scenario.toml",
+            "FS_ROBOTS": str(args.robots),
+            "FS_RUN": scn.name,
+            "FS_MODE": args.mode,
+            "FS_ARGS": "--quiet" + (f" --deadline {args.deadline:g}" if args.deadline else ""),
+        }
+        stack = Stack(compose, project, env)
+        with interruptible():
+            try:
+                print(f"deploy: project {project}: {args.robots} robots, image {image}")
+                stack.up(args.robots)
+                code = stack.wait(scn.ticks, args.timeout)
+            except KeyboardInterrupt:
+                print("\ndeploy: interrupted: stopping the run", file=sys.stderr)
+                code = 130
+            finally:
+                with ignoring_signals():
+                    stack.stop_orchestrator()
+                    copied = stack.copy_record(out)
+                    stack.down()
+    if copied:
+        print(f"deploy: run record in {out}")
+        print(summary_text(out))
+    return code
+
+
+def resolve(args: argparse.Namespace) -> Scenario:
+    overrides = dict(parse_override(text) for text in args.overrides)
+    overrides["swarm.count"] = args.robots
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    return load_scenario(args.scenario, overrides)
+
+
+def compose_command() -> list[str]:
+    """`docker compose` (the plugin) if it answers, else Debian's `docker-compose`."""
+    if shutil.which("docker") and _quiet(["docker", "compose", "version"]):
+        return ["docker", "compose"]
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    raise DeployError("neither `docker compose` nor `docker-compose` found (docker/setup-host.sh)")
+
+
+def _quiet(argv: list[str]) -> bool:
+    return subprocess.run(argv, capture_output=True).returncode == 0
+
+
+def _run(argv: list[str], **kwargs: Any) -> subprocess.CompletedProcess:
+    """Run a command; DeployError with its output if it fails."""
+    done = subprocess.run(argv, capture_output=True, text=True, **kwargs)
+    if done.returncode != 0:
+        tail = "\n".join((done.stdout + done.stderr).splitlines()[-20:])
+        raise DeployError(f"{' '.join(argv[:4])} ... failed ({done.returncode}):\n{tail}")
+    return done
+
+
+def image_exists(image: str) -> bool:
+    return _quiet(["docker", "image", "inspect", image])
+
+
+def source_hash() -> str:
+    """Of everything that goes into the image: the packages, pyproject, the Dockerfile."""
+    h = hashlib.sha256()
+    files = [ROOT / "pyproject.toml", DOCKER_DIR / "Dockerfile"]
+    for pkg in SOURCES:
+        files += sorted((ROOT / pkg).rglob("*.py"))
+    for f in files:
+        h.update(str(f.relative_to(ROOT)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
+
+
+def ensure_image(base: str) -> str:
+    """The project image for the current sources, built if missing (never pulling)."""
+    if not COMPOSE_FILE.exists():
+        raise DeployError(f"{COMPOSE_FILE} not found: deploy runs from a source checkout")
+    image = f"{IMAGE_REPO}:src-{source_hash()}"
+    if image_exists(image):
+        return image
+    if not image_exists(base):
+        if base != LOCAL_BASE:
+            raise DeployError(f"base image {base} is not local and deploy never pulls")
+        print(f"deploy: building the base image {base} (debootstrap, ~1-4 min)")
+        _run(["bash", str(DOCKER_DIR / "build-base.sh"), base])
+    print("deploy: building wheels on the host")
+    WHEELS.mkdir(exist_ok=True)
+    for old in WHEELS.glob("fluidswarm-*.whl"):
+        old.unlink()
+    pip = [sys.executable, "-m", "pip", "wheel", "-q", "--wheel-dir", str(WHEELS)]
+    _run([*pip, "--find-links", str(WHEELS), str(ROOT)])
+    print(f"deploy: building {image} on {base}")
+    env = os.environ.copy()
+    if not _quiet(["docker", "buildx", "version"]):
+        env["DOCKER_BUILDKIT"] = "0"  # no buildx here: the classic builder
+    build = ["docker", "build", "--pull=false", "--build-arg", f"BASE_IMAGE={base}"]
+    _run([*build, "-t", image, str(DOCKER_DIR)], env=env)
+    # Images of older sources: removed unless a running deploy still uses them.
+    listed = _run(["docker", "image", "ls", IMAGE_REPO, "--format", "{{.Repository}}:{{.Tag}}"])
+    for old in listed.stdout.split():
+        if old != image and old.startswith(f"{IMAGE_REPO}:src-"):
+            _quiet(["docker", "image", "rm", old])
+    return image
+
+
+class Stack:
+    """One compose project of a deploy: up, wait, copy out, down."""
+
+    def __init__(self, compose: list[str], project: str, env: dict[str, str]) -> None:
+        self.compose = [*compose, "-f", str(COMPOSE_FILE), "-p", project]
+        self.project = project
+        self.env = env
+        self.orchestrator = ""  # container id, once up
+
+    def up(self, robots: int) -> None:
+        _run([*self.compose, "up", "-d", "--no-build", "--scale", f"agent={robots}"], env=self.env)
+        ids = _run([*self.compose, "ps", "-q", "orchestrator"], env=self.env).stdout.split()
+        if not ids:
+            raise DeployError("the orchestrator container did not start")
+        self.orchestrator = ids[0]
+
+    def state(self) -> tuple[str, int]:
+        fmt = "{{.State.Status}} {{.State.ExitCode}}"
+        status, code = _run(["docker", "inspect", "-f", fmt, self.orchestrator]).stdout.split()
+        return status, int(code)
+
+    def wait(self, ticks: int, timeout: float) -> int:
+        """Until the orchestrator exits (its exit code), printing its log and progress."""
+        deadline = time.monotonic() + timeout
+        shown = 0
+        last = ""
+        while True:
+            status, code = self.state()
+            lines = self._exec(["cat", f"{RECORD}/log.txt"]).splitlines()
+            for line in lines[shown:]:
+                print(f"  {line}")
+            shown = max(shown, len(lines))
+            if status in ("exited", "dead"):
+                if code != 0:
+                    print(self.logs(), file=sys.stderr)
+                    print(f"deploy: the orchestrator exited with {code}", file=sys.stderr)
+                return code
+            tick = self._exec(["python3", "-c", LAST_TICK]).strip()
+            if tick.lstrip("-").isdigit() and int(tick) >= 0 and tick != last:
+                last = tick
+                print(f"  tick {tick}/{ticks} ({100 * int(tick) / max(ticks, 1):.0f} %)")
+            if time.monotonic() > deadline:
+                raise DeployError(f"the run did not finish within {timeout:g} s")
+            time.sleep(POLL_S)
+
+    def _exec(self, argv: list[str]) -> str:
+        """Output of a command in the running orchestrator ('' if it fails or has exited)."""
+        done = subprocess.run(
+            ["docker", "exec", self.orchestrator, *argv], capture_output=True, text=True
+        )
+        return done.stdout if done.returncode == 0 else ""
+
+    def logs(self) -> str:
+        done = subprocess.run(
+            ["docker", "logs", "--tail", "30", self.orchestrator], capture_output=True, text=True
+        )
+        return done.stdout + done.stderr
+
+    def stop_orchestrator(self) -> None:
+        """SIGTERM: a running orchestrator stops its robots and writes a partial record."""
+        if self.orchestrator:
+            _quiet(["docker", "stop", "-t", str(STOP_TIMEOUT_S), self.orchestrator])
+
+    def copy_record(self, out: Path) -> bool:
+        """Copy the record out of the orchestrator's volume; False if there is none."""
+        if not self.orchestrator:
+            return False
+        out.mkdir(parents=True, exist_ok=True)
+        done = subprocess.run(
+            ["docker", "cp", f"{self.orchestrator}:{RECORD}/.", str(out)], capture_output=True
+        )
+        return done.returncode == 0
+
+    def down(self) -> None:
+        """Remove every container, network and volume of the project, whatever is left."""
+        subprocess.run(
+            [*self.compose, "down", "-v", "--remove-orphans", "-t", "5"],
+            env=self.env,
+            capture_output=True,
+        )
+        for kind in ("container", "network", "volume"):
+            for left in leftovers(self.project, kind):
+                _quiet(
+                    ["docker", kind, "rm", "-f", left]
+                    if kind == "container"
+                    else ["docker", kind, "rm", left]
+                )
+
+
+def leftovers(project: str, kind: str) -> list[str]:
+    """Ids of the containers, networks or volumes that carry the project's compose label."""
+    argv = ["docker", kind, "ls", "-q", "--filter", f"label={PROJECT_LABEL}={project}"]
+    if kind == "container":
+        argv = ["docker", "ps", "-a", "-q", "--filter", f"label={PROJECT_LABEL}={project}"]
+    done = subprocess.run(argv, capture_output=True, text=True)
+    return done.stdout.split()
+
+
+LAST_TICK = (
+    "import glob, numpy as np\n"
+    f"f = sorted(glob.glob('{RECORD}/frames/chunk_*.npz'))\n"
+    "print(int(np.load(f[-1])['tick'][-1]) if f else -1)\n"
+)
+"""Run inside the orchestrator: the last tick its record has flushed (progress)."""
+
+
+def summary_text(out: Path) -> str:
+    try:
+        metrics = json.loads((out / "metrics.json").read_text())
+    except (OSError, ValueError):
+        status = (out / "status.json").read_text() if (out / "status.json").exists() else "?"
+        return f"  no metrics (status {status.strip()})"
+    return "\n".join(f"  {k:22s} {metrics.get(k)}" for k in SUMMARY)
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt like Ctrl-C, inside the block."""
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def ignoring_signals() -> Iterator[None]:
+    """Cleanup must finish: a second Ctrl-C during it would leave containers behind."""
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _interrupt(_signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt
