@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
+import io
 import json
 import os
 import secrets
@@ -105,6 +106,8 @@ def main(args: argparse.Namespace) -> int:
 
 def deploy(args: argparse.Namespace) -> int:
     """Build, up, wait, copy out, down (module docstring); the orchestrator's exit code."""
+    if isinstance(sys.stdout, io.TextIOWrapper):
+        sys.stdout.reconfigure(line_buffering=True)  # progress shows at once, also in a pipe
     if args.robots < 1:
         raise ScenarioError(f"--robots must be >= 1, got {args.robots}")
     if args.mode == "realtime":
@@ -143,6 +146,8 @@ def deploy(args: argparse.Namespace) -> int:
                     copied = stack.copy_record(out)
                     stack.down()
     if copied:
+        with contextlib.suppress(OSError):  # what it logged after the last poll
+            stack.show_log((out / "log.txt").read_text())
         print(f"deploy: run record in {out}")
         print(summary_text(out))
     return code
@@ -233,6 +238,7 @@ class Stack:
         self.project = project
         self.env = env
         self.orchestrator = ""  # container id, once up
+        self.shown = 0  # log lines printed so far
 
     def up(self, robots: int) -> None:
         _run([*self.compose, "up", "-d", "--no-build", "--scale", f"agent={robots}"], env=self.env)
@@ -249,14 +255,10 @@ class Stack:
     def wait(self, ticks: int, timeout: float) -> int:
         """Until the orchestrator exits (its exit code), printing its log and progress."""
         deadline = time.monotonic() + timeout
-        shown = 0
         last = ""
         while True:
             status, code = self.state()
-            lines = self._exec(["cat", f"{RECORD}/log.txt"]).splitlines()
-            for line in lines[shown:]:
-                print(f"  {line}")
-            shown = max(shown, len(lines))
+            self.show_log(self._exec(["cat", f"{RECORD}/log.txt"]))
             if status in ("exited", "dead"):
                 if code != 0:
                     print(self.logs(), file=sys.stderr)
@@ -265,10 +267,18 @@ class Stack:
             tick = self._exec(["python3", "-c", LAST_TICK]).strip()
             if tick.lstrip("-").isdigit() and int(tick) >= 0 and tick != last:
                 last = tick
-                print(f"  tick {tick}/{ticks} ({100 * int(tick) / max(ticks, 1):.0f} %)")
+                percent = 100 * int(tick) / max(ticks, 1)
+                print(f"  tick {tick}/{ticks} ({percent:.0f} %)")
             if time.monotonic() > deadline:
                 raise DeployError(f"the run did not finish within {timeout:g} s")
             time.sleep(POLL_S)
+
+    def show_log(self, text: str) -> None:
+        """Print the lines of the orchestrator's log.txt not printed yet."""
+        lines = text.splitlines()
+        for line in lines[self.shown :]:
+            print(f"  {line}")
+        self.shown = max(self.shown, len(lines))
 
     def _exec(self, argv: list[str]) -> str:
         """Output of a command in the running orchestrator ('' if it fails or has exited)."""
