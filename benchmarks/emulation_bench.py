@@ -1,11 +1,12 @@
 """Lock-step emulation speed: start-up and ticks per second with one process per robot.
 
-For each N, `fluidswarm run --engine processes` on fig3's geometry (the first N slots of
-a grid that holds them) for --ticks ticks, then the same with `--engine inproc`; reports
-the time for the router, field service and N robot processes to come up (the start-up
-storm: all N start at once), lock-step ticks per second, the summed resident memory of
-the robot processes (PSS, shared pages counted once, sampled mid-run), and whether the
-two trajectories are bit-identical.
+For each N, `fluidswarm run --engine processes` for --ticks ticks on fig3's geometry
+(fig4's star above 81 robots), the robots on a grid of the shipped spacing that holds
+N, then the same with `--engine inproc`. Reports the time for the router, the field
+service and N robot processes to come up (the start-up storm: all N start at once),
+lock-step ticks per second, the summed memory of the robot processes (PSS: shared
+pages counted once, sampled 2 s into the run), and whether the two trajectories are
+bit-identical.
 
     python benchmarks/emulation_bench.py [--robots 20 81 324] [--ticks 300] [--json out.json]
 """
@@ -29,10 +30,16 @@ from orchestrator.record import load_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
+STAR = ROOT / "scenarios" / "fig4_star.toml"
+
+
+def scenario_for(n: int) -> Path:
+    """fig3 (room for 81 in front of its obstacle) up to 81 robots, fig4's star above."""
+    return SCENARIO if n <= 81 else STAR
 
 
 def settings(n: int, ticks: int) -> list[str]:
-    """fig3 with n robots on a grid of rows x cols >= n (spacing as shipped)."""
+    """The scenario with n robots on a grid of rows x cols >= n (spacing as shipped)."""
     cols = math.ceil(math.sqrt(n))
     rows = math.ceil(n / cols)
     out = [f"swarm.count={n}", f"swarm.start.rows={rows}", f"swarm.start.cols={cols}"]
@@ -58,11 +65,12 @@ def robots_pss_mb(marker: str) -> float:
 
 
 def run(engine: str, n: int, ticks: int, out: Path) -> dict[str, float]:
-    argv = [sys.executable, "-m", "orchestrator.cli", "run", str(SCENARIO), "--out", str(out)]
+    scenario = scenario_for(n)
+    argv = [sys.executable, "-m", "orchestrator.cli", "run", str(scenario), "--out", str(out)]
     argv += ["--engine", engine, "--quiet", "--record-every", "1"]
     argv += [a for s in settings(n, ticks) for a in ("--set", s)]
     sampled: list[float] = []
-    marker = "--run fig3_circle_obstacle"
+    marker = scenario.stem  # the run name; /proc cmdline separates arguments with NULs
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
 
     def sample() -> None:

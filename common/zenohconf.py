@@ -11,17 +11,28 @@ The settings encode traps measured on this platform (../shared/design/platform-n
 - an optional short lease (`transport/link/tx/lease`) makes a hung peer's liveliness
   token vanish in ~1.6 s instead of ~10 s.
 `insert_json5` cannot set a child of an unset section, so whole objects are inserted.
+
+Security (docs/security.md): a router given a `users` dictionary file refuses clients
+without a matching user/password, and an `acl` (common/security.py) filters what each
+authenticated user may publish, subscribe, query and answer. Clients take their
+credentials as arguments or, for containers, from FLUIDSWARM_USER / FLUIDSWARM_PASSWORD.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
 
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MAX_SESSIONS = 10_000
+USER_ENV = "FLUIDSWARM_USER"
+PASSWORD_ENV = "FLUIDSWARM_PASSWORD"
+"""Environment variables a client reads its credentials from when none are passed."""
 RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 """Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
 
@@ -32,9 +43,17 @@ def router_config(
     max_sessions: int = MAX_SESSIONS,
     lease_ms: int | None = None,
     connect: Sequence[str] = (),
+    users: Path | None = None,
+    acl: Mapping[str, Any] | None = None,
 ) -> zenoh.Config:
     """A router that accepts client sessions on the `listen` endpoints (e.g. tcp/IP:PORT)
-    and links to the routers at `connect` (router-to-router, retried with back-off)."""
+    and links to the routers at `connect` (router-to-router, retried with back-off).
+
+    `users`: a zenoh user/password dictionary file (one `user:password` a line); sessions
+    without matching credentials are refused. `acl`: an `access_control` section (e.g.
+    `security.acl_rules(run)`), enforced on every session of this router; it is fixed for
+    the router's life (zenoh cannot change ACL rules without a restart).
+    """
     conf = _base("router", lease_ms)
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
@@ -42,6 +61,10 @@ def router_config(
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/retry", json.dumps(RETRY))
     conf.insert_json5("transport/unicast/max_sessions", json.dumps(max_sessions))
+    if users is not None:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(users)}))
+    if acl is not None:
+        conf.insert_json5("access_control", json.dumps(dict(acl)))
     return conf
 
 
@@ -50,15 +73,26 @@ def client_config(
     *,
     timeout_ms: int = -1,
     lease_ms: int | None = None,
+    user: str | None = None,
+    password: str | None = None,
 ) -> zenoh.Config:
     """A client of the router(s) at `connect`; `timeout_ms` -1 waits until one answers.
 
     With a finite `timeout_ms`, `zenoh.open` raises once it has elapsed without a router.
+    `user`/`password` authenticate to a router that has a users file; when not given they
+    come from $FLUIDSWARM_USER / $FLUIDSWARM_PASSWORD, and with neither set the client
+    sends no credentials (as before).
     """
     conf = _base("client", lease_ms)
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
     conf.insert_json5("connect/retry", json.dumps(RETRY))
+    user = os.environ.get(USER_ENV) if user is None else user
+    password = os.environ.get(PASSWORD_ENV) if password is None else password
+    if user:
+        if not password:
+            raise ValueError(f"user {user!r} given without a password (${PASSWORD_ENV})")
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
     return conf
 
 

@@ -50,6 +50,10 @@ FIELDSVC = "fieldsvc"
 STOP_GRACE_S = 5.0
 """How long children get to exit after the stop message or SIGTERM before SIGKILL."""
 POLL_S = 0.5
+"""While waiting for controls: how often to look for dead children and departures."""
+IDLE_S = 0.0001
+"""Sleep between polls of an empty control queue (the GIL stays free for the rest)."""
+CONTROL_QUEUE = 1 << 16
 
 
 class EmulationError(RuntimeError):
@@ -91,6 +95,7 @@ class Children:
             stderr=subprocess.STDOUT,
             start_new_session=True,
             preexec_fn=_die_with_parent,
+            env=_child_env(),
         )
         if not stops_itself and name not in self._services:
             self._services.append(name)
@@ -188,12 +193,12 @@ class Fleet:
         self.late = np.zeros(self.n, np.int64)
         self.deadline_misses = np.zeros(self.n, np.int64)
         self.gone: set[int] = set()  # slots whose liveliness token vanished, not yet killed
-        self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._left: queue.SimpleQueue[str] = queue.SimpleQueue()
-        # A Python callback only moves bytes to a queue (no zenoh call inside it): the
-        # main thread can then wait with a timeout and notice dead children.
+        # Controls wait in a FifoChannel that the main thread polls. Not a Python
+        # callback: this process is the router, and a callback would make zenoh's
+        # threads wait for the GIL whenever the main thread works.
         self._controls = session.declare_subscriber(
-            wire.control_pattern(run), lambda s: self._inbox.put(s.payload.to_bytes())
+            wire.control_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
         )
         self._liveliness = session.liveliness().declare_subscriber(
             wire.join_pattern(run), self._on_token
@@ -289,10 +294,14 @@ class Fleet:
         got = np.zeros(self.n, bool)
         waiting = np.ones(self.n, bool) if expect is None else expect.copy()
         deadline = time.monotonic() + timeout
+        next_check = time.monotonic() + POLL_S
         while waiting.any():
-            try:
-                payload = self._inbox.get(timeout=POLL_S)
-            except queue.Empty:
+            sample = self._controls.handler.try_recv()
+            if sample is None:
+                if time.monotonic() < next_check:
+                    time.sleep(IDLE_S)
+                    continue
+                next_check = time.monotonic() + POLL_S
                 self.check()
                 self._notice_departures()
                 waiting[list(self.gone)] = False
@@ -307,7 +316,7 @@ class Fleet:
                     break
                 continue
             try:
-                c = lockstep.decode_control(payload)
+                c = lockstep.decode_control(sample.payload.to_bytes())
                 if c.slot >= self.n:
                     raise wire.MalformedMessage(f"slot {c.slot} out of range")
             except wire.MalformedMessage as err:
@@ -598,6 +607,13 @@ def fleet_launched(
     finally:
         children.stop(grace=0.0)
         signal.signal(signal.SIGTERM, previous)
+
+
+def _child_env() -> dict[str, str]:
+    """This process's environment without its zenoh credentials: a child never acts
+    with the orchestrator's role (docs/security.md)."""
+    secret = (zenohconf.USER_ENV, zenohconf.PASSWORD_ENV)
+    return {k: v for k, v in os.environ.items() if k not in secret}
 
 
 def _die_with_parent() -> None:

@@ -179,6 +179,9 @@ class Engine:
 
     def _apply_faults(self) -> None:
         """The schedule's changes at this tick (before anything of the tick happens)."""
+        if self.schedule.empty:
+            self.active = self.alive.copy()  # e.g. after a deadline miss, or a crash
+            return
         for event in self.schedule.events_at(self.tick):
             robots = np.array(event.robots, np.int64)
             if event.kind == "kill":
@@ -240,7 +243,10 @@ class Engine:
         an outage."""
         if not self.outage:
             d = self.field.direction(x)
-            self.last_direction = np.where(self.active[:, None], d, self.last_direction)
+            if self.active.all():
+                self.last_direction = d
+            else:
+                self.last_direction = np.where(self.active[:, None], d, self.last_direction)
         else:
             self.faults.field_failures += self.active
         return self.last_direction
@@ -269,7 +275,7 @@ class Engine:
         self.fresh[:] = False
         out = self._think()
         acting = self.active
-        self.rho = np.where(acting, out.rho, self.rho)
+        self.rho = out.rho if acting.all() else np.where(acting, out.rho, self.rho)
         self._record(sink, self.rho)
         pairs, d2 = self._pairs()
         self.world.account_pairs(d2)

@@ -6,6 +6,10 @@ router per host linked router-to-router). It is a zenoh-python session in router
 with this platform's settings (common/zenohconf.py: no multicast scouting, no shared
 memory, raised session cap): no zenohd binary is needed. It serves until SIGINT or
 SIGTERM and prints how many sessions it saw.
+
+With `--users FILE` it refuses sessions without a user/password from that zenoh
+dictionary file, and with `--acl RUN` it enforces the per-role access control of run RUN
+(common/security.py, docs/security.md).
 """
 
 from __future__ import annotations
@@ -14,10 +18,11 @@ import argparse
 import signal
 import sys
 import threading
+from pathlib import Path
 
 import zenoh
 
-from common import zenohconf
+from common import security, zenohconf
 
 STATUS_EVERY_S = 30.0
 
@@ -45,11 +50,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help=f"client sessions accepted at once (default {zenohconf.MAX_SESSIONS})",
     )
+    parser.add_argument(
+        "--users",
+        type=Path,
+        metavar="FILE",
+        help="require user/password authentication against FILE (lines user:password; "
+        "docker/make-credentials.sh writes one)",
+    )
+    parser.add_argument(
+        "--acl",
+        metavar="RUN",
+        help="enforce the per-role access control (orchestrator, fieldsvc, robot) on the keys "
+        "of run RUN; needs --users",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     listen = args.listen or [zenohconf.DEFAULT_ENDPOINT]
-    conf = zenohconf.router_config(listen, max_sessions=args.max_sessions, connect=args.connect)
+    if args.acl is not None and args.users is None:
+        print("router: --acl needs --users (the ACL matches user names)", file=sys.stderr)
+        return 2
+    if args.users is not None and not args.users.is_file():
+        print(f"router: users file {args.users} not found", file=sys.stderr)
+        return 2
+    try:
+        acl = None if args.acl is None else security.acl_rules(args.acl)
+    except ValueError as err:
+        print(f"router: {err}", file=sys.stderr)
+        return 2
+    conf = zenohconf.router_config(
+        listen, max_sessions=args.max_sessions, connect=args.connect, users=args.users, acl=acl
+    )
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda _signum, _frame: stop.set())
@@ -57,6 +88,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"router {session.info.zid()}: listening on {listen}", flush=True)
         if args.connect:
             print(f"router: linking to {args.connect}", flush=True)
+        if args.users is not None:
+            what = f"access control for run {args.acl}" if acl else "no access control"
+            print(f"router: authentication on ({args.users}), {what}", flush=True)
         while not stop.wait(STATUS_EVERY_S):
             peers = len(list(session.info.peers_zid())) + len(list(session.info.routers_zid()))
             print(f"router: {peers} peer or router links", flush=True)

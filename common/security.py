@@ -1,0 +1,137 @@
+"""Per-role credentials and the zenoh access-control policy of one run.
+
+Three roles authenticate to the router with a user name and password (zenoh
+`transport/auth/usrpwd`): `orchestrator`, `fieldsvc` and `robot` (one credential shared by
+every robot container: slots are assigned at run time, so the router cannot know which
+slot a session will own). `acl_rules(run)` is the router's `access_control` section:
+default deny, then what each role may do on the keys of docs/protocol.md.
+
+Flows are seen from the router: `ingress` is a message a client sends in, `egress` one
+the router sends out to a client. So "a robot may publish beacons" is `put` ingress on
+`beacon/**`, and "a robot receives states" is `put` egress on `state/*`. With default deny
+every declaration must be allowed too: subscribers, queryables, liveliness tokens and
+their subscribers, queries and replies (../shared/design/platform-notes.md).
+
+What this cannot enforce: a robot publishing on another robot's control or beacon key
+(docs/security.md has the threat model and what per-slot restriction would need).
+"""
+
+from __future__ import annotations
+
+import secrets
+from pathlib import Path
+from typing import Any
+
+from common import wire
+
+ROLES = ("orchestrator", "fieldsvc", "robot")
+"""The user names of the users file; each is one subject of the ACL."""
+
+
+def _rule(rid: str, messages: list[str], flows: list[str], keys: list[str]) -> dict[str, Any]:
+    return {
+        "id": rid,
+        "permission": "allow",
+        "messages": messages,
+        "flows": flows,
+        "key_exprs": keys,
+    }
+
+
+def acl_rules(run: str) -> dict[str, Any]:
+    """The `access_control` config section (zenoh 1.x schema) for run `run`.
+
+    Pure: the same run name gives the same dict. Raises ValueError on a bad run name.
+    """
+    base = wire.field_key(run).rsplit("/", 1)[0]  # fluidswarm/<run>, validated by wire
+    field = wire.field_key(run)
+    state, assign = f"{base}/state/*", f"{base}/assign/*"
+    control, beacon, join = f"{base}/control/*", f"{base}/beacon/**", f"{base}/join/*"
+    ingress, egress = ["ingress"], ["egress"]
+    rules = [
+        # robot: publish beacons and controls; receive beacons, states and assignments.
+        _rule("robot_put", ["put"], ingress, [beacon, control]),
+        _rule("robot_receive", ["put"], egress, [beacon, state, assign]),
+        _rule("robot_subscribe", ["declare_subscriber"], ingress, [beacon, state, assign]),
+        # the router tells a publisher who subscribes to its keys
+        _rule("robot_sub_info", ["declare_subscriber"], egress, [beacon, control]),
+        _rule("robot_token", ["liveliness_token"], ingress, [join]),
+        # robot and orchestrator both ask the field service, neither may answer
+        _rule("field_ask", ["query"], ingress, [field]),
+        _rule("field_answer_back", ["reply"], egress, [field]),
+        _rule("field_queryable_info", ["declare_queryable"], egress, [field]),
+        # orchestrator: publish states and assignments, receive controls, watch joins
+        _rule("orch_put", ["put"], ingress, [state, assign]),
+        _rule("orch_receive", ["put"], egress, [control]),
+        _rule("orch_subscribe", ["declare_subscriber"], ingress, [control]),
+        _rule("orch_sub_info", ["declare_subscriber"], egress, [state, assign]),
+        _rule(
+            "orch_join_watch",
+            ["declare_liveliness_subscriber", "liveliness_query"],
+            ingress,
+            [join],
+        ),
+        _rule("orch_join_seen", ["liveliness_token", "reply"], egress, [join]),
+        # field service: declare the queryable, receive queries, answer them
+        _rule("fieldsvc_queryable", ["declare_queryable"], ingress, [field]),
+        _rule("fieldsvc_query", ["query"], egress, [field]),
+        _rule("fieldsvc_reply", ["reply"], ingress, [field]),
+    ]
+    grants = {
+        "robot": [
+            "robot_put",
+            "robot_receive",
+            "robot_subscribe",
+            "robot_sub_info",
+            "robot_token",
+            "field_ask",
+            "field_answer_back",
+            "field_queryable_info",
+        ],
+        "orchestrator": [
+            "orch_put",
+            "orch_receive",
+            "orch_subscribe",
+            "orch_sub_info",
+            "orch_join_watch",
+            "orch_join_seen",
+            "field_ask",
+            "field_answer_back",
+            "field_queryable_info",
+        ],
+        "fieldsvc": ["fieldsvc_queryable", "fieldsvc_query", "fieldsvc_reply"],
+    }
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": [{"id": role, "usernames": [role]} for role in ROLES],
+        "policies": [
+            {"id": f"{role}_policy", "subjects": [role], "rules": grants[role]} for role in ROLES
+        ],
+    }
+
+
+def make_credentials(roles: tuple[str, ...] = ROLES) -> dict[str, str]:
+    """A fresh random password per role (128 bits, URL-safe, no `:`).
+
+    Uses the OS's cryptographic source, not common/streams.py: a password must not be
+    reproducible from a seed.
+    """
+    return {role: secrets.token_urlsafe(16) for role in roles}
+
+
+def users_file_text(credentials: dict[str, str]) -> str:
+    """The zenoh usrpwd dictionary file: one `user:password` a line."""
+    for user, password in credentials.items():
+        if not user or ":" in user or "\n" in user + password or not password:
+            raise ValueError(f"bad credential for user {user!r}")
+    return "".join(f"{u}:{p}\n" for u, p in credentials.items())
+
+
+def write_users_file(path: Path, credentials: dict[str, str]) -> Path:
+    """Write the dictionary file readable by its owner only (mode 0600)."""
+    path.touch(mode=0o600)
+    path.chmod(0o600)
+    path.write_text(users_file_text(credentials))
+    return path
