@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
-import queue
 import signal
 import socket
 import subprocess
@@ -193,31 +192,27 @@ class Fleet:
         self.late = np.zeros(self.n, np.int64)
         self.deadline_misses = np.zeros(self.n, np.int64)
         self.gone: set[int] = set()  # slots whose liveliness token vanished, not yet killed
-        self._left: queue.SimpleQueue[str] = queue.SimpleQueue()
         # Controls wait in a FifoChannel that the main thread polls. Not a Python
         # callback: this process is the router, and a callback would make zenoh's
         # threads wait for the GIL whenever the main thread works.
         self._controls = session.declare_subscriber(
             wire.control_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
         )
+        # No Python callback here either: one that waits for the GIL inside zenoh while
+        # the main thread waits inside zenoh deadlocked a 324-robot start-up.
         self._liveliness = session.liveliness().declare_subscriber(
-            wire.join_pattern(run), self._on_token
+            wire.join_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
         )
         self._states = [
             session.declare_publisher(wire.state_key(run, i), **BLOCK) for i in range(self.n)
         ]
 
-    def _on_token(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self._left.put(str(sample.key_expr).rsplit("/", 1)[1])
-
     def _notice_departures(self) -> None:
         """Slots whose robot's liveliness token vanished (crash, kill, lost link)."""
-        while True:
-            try:
-                zid = self._left.get_nowait()
-            except queue.Empty:
-                return
+        while (sample := self._liveliness.handler.try_recv()) is not None:
+            if sample.kind != zenoh.SampleKind.DELETE:
+                continue
+            zid = str(sample.key_expr).rsplit("/", 1)[1]
             if zid in self.zids:
                 self.gone.add(self.zids.index(zid))
 
