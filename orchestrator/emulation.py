@@ -200,19 +200,27 @@ class Fleet:
         )
         # No Python callback here either: one that waits for the GIL inside zenoh while
         # the main thread waits inside zenoh deadlocked a 324-robot start-up.
+        # Join tokens are tracked from this subscriber (with the tokens that exist
+        # already: robots may start first), not by repeated liveliness queries, which
+        # cost the router O(N) each and under a 324-robot start-up never all came back
+        # within their timeout.
+        self.joined: set[str] = set()
         self._liveliness = session.liveliness().declare_subscriber(
-            wire.join_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
+            wire.join_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE), history=True
         )
         self._states = [
             session.declare_publisher(wire.state_key(run, i), **BLOCK) for i in range(self.n)
         ]
 
     def _notice_departures(self) -> None:
-        """Slots whose robot's liveliness token vanished (crash, kill, lost link)."""
+        """Track join tokens: `joined` holds the zids with a token now; slots whose robot's
+        token vanished (crash, kill, lost link) go to `gone`."""
         while (sample := self._liveliness.handler.try_recv()) is not None:
-            if sample.kind != zenoh.SampleKind.DELETE:
-                continue
             zid = str(sample.key_expr).rsplit("/", 1)[1]
+            if sample.kind != zenoh.SampleKind.DELETE:
+                self.joined.add(zid)
+                continue
+            self.joined.discard(zid)
             if zid in self.zids:
                 self.gone.add(self.zids.index(zid))
 
@@ -238,12 +246,12 @@ class Fleet:
         deadline = time.monotonic() + timeout
         zids: list[str] = []
         while time.monotonic() < deadline:
-            replies = self.session.liveliness().get(wire.join_pattern(self.run), timeout=1)
-            zids = sorted(str(r.ok.key_expr).rsplit("/", 1)[1] for r in replies if r.ok)
+            self._notice_departures()
+            zids = sorted(self.joined)
             if len(zids) >= self.n:
                 break
             self.check()
-            time.sleep(0.1)
+            time.sleep(0.05)
         else:
             raise EmulationError(f"{len(zids)} of {self.n} robots joined within {timeout:g} s")
         zids = zids[: self.n]
@@ -354,12 +362,8 @@ class Fleet:
         self.children.start(f"agent-{slot:04d}-restart{restarts}", self._agent_argv)
         deadline = time.monotonic() + JOIN_TIMEOUT_S
         while time.monotonic() < deadline:
-            replies = self.session.liveliness().get(wire.join_pattern(self.run), timeout=1)
-            new = sorted(
-                z
-                for r in replies
-                if r.ok and (z := str(r.ok.key_expr).rsplit("/", 1)[1]) not in known
-            )
+            self._notice_departures()
+            new = sorted(self.joined - known)
             if new:
                 break
             self.check()
