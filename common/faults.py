@@ -229,6 +229,8 @@ class Schedule:
 
     def channel_at(self, tick: int) -> ChannelState:
         """The channel for beacons sent at `tick`."""
+        if not self.zones and not self.cuts:
+            return self.base
         zones = tuple(z for start, stop, z in self.zones if start <= tick < stop)
         cuts = tuple(c for start, stop, c in self.cuts if start <= tick < stop)
         if not zones and not cuts:

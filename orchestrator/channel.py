@@ -85,7 +85,8 @@ class Ledger:
             got[heard] = delivered
             self._delivered += got
             self._lost += heard & ~got
-        self._inactive += near & ~heard
+        if heard is not near:
+            self._inactive += near & ~heard
 
     def _fold(self) -> None:
         columns = np.column_stack([self._delivered, self._lost, self._inactive])
@@ -171,9 +172,12 @@ class Channel:
         if links is None or links.generation != pairs.generation:
             links = self._links = Links.of(pairs, self.n)
             self.ledger.relink(links)
-        link_sent = sending[links.sender]
-        near = within_range(d2, self.radio.model.comm_range)[links.pair] & link_sent
-        heard = near & listening[links.receiver]
+        near = within_range(d2, self.radio.model.comm_range)[links.pair]
+        if sending.all() and listening.all():
+            heard = near  # no fault active: the common case, without the masks
+        else:
+            near = near & sending[links.sender]
+            heard = near & listening[links.receiver]
         senders, receivers = links.sender[heard], links.receiver[heard]
         positions = {}
         if not channel.plain:

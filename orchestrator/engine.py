@@ -280,8 +280,9 @@ class Engine:
         pairs, d2 = self._pairs()
         self.world.account_pairs(d2)
         channel = self.schedule.channel_at(self.tick)
-        x = self.world.x
-        self._outbox = Outbox(self.tick, pairs, d2, out.beacon, x.copy(), acting.copy(), channel)
+        # Positions are only read for the channel's zones and cuts.
+        x = self.world.x if channel.plain else self.world.x.copy()
+        self._outbox = Outbox(self.tick, pairs, d2, out.beacon, x, acting.copy(), channel)
         u = out.u if acting.all() else np.where(acting[:, None], out.u, 0.0)
         self.world.step(u)
         self.tick += 1
