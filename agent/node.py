@@ -177,10 +177,16 @@ class Link:
     def _drain(self, sub: zenoh.Subscriber) -> None:
         while (sample := sub.handler.try_recv()) is not None:
             try:
-                self.node.buffer(lockstep.decode_beacon(sample.payload.to_bytes()))
-                self.counts.count_ok()
+                beacon = lockstep.decode_beacon(sample.payload.to_bytes())
             except wire.MalformedMessage as err:
                 self.counts.count_malformed(err)
+                continue
+            self.counts.count_ok()
+            self._take(beacon)
+
+    def _take(self, beacon: lockstep.Beacon) -> None:
+        """Where a well-formed beacon goes: the lock-step buffer, keyed by send tick."""
+        self.node.buffer(beacon)
 
     def drain_beacons(self) -> None:
         for sub in self._cells.values():

@@ -295,13 +295,8 @@ class RealtimeLink(Link):
         self.querier = session.declare_querier(wire.field_key(run), timeout=robot.timing.period)
         self.stop: lockstep.Stop | None = None
 
-    def _drain(self, sub: zenoh.Subscriber) -> None:
-        while (sample := sub.handler.try_recv()) is not None:
-            try:
-                self._taken.append(lockstep.decode_beacon(sample.payload.to_bytes()))
-                self.counts.count_ok()
-            except wire.MalformedMessage as err:
-                self.counts.count_malformed(err)
+    def _take(self, beacon: lockstep.Beacon) -> None:
+        self._taken.append(beacon)
 
     def drain_beacons(self) -> None:
         """Every beacon waiting in the subscriptions goes to the radio, stamped now."""
