@@ -100,39 +100,44 @@ def control(
     params: ControllerParams, state: RobotState, nbrs: Neighbours, direction: np.ndarray
 ) -> ControlOutput:
     """Eqs. (2), (10)-(12) for every row; `direction` (n, 2) is E/|E| at state.x (0 where
-    the field gives no direction, e.g. inside the band)."""
-    p = params.sph
-    xb, yb, vxb, vyb, rho_b, p_b = nbrs.beacons  # each (K, n)
-    x, y, vx, vy = state.x[:, 0], state.x[:, 1], state.v[:, 0], state.v[:, 1]
-    dx = x - xb
-    dy = y - yb
-    r2 = dx * dx + dy * dy
-    m = p.mass
+    the field gives no direction, e.g. inside the band).
 
-    w, f = sph.kernel_and_gradient(np.sqrt(r2), p.h)
+    Written for few numpy calls per tick (at 81 robots a call costs more than its
+    arithmetic): the four differences x_ab, v_ab in one operation, the kernel's
+    constants applied once per robot after the sums.
+    """
+    p = params.sph
+    n = len(state.x)
+    b = nbrs.beacons  # (BEACON_WIDTH, K, n)
+    own = np.concatenate([state.x, state.v], axis=1).T  # (4, n): x, y, vx, vy
+    diff = own[:, None, :] - b[:4]  # (4, K, n): x_ab, y_ab, vx_ab, vy_ab
+    dx, dy, dvx, dvy = diff
+    rho_b, p_b = b[4], b[5]
+    r2 = dx * dx + dy * dy
+    w, f = sph.kernel_shape(np.sqrt(r2) / p.h)
+    m = p.mass
     if p.summation_density:
-        # rho_a = sum_b m_b W_ab with the self term first (A1 default).
-        self_term = np.full(len(x), m * sph.kernel_at_zero(p.h))
-        rho = sph.neighbour_sum(m * w, nbrs.valid, self_term)
+        # (2) rho_a = m W(0) + sum_b m W_ab: the self term (w = 4 at q = 0) first (A1).
+        density = m * sph.KERNEL_W_SCALE / (p.h * p.h)
+        rho = density * sph.neighbour_sum(w, nbrs.valid, np.full(n, 4.0))
     else:
         rho = state.rho
     pr = sph.pressure(rho, p)
 
-    vdotx = (vx - vxb) * dx + (vy - vyb) * dy
-    cbar = 0.5 * (sph.sound_speed(rho, p) + sph.sound_speed(rho_b, p))
-    rhobar = 0.5 * (rho + rho_b)
-    pi = sph.viscosity(vdotx, r2, cbar, rhobar, p)
+    vdotx = dvx * dx + dvy * dy
+    ratio_sum = sph.sound_speed_ratio(rho, p) + sph.sound_speed_ratio(rho_b, p)
+    pi = sph.viscosity(vdotx, r2, ratio_sum, rho + rho_b, p)
     # (11): a_a = - sum_b m (P_a/rho_a^2 + P_b/rho_b^2 + Pi_ab) F(r_ab) x_ab
-    coef = m * ((pr / (rho * rho) + p_b / (rho_b * rho_b) + pi) * f)
-    terms = [coef * dx, coef * dy]
+    coef = (pr / (rho * rho) + p_b / (rho_b * rho_b) + pi) * f
+    terms = coef * diff[:2]  # (2, K, n)
     if not p.summation_density:
-        terms.append(m * (vdotx * f))  # (2) continuity: drho_a/dt = sum_b m v_ab . grad_a W_ab
-    start = np.zeros((len(terms), len(x)))
-    sums = sph.neighbour_sum(np.stack(terms, axis=1), nbrs.valid, start)
+        # (2) continuity: drho_a/dt = sum_b m v_ab . grad_a W_ab
+        terms = np.concatenate([terms, (vdotx * f)[None]])
+    sums = sph.neighbour_sum(terms.transpose(1, 0, 2), nbrs.valid, np.zeros(terms.shape[::2]))
+    scale = m * sph.KERNEL_F_SCALE / (p.h * p.h * p.h * p.h)
 
-    a_sph = -sums[:2].T
     # (10) u = k a_SPH + f, (12) f = c1 E/|E| - c2 v
-    u = params.k * a_sph + (params.c1 * direction - params.c2 * state.v)
-    rho_next = rho if p.summation_density else rho + params.dt * sums[2]
-    beacon = np.column_stack([state.x, state.v, rho, pr])
+    u = (-params.k * scale) * sums[:2].T + (params.c1 * direction - params.c2 * state.v)
+    rho_next = rho if p.summation_density else rho + params.dt * (scale * sums[2])
+    beacon = np.concatenate([state.x, state.v, rho[:, None], pr[:, None]], axis=1)
     return ControlOutput(u=u, beacon=beacon, rho=rho_next)

@@ -97,7 +97,7 @@ def kernel(r: np.ndarray, h: float) -> np.ndarray:
 
 def kernel_at_zero(h: float) -> float:
     """W(0, h) = 10 / (7 pi h^2): the self term of the summation density (2)."""
-    return KERNEL_NORM_2D / (h * h)
+    return KERNEL_W_SCALE * 4.0 / (h * h)
 
 
 def kernel_gradient_factor(r: np.ndarray, h: float) -> np.ndarray:
@@ -106,20 +106,40 @@ def kernel_gradient_factor(r: np.ndarray, h: float) -> np.ndarray:
 
 
 def kernel_and_gradient(r: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """W(r, h) and F(r) = (dW/dr)(r, h) / r of the cubic spline (3), sharing the work.
+    """W(r, h) and F(r) = (dW/dr)(r, h) / r of the cubic spline (3)."""
+    w, f = kernel_shape(r / h)
+    return (KERNEL_W_SCALE / (h * h)) * w, (KERNEL_F_SCALE / (h * h * h * h)) * f
 
-    F is written without dividing by r inside the core (q < 1): it is finite at r = 0,
-    where grad W itself is 0 (coincident robots feel no kernel force). Beyond 2h both
-    are exactly zero (t = 0).
+
+KERNEL_W_SCALE = 0.25 * KERNEL_NORM_2D
+"""W = KERNEL_W_SCALE / h^2 * w for kernel_shape's w."""
+KERNEL_F_SCALE = 0.75 * KERNEL_NORM_2D
+"""F = KERNEL_F_SCALE / h^4 * f for kernel_shape's f."""
+_Q_FLOOR = 1e-300
+
+
+def kernel_shape(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cubic spline (3) at q = r/h without its constants, in branch-free form.
+
+    With t = max(2 - q, 0) and s = max(1 - q, 0):
+        w = t^3 - 4 s^3                   (W = KERNEL_W_SCALE / h^2 w)
+        f = (4 s^2 - t^2) / q             (F = KERNEL_F_SCALE / h^4 f)
+    which are the two branches of (3) at once (s = 0 for q >= 1, both 0 for q >= 2,
+    exactly +0.0). The controller applies the constants once per robot after the
+    neighbour sums. f loses relative accuracy ~1e-16/q as q -> 0 (the numerator is
+    -4q + 3q^2 there) and is 0 at q = 0, where grad W = F x_ab is 0 anyway: coincident
+    robots feel no kernel force.
     """
-    q = r / h
     t = np.maximum(2.0 - q, 0.0)
-    core = q < 1.0
+    s = np.maximum(1.0 - q, 0.0)
     tt = t * t
-    w = np.where(core, 1.0 - q * q * (1.5 - 0.75 * q), 0.25 * (tt * t))
-    # r >= h on the outer branch, so the guard only keeps the unselected lanes finite.
-    f = np.where(core, 2.25 * q - 3.0, (-0.75 * tt) * (h / np.maximum(r, h)))
-    return (KERNEL_NORM_2D / (h * h)) * w, (KERNEL_NORM_2D / (h * h * h * h)) * f
+    ss = s * s
+    w = tt * t
+    w -= 4.0 * (ss * s)
+    f = 4.0 * ss
+    f -= tt
+    f /= np.maximum(q, _Q_FLOOR)
+    return w, f
 
 
 def pressure(rho: np.ndarray, p: SphParams) -> np.ndarray:
@@ -130,25 +150,32 @@ def pressure(rho: np.ndarray, p: SphParams) -> np.ndarray:
 
 def sound_speed(rho: np.ndarray, p: SphParams) -> np.ndarray:
     """c = c0 (rho/rho0)^((gamma-1)/2), eqs. (6)-(7); the constant c0 under A2."""
+    return p.c0 * np.broadcast_to(sound_speed_ratio(rho, p), np.shape(rho))
+
+
+def sound_speed_ratio(rho: np.ndarray, p: SphParams) -> np.ndarray | float:
+    """c / c0: (rho/rho0)^((gamma-1)/2) (6)-(7), or 1.0 (a scalar) under A2."""
     if not p.per_robot_sound_speed:
-        return np.full_like(rho, p.c0)
-    return p.c0 * half_power(rho / p.rho0, p.gamma - 1)
+        return 1.0
+    return half_power(rho / p.rho0, p.gamma - 1)
 
 
 def viscosity(
     vdotx: np.ndarray,
     r2: np.ndarray,
-    cbar: np.ndarray,
-    rhobar: np.ndarray,
+    ratio_sum: np.ndarray | float,
+    rho_sum: np.ndarray,
     p: SphParams,
 ) -> np.ndarray:
     """Monaghan's artificial viscosity Pi_ab, eqs. (4)-(5); zero for separating pairs.
 
-    vdotx = v_ab . x_ab (m^2/s), r2 = r_ab^2, cbar and rhobar the pair means.
+    vdotx = v_ab . x_ab (m^2/s), r2 = r_ab^2, ratio_sum = (c_a + c_b) / c0 and
+    rho_sum = rho_a + rho_b (the pair means without their halves):
+    Pi = (-alpha cbar mu + beta mu^2) / rhobar = mu (2 beta mu - alpha c0 ratio_sum) / rho_sum.
+    mu is 0 for separating pairs (vdotx >= 0), which makes Pi 0 without a branch.
     """
-    mu = p.h * vdotx / (r2 + p.eta * p.eta)
-    pi = (-p.alpha * cbar * mu + p.beta * (mu * mu)) / rhobar
-    return np.where(vdotx < 0.0, pi, 0.0)
+    mu = p.h * np.minimum(vdotx, 0.0) / (r2 + p.eta * p.eta)
+    return mu * ((2.0 * p.beta) * mu - (p.alpha * p.c0) * ratio_sum) / rho_sum
 
 
 def neighbour_sum(terms: np.ndarray, valid: np.ndarray, start: np.ndarray) -> np.ndarray:

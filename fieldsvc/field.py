@@ -31,8 +31,9 @@ from shapely.geometry import Polygon
 
 from common.scenario import Scenario, load_scenario
 from fieldsvc import cache
+from fieldsvc.regionmap import RegionMap
 from fieldsvc.regions import REGION_BAND, REGION_FREE, REGION_OBSTACLE, Regions
-from fieldsvc.sampler import Grid, grid_over, interpolate, interpolate_one
+from fieldsvc.sampler import Grid, grid_over, interpolate, interpolate_one, locate
 
 # Relative to 1/D, the order of |E| over the domain (V spans 1 over a length ~ D).
 # 1e-9 only cancels true zeros (saddle points, cancellation in the electrode's centre):
@@ -70,6 +71,7 @@ class Field:
         self.diameter = math.hypot(xmax - xmin, ymax - ymin)
         self.threshold = DIRECTION_THRESHOLD / self.diameter
         self._regions = Regions.from_scenario(scenario)
+        self._map: RegionMap | None = None
 
     @classmethod
     def from_scenario(
@@ -147,27 +149,35 @@ class Field:
 
     def direction(self, xy: np.ndarray) -> np.ndarray:
         """E/|E| (n, 2) at points xy (n, 2); zero in the band and where |E| is tiny."""
-        return self.sample(xy)[1]
+        a = _point_array(xy)
+        if len(a) == 1:
+            return self._sample_one(float(a[0, 0]), float(a[0, 1]))[1]
+        if len(a) > _BLOCK:
+            return np.concatenate([self.direction(a[b]) for b in _blocks(len(a))])
+        cell, t = locate(self.grid, a)
+        code = self._region_map().classify(self._regions, cell, a)
+        return self._direction(a, code, interpolate(self.grid, cell, t))
 
     def sample(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(V (n,), E/|E| (n, 2), region (n,) int8) at points xy (n, 2), in one pass."""
-        if isinstance(xy, np.ndarray) and xy.shape == (1, 2) and xy.dtype == np.float64:
-            return self._sample_one(float(xy[0, 0]), float(xy[0, 1]))
-        x, y = _points(xy)
-        n = len(x)
+        a = _point_array(xy)
+        n = len(a)
         if n == 1:
-            return self._sample_one(float(x[0]), float(y[0]))
+            return self._sample_one(float(a[0, 0]), float(a[0, 1]))
         v, e, code = np.empty(n), np.empty((n, 2)), np.empty(n, dtype=np.int8)
-        # Blocks small enough for the CPU cache: ~3x faster than whole-batch temporaries,
-        # and every operation is per point, so blocking never changes a result.
-        for s in range(0, n, _BLOCK):
-            b = slice(s, s + _BLOCK)
-            xb, yb = x[b], y[b]
-            code[b] = cb = self._regions.classify(xb, yb)
-            values = interpolate(self.grid, xb, yb)
+        for b in _blocks(n):
+            cell, t = locate(self.grid, a[b])
+            code[b] = cb = self._region_map().classify(self._regions, cell, a[b])
+            values = interpolate(self.grid, cell, t)
             v[b] = self._potential(cb, values)
-            e[b] = self._direction(xb, yb, cb, values)
+            e[b] = self._direction(a[b], cb, values)
         return v, e, code
+
+    def _region_map(self) -> RegionMap:
+        """Built on the first batch query: a robot's one-point queries never need it."""
+        if self._map is None:
+            self._map = RegionMap.build(self._regions, self.grid)
+        return self._map
 
     def _sample_one(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`sample` of one point without array overhead (a robot's query): the same
@@ -179,7 +189,7 @@ class Field:
         v, ex, ey = interpolate_one(self.grid, x, y)
         if c >= REGION_OBSTACLE:
             values = np.array([[v, ex, ey]])
-            return np.ones(1), self._direction(np.array([x]), np.array([y]), code, values), code
+            return np.ones(1), self._direction(np.array([[x, y]]), code, values), code
         v = 0.0 if c == REGION_BAND else v
         magnitude = math.sqrt(ex * ex + ey * ey)
         if c == REGION_FREE and magnitude >= self.threshold:
@@ -194,22 +204,20 @@ class Field:
         v[code >= REGION_OBSTACLE] = 1.0
         return v
 
-    def _direction(
-        self, x: np.ndarray, y: np.ndarray, code: np.ndarray, values: np.ndarray
-    ) -> np.ndarray:
+    def _direction(self, xy: np.ndarray, code: np.ndarray, values: np.ndarray) -> np.ndarray:
         e = values[:, 1:]
         magnitude = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1])
-        use_field = (code == REGION_FREE) & (magnitude >= self.threshold)
+        use_field = magnitude >= self.threshold
+        use_field &= code == REGION_FREE
         out = np.zeros_like(e)
         off = np.flatnonzero(code >= REGION_OBSTACLE)
         if off.size:
-            unit, dist = self._regions.toward_free(x[off], y[off])
+            unit, dist = self._regions.toward_free(xy[off, 0], xy[off, 1])
             far = dist > _ON_BOUNDARY * self.diameter  # False for NaN as well
             out[off[far]] = unit[far]
             on = off[~far]
             use_field[on] = magnitude[on] >= self.threshold
-        out[use_field] = e[use_field] / magnitude[use_field][:, None]
-        return out
+        return np.divide(e, magnitude[:, None], out=out, where=use_field[:, None])
 
     # -- cache ---------------------------------------------------------------------
 
@@ -238,6 +246,21 @@ class Field:
             raise ValueError(f"{path}: grid does not match the scenario")
         info = FieldInfo(**json.loads(str(arrays["info"])), source="cache", cache_path=path)
         return cls(scn, Grid(x0=x0, y0=y0, spacing=spacing, values=values), info)
+
+
+def _blocks(n: int) -> list[slice]:
+    """Blocks small enough for the CPU cache: ~3x faster than whole-batch temporaries,
+    and every operation is per point, so blocking never changes a result."""
+    return [slice(s, s + _BLOCK) for s in range(0, n, _BLOCK)]
+
+
+def _point_array(xy: np.ndarray) -> np.ndarray:
+    """An (n, 2) float64 array of finite points; ValueError naming a bad row."""
+    a = np.asarray(xy, dtype=np.float64)
+    if a.ndim == 2 and a.shape[1] == 2 and math.isfinite(a.sum()):
+        return a  # the common case in one reduction (a sum that overflows is re-checked)
+    _points(a)
+    return a
 
 
 def _points(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

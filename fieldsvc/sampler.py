@@ -17,6 +17,7 @@ the lock-step equality of agent processes and the in-process engine relies on.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -38,6 +39,14 @@ class Grid:
     def shape(self) -> tuple[int, int]:
         return self.values.shape[0], self.values.shape[1]
 
+    @functools.cached_property
+    def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`locate`'s constants: lowest and highest node, last cell, flat-index weights."""
+        ny, nx = self.shape
+        lo = np.array([self.x0, self.y0])
+        hi = np.array([self.x0 + (nx - 1) * self.spacing, self.y0 + (ny - 1) * self.spacing])
+        return lo, hi, np.array([nx - 2.0, ny - 2.0]), np.array([1.0, nx])
+
     def axes(self) -> tuple[np.ndarray, np.ndarray]:
         """Node x coordinates (nx,) and y coordinates (ny,)."""
         ny, nx = self.shape
@@ -55,38 +64,40 @@ def grid_over(
     return xmin - m, ymin - m, nx, ny
 
 
-def interpolate(grid: Grid, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear (V, Ex, Ey) (n, 3) at points (x, y); beyond the grid, its edge values.
+def locate(grid: Grid, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The grid cell of each point (n, 2) and its position in it: (flat index (n,) of the
+    cell's lower-left node, (tx, ty) (n, 2) in [0, 1]). Points beyond the grid are moved
+    to its edge first, so they land in its outermost cells."""
+    lo, hi, last_cell, to_flat = grid.frame
+    f = np.maximum(xy, lo)
+    np.minimum(f, hi, out=f)
+    f -= lo
+    f /= grid.spacing
+    corner = np.floor(f)
+    np.minimum(corner, last_cell, out=corner)
+    f -= corner
+    # Whole numbers far below 2^53: the product is exact, whatever BLAS does.
+    return (corner @ to_flat).astype(np.intp), f
+
+
+def interpolate(grid: Grid, cell: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Bilinear (V, Ex, Ey) (n, 3) at the points `locate` placed in `cell` at `t`.
 
     Elementwise numpy only, written out so that every point's result is independent of
-    the batch it is in.
+    the batch it is in: (c00 (1 - tx) + c10 tx) (1 - ty) + (c01 (1 - tx) + c11 tx) ty,
+    the products and sums in that order (as in `interpolate_one`).
     """
-    ny, nx = grid.shape
-    s = grid.spacing
-    fx = (np.clip(x, grid.x0, grid.x0 + (nx - 1) * s) - grid.x0) / s
-    fy = (np.clip(y, grid.y0, grid.y0 + (ny - 1) * s) - grid.y0) / s
-    ix = np.minimum(np.floor(fx), nx - 2)
-    iy = np.minimum(np.floor(fy), ny - 2)
-    tx = (fx - ix)[:, None]
-    ty = (fy - iy)[:, None]
+    nx = grid.shape[1]
     flat = grid.values.reshape(-1, 3)
-    i00 = iy.astype(np.intp) * nx + ix.astype(np.intp)
-    # (c00 (1 - tx) + c10 tx) (1 - ty) + (c01 (1 - tx) + c11 tx) ty, in place:
-    # np.take and in-place products are several times faster than fresh temporaries.
-    lower = np.take(flat, i00, axis=0)
-    lower *= 1.0 - tx
-    term = np.take(flat, i00 + 1, axis=0)
-    term *= tx
-    lower += term
-    upper = np.take(flat, i00 + nx, axis=0)
-    upper *= 1.0 - tx
-    np.take(flat, i00 + (nx + 1), axis=0, out=term)
-    term *= tx
-    upper += term
-    lower *= 1.0 - ty
-    upper *= ty
-    lower += upper
-    return lower
+    # One gather of the four corners (n, 4, 3), then both rows of the cell at once.
+    corners = flat.take(cell[:, None] + np.array([0, nx, 1, nx + 1]), axis=0)
+    tx = t[:, None, :1]
+    rows = corners[:, :2] * (1.0 - tx)
+    rows += corners[:, 2:] * tx
+    ty = t[:, 1:]
+    out = rows[:, 0] * (1.0 - ty)
+    out += rows[:, 1] * ty
+    return out
 
 
 def interpolate_one(grid: Grid, x: float, y: float) -> tuple[float, float, float]:

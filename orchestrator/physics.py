@@ -8,6 +8,7 @@ has not collided.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,6 +57,15 @@ class Polygon:
         self.b = np.roll(v, -1, axis=0)
         self.lo = v.min(axis=0)
         self.hi = v.max(axis=0)
+
+    def distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance (M,) from points (M, 2) to the nearest point of the boundary, metres."""
+        edge = self.b - self.a
+        length2 = (edge * edge).sum(axis=1)
+        rel = p[:, None, :] - self.a
+        t = (rel * edge).sum(axis=2) / np.where(length2 > 0.0, length2, 1.0)
+        off = rel - np.clip(t, 0.0, 1.0)[:, :, None] * edge
+        return np.sqrt((off * off).sum(axis=2)).min(axis=1)
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         """Even-odd rule: points (M, 2) strictly inside (boundary points either way)."""
@@ -130,6 +140,16 @@ class World:
         self.log = CollisionLog()
         self._in_obstacle = self._inside_obstacles(self.x)
         self._outside = ~self.outer.contains(self.x)
+        scale = max(1.0, float(np.abs(self.outer.a).max()))
+        self._slack = 1e-9 * scale  # far above the rounding of distances and of motion
+        self._clearance = self._wall_distance(self.x)
+
+    def _wall_distance(self, p: np.ndarray) -> np.ndarray:
+        """A lower bound (M,) of each point's distance to every wall and obstacle edge."""
+        d = self.outer.distance(p)
+        for poly in self.obstacles:
+            d = np.minimum(d, poly.distance(p))
+        return d - self._slack
 
     def _inside_obstacles(self, p: np.ndarray) -> np.ndarray:
         inside = np.zeros(len(p), bool)
@@ -142,12 +162,20 @@ class World:
         u = _clip_norm(u, self.limits.max_accel)
         v = _clip_norm(self.v + u * self.dt, self.limits.max_speed)
         x0 = self.x
-        x1 = x0 + v * self.dt
+        move = v * self.dt
+        x1 = x0 + move
         self.v, self.x = v, x1
-        self._account(x0, x1)
+        # A robot whose travel since its last check is below its distance to every wall
+        # cannot have touched one: only the others get the exact segment tests.
+        self._clearance -= np.sqrt(move[:, 0] * move[:, 0] + move[:, 1] * move[:, 1])
+        near = np.flatnonzero(self._clearance < 0.0)
+        if near.size:
+            self._account(near, x0[near], x1[near])
+            self._clearance[near] = self._wall_distance(x1[near])
 
-    def _account(self, x0: np.ndarray, x1: np.ndarray) -> None:
-        """Entries into obstacles and exits from the domain along the segments x0 -> x1.
+    def _account(self, robots: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> None:
+        """Entries into obstacles and exits from the domain along the segments x0 -> x1
+        of these robots.
 
         Every robot starts in the free space (the scenario is validated), so entering or
         leaving means meeting a boundary; a robot that stays inside counts once.
@@ -156,26 +184,30 @@ class World:
         for poly in self.obstacles:
             crossed |= poly.crossings(x0, x1)
         if crossed.any():
-            idx = np.flatnonzero(crossed)
+            at = np.flatnonzero(crossed)
+            idx = robots[at]
             entered = idx[~self._in_obstacle[idx]]
             self.log.obstacle_penetrations += len(entered)
             self.log.penetrating_robots.update(entered.tolist())
-            self._in_obstacle[idx] = self._inside_obstacles(x1[idx])
+            self._in_obstacle[idx] = self._inside_obstacles(x1[at])
         crossed = self.outer.crossings(x0, x1)
         if crossed.any():
-            idx = np.flatnonzero(crossed)
+            at = np.flatnonzero(crossed)
+            idx = robots[at]
             left = idx[~self._outside[idx]]
             self.log.domain_exits += len(left)
             self.log.exiting_robots.update(left.tolist())
-            self._outside[idx] = ~self.outer.contains(x1[idx])
+            self._outside[idx] = ~self.outer.contains(x1[at])
 
     def account_pairs(self, d2: np.ndarray) -> None:
         """Close pairs and the minimum distance, from the squared distances d2 (m^2) of
         this tick's candidate pairs (a superset of the pairs that can be close)."""
         if not len(d2):
             return
-        self.log.close_pair_ticks += int(np.count_nonzero(d2 < self.close_distance**2))
-        self.log.min_pair_distance = min(self.log.min_pair_distance, float(np.sqrt(d2.min())))
+        closest = float(d2.min())
+        if closest < self.close_distance**2:
+            self.log.close_pair_ticks += int(np.count_nonzero(d2 < self.close_distance**2))
+        self.log.min_pair_distance = min(self.log.min_pair_distance, math.sqrt(closest))
 
 
 def _clip_norm(a: np.ndarray, limit: float | None) -> np.ndarray:

@@ -61,6 +61,39 @@ def test_regions_match_the_exact_geometry(fig2: Field) -> None:
     assert set(np.unique(got)) == {REGION_FREE, REGION_BAND, REGION_OBSTACLE, REGION_OUTSIDE}
 
 
+def _near_boundaries(field: Field, seed: int) -> np.ndarray:
+    """Points on every boundary of the regions and just off them, at 1e-9 to 1 cell."""
+    scn = field.scenario
+    lines = [
+        shapely.boundary(g)
+        for g in (
+            geometry.free_space(scn),
+            geometry.band_polygon(scn),
+            geometry.grown_obstacles(scn),
+        )
+        if not g.is_empty
+    ]
+    on = shapely.get_coordinates(
+        shapely.segmentize(shapely.GeometryCollection(lines), 0.1 * field.grid.spacing)
+    )
+    rng = np.random.default_rng(seed)
+    scale = field.grid.spacing * 10.0 ** rng.uniform(-9, 0, (len(on), 1))
+    return np.concatenate([on, on + scale * rng.standard_normal(on.shape)])
+
+
+@pytest.mark.parametrize("name", ["fig2_field", "fig3_circle_obstacle", "fig4_star"])
+def test_batch_regions_from_the_cell_map_are_the_exact_ones(
+    tmp_path_factory: pytest.TempPathFactory, name: str
+) -> None:
+    field = shipped_field(tmp_path_factory, name)
+    xy = np.concatenate([_everywhere(field, 50_000, seed=12), _near_boundaries(field, 13)])
+    got = field.sample(xy)[2]
+    assert np.array_equal(got, field.region(xy))
+    assert set(np.unique(got)) >= {REGION_FREE, REGION_BAND, REGION_OUTSIDE}
+    codes = field._region_map().codes
+    assert (codes >= 0).mean() > 0.8  # the map decides most cells itself
+
+
 def test_off_domain_points_point_back_to_free_space(fig2: Field) -> None:
     free = geometry.free_space(fig2.scenario)
     xy = _everywhere(fig2, 50_000, seed=12)

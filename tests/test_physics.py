@@ -112,3 +112,34 @@ def test_polygon_tests_agree_with_shapely() -> None:
     expect = shapely.intersects(lines, LineString(np.vstack([ring, ring[:1]])))
     assert np.array_equal(poly.crossings(p, q), expect)
     assert 100 < expect.sum() < 1900
+
+
+def test_wall_distance_is_the_exact_distance_to_the_edges() -> None:
+    rng = np.random.default_rng(5)
+    p = rng.uniform([-5, -5], [25, 15], (500, 2))
+    want = shapely.distance(ShapelyPolygon(OBSTACLE).exterior, shapely.points(p))
+    np.testing.assert_allclose(Polygon(np.array(OBSTACLE, float)).distance(p), want, atol=1e-12)
+
+
+def test_skipping_far_robots_finds_every_crossing_an_exhaustive_check_finds() -> None:
+    """The clearance broad phase only skips segments that cannot touch a wall: random
+    walks with steps from 1 mm to 3 m near the walls and the obstacle give the same log
+    as testing every segment exactly."""
+    rng = np.random.default_rng(6)
+    start = rng.uniform([0.5, 0.5], [7.5, 9.5], (200, 2))
+    w = world(start.tolist(), dt=1.0)
+    outer, obstacle = Polygon(np.array(OUTER, float)), Polygon(np.array(OBSTACLE, float))
+    inside, outside = obstacle.contains(start), ~outer.contains(start)
+    entries = exits = 0
+    for _ in range(300):
+        x0 = w.x.copy()
+        w.v = rng.standard_normal(x0.shape) * 10.0 ** rng.uniform(-3, 0.5, (len(x0), 1))
+        w.step(np.zeros_like(x0))
+        hit = obstacle.crossings(x0, w.x)
+        entries += int((hit & ~inside).sum())
+        inside[hit] = obstacle.contains(w.x[hit])
+        hit = outer.crossings(x0, w.x)
+        exits += int((hit & ~outside).sum())
+        outside[hit] = ~outer.contains(w.x[hit])
+    assert entries > 10 and exits > 10  # the walks really met the walls
+    assert (w.log.obstacle_penetrations, w.log.domain_exits) == (entries, exits)
