@@ -3,6 +3,9 @@
 The process joins a run anonymously (a liveliness token named by its zenoh id), gets its
 slot, the resolved scenario and its true start position, and then holds only local
 state: its density memory and its radio (agent.radio, a `Radio` serving this one robot).
+Before joining it draws a random slot secret and announces it on its hello key, which
+only the orchestrator can read; every control it sends carries the secret, and the
+orchestrator refuses a control whose secret is not its slot's (docs/security.md).
 Per lock-step tick k (docs/architecture.md, "Lock-step emulation"):
 1. state_k arrives: sensed x, v for the controller, true x for the radio layer;
 2. the radio layer hears the buffered beacons sent at k-1: every one of them has arrived
@@ -27,7 +30,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import secrets
 import sys
+import time
 import tomllib
 from dataclasses import dataclass, field
 
@@ -45,6 +50,10 @@ MOVE_MARGIN = 0.05
 DEFAULT_RUN = "default"
 FIELD_TIMEOUT_S = 5.0
 FIELD_ATTEMPTS = 3
+HELLO_EVERY_S = 1.0
+"""A robot repeats its hello this often until it is assigned: a hello is a plain put, and
+an orchestrator that subscribes later (a deployment's robots may start first) gets it."""
+ASSIGN_POLL_S = 0.02
 QUEUE = 4096
 BLOCK = {
     "congestion_control": zenoh.CongestionControl.BLOCK,
@@ -146,10 +155,11 @@ class RobotNode:
 class Link:
     """The zenoh side of one robot: subscriptions, publishers, the field querier."""
 
-    def __init__(self, session: zenoh.Session, run: str, node: RobotNode) -> None:
+    def __init__(self, session: zenoh.Session, run: str, node: RobotNode, secret: bytes) -> None:
         self.session = session
         self.run = run
         self.node = node
+        self.secret = secret  # sent with every control: proves the slot (lockstep.Hello)
         self.counts = wire.MessageCounts()
         comm = node.scn.control.comm_range
         self.size = cell_size(comm)
@@ -247,29 +257,56 @@ class Link:
             os.getpid(),
             node.field_failures,
             node.late,
+            self.secret,
         )
         self.control.put(lockstep.encode_control(c))
 
 
+def new_secret() -> bytes:
+    """A fresh slot secret from the OS's cryptographic source: a credential, not a
+    simulation draw (common/streams.py), so it must not be reproducible from the seed; it
+    never reaches the controller, so no trajectory depends on it."""
+    while (secret := secrets.token_bytes(lockstep.SECRET_BYTES)) == lockstep.NO_SECRET:
+        pass
+    return secret
+
+
 def wait_assignment(
-    session: zenoh.Session, run: str
+    session: zenoh.Session, run: str, secret: bytes
 ) -> tuple[lockstep.Assignment, zenoh.LivelinessToken]:
-    """Declare the join token (after the assign subscriber), wait for a valid assignment.
-    The token lives as long as the returned object."""
+    """Say hello with `secret`, declare the join token (after the assign subscriber and
+    the first hello: the orchestrator gives a slot only to a zid whose secret it has),
+    wait for a valid assignment, repeating the hello every HELLO_EVERY_S. The token lives
+    as long as the returned object."""
     zid = str(session.info.zid())
     assign = session.declare_subscriber(wire.assign_key(run, zid), zenoh.handlers.FifoChannel(16))
+    hello = session.declare_publisher(wire.hello_key(run, zid), **BLOCK)
+    payload = lockstep.encode_hello(lockstep.Hello(secret))
+    hello.put(payload)
     token = session.liveliness().declare_token(wire.join_key(run, zid))
+    said = time.monotonic()
     while True:
-        sample = assign.handler.recv()
+        # Polled, not a blocking recv: the hello is repeated meanwhile.
+        sample = assign.handler.try_recv()
+        if sample is None:
+            if time.monotonic() - said >= HELLO_EVERY_S:
+                hello.put(payload)
+                said = time.monotonic()
+            time.sleep(ASSIGN_POLL_S)
+            continue
         try:
-            return lockstep.decode_assignment(sample.payload.to_bytes()), token
+            a = lockstep.decode_assignment(sample.payload.to_bytes())
         except wire.MalformedMessage as err:
             print(f"agent {zid}: dropped assignment: {err}", file=sys.stderr, flush=True)
+            continue
+        hello.undeclare()
+        return a, token
 
 
 def serve(session: zenoh.Session, run: str) -> int:
     """Join, then run lock-step ticks until the orchestrator says stop."""
-    a, _token = wait_assignment(session, run)
+    secret = new_secret()
+    a, _token = wait_assignment(session, run, secret)
     try:
         scn = scenario_from_dict(tomllib.loads(a.scenario), "<assignment>")
     except (tomllib.TOMLDecodeError, ValueError) as err:
@@ -278,9 +315,9 @@ def serve(session: zenoh.Session, run: str) -> int:
     if a.mode == "realtime":
         from agent.realtime import serve_realtime
 
-        return serve_realtime(session, run, a, scn)
+        return serve_realtime(session, run, a, scn, secret)
     node = RobotNode(scn, a.slot, a.n)
-    link = Link(session, run, node)
+    link = Link(session, run, node, secret)
     link.subscribe_around(a.x0)
     link.report(lockstep.READY_TICK, np.zeros(2), float(node.rho[0]))
     while True:

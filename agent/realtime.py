@@ -277,10 +277,11 @@ class RealtimeLink(Link):
         session: zenoh.Session,
         run: str,
         robot: RealtimeRobot,
+        secret: bytes,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         # The robot stands in for a RobotNode: Link reads only its scn and slot.
-        super().__init__(session, run, robot)
+        super().__init__(session, run, robot, secret)
         self.robot = robot
         self.clock = clock
         self._taken: list[lockstep.Beacon] = []
@@ -359,6 +360,7 @@ class RealtimeLink(Link):
             rho,
             self.counts.malformed,
             pid=os.getpid(),
+            secret=self.secret,
         )
         self.control.put(lockstep.encode_control(c))
 
@@ -366,7 +368,7 @@ class RealtimeLink(Link):
         state = self.robot.state
         assert state is not None
         counts = self.robot.counts(self.counts.malformed)
-        c = lockstep.RealtimeControl(tick, state.tick, self.robot.slot, u, rho, counts)
+        c = lockstep.RealtimeControl(tick, state.tick, self.robot.slot, u, rho, counts, self.secret)
         self.control.put(lockstep.encode_realtime_control(c))
 
 
@@ -384,13 +386,18 @@ def yield_to_the_world(nice: int = ROBOT_NICE) -> None:
 
 
 def serve_realtime(
-    session: zenoh.Session, run: str, assignment: lockstep.Assignment, scn: Scenario
+    session: zenoh.Session,
+    run: str,
+    assignment: lockstep.Assignment,
+    scn: Scenario,
+    secret: bytes,
 ) -> int:
-    """Run the robot's own loop until the orchestrator says stop."""
+    """Run the robot's own loop until the orchestrator says stop; every control carries
+    `secret` (the one of this process's hello: agent.node.wait_assignment)."""
     a = assignment
     yield_to_the_world()
     robot = RealtimeRobot(scn, a.slot, a.n, a.time_scale, a.x0)
-    link = RealtimeLink(session, run, robot)
+    link = RealtimeLink(session, run, robot, secret)
     link.subscribe_around(a.x0)
     link.ready()
     period = robot.timing.period

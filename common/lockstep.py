@@ -1,4 +1,4 @@
-"""Payloads of the lock-step keys (assign, state, beacon, control), strict both ways.
+"""Payloads of the robot keys (hello, assign, state, beacon, control), strict both ways.
 
 The keys are common/wire.py's; the encoding rules are docs/protocol.md's (one msgpack map,
 exact key set, finite float64 numbers, a bool is never a number). Every decoder raises
@@ -31,6 +31,21 @@ KILLED = "killed"
 orchestrator cannot signal the process itself, e.g. in another container)."""
 READY_TICK = -1
 """The tick of the control a robot sends once it is subscribed and ready for tick 0."""
+SECRET_BYTES = 16
+"""A robot's slot secret: 128 random bits, drawn by the robot process when it starts."""
+NO_SECRET = bytes(SECRET_BYTES)
+"""The all-zero secret: well-formed, never accepted (no hello may announce it)."""
+MAX_HELLO_BYTES = 64
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Robot process -> orchestrator on hello/<zid>, before its join token: the secret
+    (SECRET_BYTES) that every control of the slot this process is given must carry. Robots
+    cannot subscribe to hello or control keys (common/security.py), so only this process
+    and the orchestrator know it (docs/security.md)."""
+
+    secret: bytes
 
 
 @dataclass(frozen=True)
@@ -87,7 +102,8 @@ class Control:
     """Robot -> orchestrator: u (2,) of `tick` (READY_TICK: ready, u unused), the robot's
     density rho for the record, and its process's counters so far: its pid (so the
     orchestrator can kill it for real), payloads dropped as malformed, field queries that
-    got no answer, beacons that came too late for their tick."""
+    got no answer, beacons that came too late for their tick; and the secret of its hello,
+    which proves the slot is its own (a control whose secret is not the slot's is refused)."""
 
     tick: int
     slot: int
@@ -97,6 +113,7 @@ class Control:
     pid: int = 0
     field_failures: int = 0
     late: int = 0
+    secret: bytes = NO_SECRET
 
 
 REALTIME_COUNTS = (
@@ -120,7 +137,7 @@ class RealtimeControl:
     """Robot -> orchestrator in real-time mode: u (2,) m/s^2 from the robot's loop
     iteration `loop` (also the sequence number of the beacon sent with it), computed from
     the newest state it had, of tick `state_tick`; its density rho for the record; and its
-    cumulative counts (REALTIME_COUNTS, each an integer >= 0)."""
+    cumulative counts (REALTIME_COUNTS, each an integer >= 0); the secret as in Control."""
 
     loop: int
     state_tick: int
@@ -128,6 +145,21 @@ class RealtimeControl:
     u: np.ndarray
     rho: float
     counts: dict[str, int]
+    secret: bytes = NO_SECRET
+
+
+def encode_hello(h: Hello) -> bytes:
+    return wire.encode({"secret": _secret(h.secret)})
+
+
+def decode_hello(payload: bytes | None) -> Hello:
+    """A hello; the all-zero secret is malformed (it would be guessable)."""
+    m = wire.decode_map(payload, MAX_HELLO_BYTES)
+    wire.require_keys(m, {"secret"})
+    secret = _secret(m["secret"])
+    if secret == NO_SECRET:
+        raise wire.MalformedMessage("secret must not be all zero")
+    return Hello(secret)
 
 
 def encode_assignment(a: Assignment) -> bytes:
@@ -284,13 +316,15 @@ def encode_control(c: Control) -> bytes:
             "pid": c.pid,
             "field_failures": c.field_failures,
             "late": c.late,
+            "secret": _secret(c.secret),
         }
     )
 
 
 def decode_control(payload: bytes | None) -> Control:
     m = wire.decode_map(payload, MAX_TICK_BYTES)
-    wire.require_keys(m, {"tick", "slot", "u", "rho", "malformed", "pid", "field_failures", "late"})
+    keys = {"tick", "slot", "u", "rho", "malformed", "pid", "field_failures", "late", "secret"}
+    wire.require_keys(m, keys)
     return Control(
         _integer(m["tick"], "tick", READY_TICK),
         _integer(m["slot"], "slot", 0),
@@ -300,6 +334,7 @@ def decode_control(payload: bytes | None) -> Control:
         _integer(m["pid"], "pid", 0),
         _integer(m["field_failures"], "field_failures", 0),
         _integer(m["late"], "late", 0),
+        _secret(m["secret"]),
     )
 
 
@@ -312,13 +347,14 @@ def encode_realtime_control(c: RealtimeControl) -> bytes:
             "u": _floats(c.u, 2),
             "rho": float(c.rho),
             "counts": {k: int(c.counts[k]) for k in REALTIME_COUNTS},
+            "secret": _secret(c.secret),
         }
     )
 
 
 def decode_realtime_control(payload: bytes | None) -> RealtimeControl:
     m = wire.decode_map(payload, MAX_TICK_BYTES)
-    wire.require_keys(m, {"loop", "state_tick", "slot", "u", "rho", "counts"})
+    wire.require_keys(m, {"loop", "state_tick", "slot", "u", "rho", "counts", "secret"})
     counts = m["counts"]
     if type(counts) is not dict or set(map(type, counts)) - {str}:
         raise wire.MalformedMessage("counts must be a map with string keys")
@@ -330,7 +366,16 @@ def decode_realtime_control(payload: bytes | None) -> RealtimeControl:
         _vector(m["u"], "u", 2),
         wire.finite_float(m["rho"], "rho"),
         {k: _integer(counts[k], f"counts.{k}", 0) for k in REALTIME_COUNTS},
+        _secret(m["secret"]),
     )
+
+
+def _secret(value: Any) -> bytes:
+    """A slot secret: exactly SECRET_BYTES as a msgpack bin (a str is not one)."""
+    if type(value) is not bytes or len(value) != SECRET_BYTES:
+        got = f"{len(value)} bytes" if type(value) is bytes else wire._kind(value)
+        raise wire.MalformedMessage(f"secret must be a binary of {SECRET_BYTES} bytes, got {got}")
+    return value
 
 
 def _floats(a: np.ndarray, n: int) -> list[float]:

@@ -12,8 +12,13 @@ the router sends out to a client. So "a robot may publish beacons" is `put` ingr
 every declaration must be allowed too: subscribers, queryables, liveliness tokens and
 their subscribers, queries and replies (../shared/design/platform-notes.md).
 
-What this cannot enforce: a robot publishing on another robot's control or beacon key
-(docs/security.md has the threat model and what per-slot restriction would need).
+What the ACL cannot enforce, one credential being shared: which slot's keys a robot
+publishes on. Controls are authenticated per slot by the application instead: each robot
+announces a random secret on hello/<zid> and sends it with every control, and the
+orchestrator refuses a control without its slot's secret. That holds only because no
+robot can read a hello or a control: robots are granted no subscription and no delivery
+(egress put) on `hello/*` and `control/*`, and none on the join tokens. Beacons are not
+authenticated (docs/security.md has the threat model).
 """
 
 from __future__ import annotations
@@ -47,23 +52,27 @@ def acl_rules(run: str) -> dict[str, Any]:
     field = wire.field_key(run)
     state, assign = f"{base}/state/*", f"{base}/assign/*"
     control, beacon, join = f"{base}/control/*", f"{base}/beacon/**", f"{base}/join/*"
+    hello = f"{base}/hello/*"
     ingress, egress = ["ingress"], ["egress"]
     rules = [
-        # robot: publish beacons and controls; receive beacons, states and assignments.
-        _rule("robot_put", ["put"], ingress, [beacon, control]),
+        # robot: publish hellos, beacons and controls; receive beacons, states and
+        # assignments. Never hellos or controls (they carry the slot secrets): no
+        # subscription to them and, whatever a wider subscription matched, no delivery.
+        _rule("robot_put", ["put"], ingress, [beacon, control, hello]),
         _rule("robot_receive", ["put"], egress, [beacon, state, assign]),
         _rule("robot_subscribe", ["declare_subscriber"], ingress, [beacon, state, assign]),
         # the router tells a publisher who subscribes to its keys
-        _rule("robot_sub_info", ["declare_subscriber"], egress, [beacon, control]),
+        _rule("robot_sub_info", ["declare_subscriber"], egress, [beacon, control, hello]),
         _rule("robot_token", ["liveliness_token"], ingress, [join]),
         # robot and orchestrator both ask the field service, neither may answer
         _rule("field_ask", ["query"], ingress, [field]),
         _rule("field_answer_back", ["reply"], egress, [field]),
         _rule("field_queryable_info", ["declare_queryable"], egress, [field]),
-        # orchestrator: publish states and assignments, receive controls, watch joins
+        # orchestrator: publish states and assignments, receive hellos and controls, watch
+        # joins
         _rule("orch_put", ["put"], ingress, [state, assign]),
-        _rule("orch_receive", ["put"], egress, [control]),
-        _rule("orch_subscribe", ["declare_subscriber"], ingress, [control]),
+        _rule("orch_receive", ["put"], egress, [control, hello]),
+        _rule("orch_subscribe", ["declare_subscriber"], ingress, [control, hello]),
         _rule("orch_sub_info", ["declare_subscriber"], egress, [state, assign]),
         _rule(
             "orch_join_watch",

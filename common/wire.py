@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import chain
 from typing import Any
 
@@ -45,11 +45,14 @@ class MalformedMessage(ValueError):
 
 @dataclass
 class MessageCounts:
-    """Accounting of one receiver: payloads used and payloads dropped as malformed."""
+    """Accounting of one receiver: payloads used, payloads dropped as malformed, and
+    well-formed payloads refused as not authentic (a wrong per-slot secret), counted by
+    the slot they claim to come from."""
 
     ok: int = 0
     malformed: int = 0
     last_error: str = ""
+    refused: dict[int, int] = field(default_factory=dict)
 
     def count_ok(self) -> None:
         self.ok += 1
@@ -57,6 +60,13 @@ class MessageCounts:
     def count_malformed(self, err: MalformedMessage) -> None:
         self.malformed += 1
         self.last_error = str(err)
+
+    def count_refused(self, slot: int) -> None:
+        self.refused[slot] = self.refused.get(slot, 0) + 1
+
+    def refused_by_slot(self, n: int) -> list[int]:
+        """Refusals per claimed slot 0..n-1."""
+        return [self.refused.get(i, 0) for i in range(n)]
 
 
 # ---------------------------------------------------------------- key expressions
@@ -90,6 +100,17 @@ def join_key(run: str, zid: str) -> str:
 def join_pattern(run: str) -> str:
     """Every robot process's join token."""
     return f"{_run(run)}/join/*"
+
+
+def hello_key(run: str, zid: str) -> str:
+    """Robot process -> orchestrator, before its join token: the secret it will prove its
+    slot with (only the orchestrator may subscribe: docs/security.md)."""
+    return f"{_run(run)}/hello/{_zid(zid)}"
+
+
+def hello_pattern(run: str) -> str:
+    """Every robot process's hello."""
+    return f"{_run(run)}/hello/*"
 
 
 def assign_key(run: str, zid: str) -> str:

@@ -7,6 +7,11 @@ step happens in their processes. Per tick k it publishes state_k to every robot,
 for every control_k, and integrates and records exactly as `Engine` does, so a scenario
 and seed give the same trajectory bits with either engine (tests/test_emulation.py).
 
+Every robot proves its slot on every control with the secret of its hello (agent.node):
+the Fleet binds a slot to the secret of the zid it assigns it to, and refuses (drops and
+counts per slot, never applies) a control whose secret is not its slot's, so a rogue
+control never counts as the robot's for the tick (docs/security.md).
+
 The per-link ledger is accounted here by the same keyed radio model the robots' radio
 layers apply (orchestrator.channel over agent.radio), with beacon contents left out:
 the draws are keyed per link and tick, so it counts the decisions the robots made.
@@ -16,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import hmac
 import os
 import signal
 import socket
@@ -168,7 +174,8 @@ class Children:
 
 
 class Fleet:
-    """The orchestrator's zenoh side of a run: join, assignment, state out, controls in."""
+    """The orchestrator's zenoh side of a run: hello and join, assignment, state out,
+    controls in (refused unless they carry their slot's secret)."""
 
     def __init__(
         self, session: zenoh.Session, run: str, scn: Scenario, check: Callable[[], None]
@@ -192,6 +199,16 @@ class Fleet:
         self.late = np.zeros(self.n, np.int64)
         self.deadline_misses = np.zeros(self.n, np.int64)
         self.gone: set[int] = set()  # slots whose liveliness token vanished, not yet killed
+        # Slot secrets: the first hello of a zid binds its secret (a rogue cannot know a
+        # zid before its assignment is published, and a later hello cannot rebind it);
+        # a slot takes the secret of the zid it is assigned to.
+        self.secrets: dict[str, bytes] = {}
+        self.slot_secrets: list[bytes | None] = [None] * self.n
+        self.hello_counts = wire.MessageCounts()
+        self.hellos_refused = 0  # a second, different secret for a zid already known
+        self._hellos = session.declare_subscriber(
+            wire.hello_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
+        )
         # Controls wait in a FifoChannel that the main thread polls. Not a Python
         # callback: this process is the router, and a callback would make zenoh's
         # threads wait for the GIL whenever the main thread works.
@@ -212,9 +229,32 @@ class Fleet:
             session.declare_publisher(wire.state_key(run, i), **BLOCK) for i in range(self.n)
         ]
 
+    def _notice_hellos(self) -> None:
+        """Take the hellos that arrived: the first secret of a zid is its secret."""
+        while (sample := self._hellos.handler.try_recv()) is not None:
+            zid = str(sample.key_expr).rsplit("/", 1)[1]
+            try:
+                hello = lockstep.decode_hello(sample.payload.to_bytes())
+            except wire.MalformedMessage as err:
+                self.hello_counts.count_malformed(err)
+                continue
+            self.hello_counts.count_ok()
+            known = self.secrets.setdefault(zid, hello.secret)
+            if not hmac.compare_digest(known, hello.secret):
+                self.hellos_refused += 1
+
+    def authentic(self, slot: int, secret: bytes) -> bool:
+        """True if `secret` is the slot's; else the control is refused and counted."""
+        expected = self.slot_secrets[slot]
+        if expected is not None and hmac.compare_digest(expected, secret):
+            return True
+        self.counts.count_refused(slot)
+        return False
+
     def _notice_departures(self) -> None:
-        """Track join tokens: `joined` holds the zids with a token now; slots whose robot's
-        token vanished (crash, kill, lost link) go to `gone`."""
+        """Track hellos and join tokens: `joined` holds the zids with a token now; slots
+        whose robot's token vanished (crash, kill, lost link) go to `gone`."""
+        self._notice_hellos()
         while (sample := self._liveliness.handler.try_recv()) is not None:
             zid = str(sample.key_expr).rsplit("/", 1)[1]
             if sample.kind != zenoh.SampleKind.DELETE:
@@ -239,23 +279,30 @@ class Fleet:
     def admit(
         self, timeout: float = JOIN_TIMEOUT_S, mode: str = "lockstep", time_scale: float = 1.0
     ) -> list[str]:
-        """Wait for n join tokens; slot i goes to the i-th zid in sorted order (the slot
-        only routes messages and indexes records, the control law never reads it) and
-        starts at start position i. Returns the zids by slot once all are ready.
-        mode and time_scale go into the assignments (lockstep.Assignment)."""
+        """Wait for n join tokens with a hello; slot i goes to the i-th zid in sorted order
+        (the slot only routes messages and indexes records, the control law never reads
+        it), starts at start position i and takes that zid's secret. Returns the zids by
+        slot once all are ready. mode and time_scale go into the assignments
+        (lockstep.Assignment)."""
         deadline = time.monotonic() + timeout
         zids: list[str] = []
         while time.monotonic() < deadline:
             self._notice_departures()
-            zids = sorted(self.joined)
+            zids = sorted(z for z in self.joined if z in self.secrets)
             if len(zids) >= self.n:
                 break
             self.check()
             time.sleep(0.05)
         else:
-            raise EmulationError(f"{len(zids)} of {self.n} robots joined within {timeout:g} s")
+            silent = len(self.joined) - len(zids)
+            raise EmulationError(
+                f"{len(zids)} of {self.n} robots joined within {timeout:g} s"
+                + (f" ({silent} more without a hello: an older robot program?)" if silent else "")
+            )
         zids = zids[: self.n]
         self.zids, self.mode, self.time_scale = zids, mode, time_scale
+        # Every slot is bound before any assignment (which names its zid) is published.
+        self.slot_secrets = [self.secrets[zid] for zid in zids]
         text = robot_scenario(self.scn)
         for slot, zid in enumerate(zids):
             a = lockstep.Assignment(slot, self.n, text, self.x0[slot], mode, time_scale)
@@ -325,6 +372,8 @@ class Fleet:
             except wire.MalformedMessage as err:
                 self.counts.count_malformed(err)
                 continue
+            if not self.authentic(c.slot, c.secret):
+                continue  # never this robot's control: the wait for the real one goes on
             self.counts.count_ok()
             if c.tick != tick or not waiting[c.slot]:
                 self.unexpected += 1
@@ -363,7 +412,7 @@ class Fleet:
         deadline = time.monotonic() + JOIN_TIMEOUT_S
         while time.monotonic() < deadline:
             self._notice_departures()
-            new = sorted(self.joined - known)
+            new = sorted(z for z in self.joined - known if z in self.secrets)
             if new:
                 break
             self.check()
@@ -371,6 +420,7 @@ class Fleet:
         else:
             raise EmulationError(f"the restarted robot {slot} did not join in time")
         self.zids[slot] = new[0]
+        self.slot_secrets[slot] = self.secrets[new[0]]  # the old process's controls: refused
         text = robot_scenario(self.scn)
         a = lockstep.Assignment(slot, self.n, text, x, self.mode, self.time_scale)
         self.session.put(
@@ -411,6 +461,11 @@ class Fleet:
             "controls_ok": self.counts.ok,
             "controls_malformed": self.counts.malformed,
             "controls_unexpected": self.unexpected,
+            "controls_refused": sum(self.counts.refused.values()),
+            "robots_controls_refused": self.counts.refused_by_slot(self.n),
+            "hellos_ok": self.hello_counts.ok,
+            "hellos_malformed": self.hello_counts.malformed,
+            "hellos_refused": self.hellos_refused,
             "robots_malformed": self.robot_malformed.tolist(),
             "robots_field_failures": self.field_failures.tolist(),
             "robots_late_beacons": self.late.tolist(),

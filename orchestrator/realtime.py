@@ -110,7 +110,8 @@ class RealtimeFleet(Fleet):
         self._notice_departures()
 
     def take(self) -> list[lockstep.RealtimeControl]:
-        """Every well-formed control that has arrived (malformed ones are counted)."""
+        """Every well-formed control with its slot's secret that has arrived (malformed and
+        refused ones are counted)."""
         out = []
         while (sample := self._ring.handler.try_recv()) is not None:
             try:
@@ -120,6 +121,8 @@ class RealtimeFleet(Fleet):
             except wire.MalformedMessage as err:
                 self.counts.count_malformed(err)
                 continue
+            if not self.authentic(c.slot, c.secret):
+                continue  # not the slot's robot: never held, never counted as its control
             self.counts.count_ok()
             out.append(c)
         return out
@@ -267,6 +270,8 @@ class RealtimeEngine:
                 "controls_ok": self.fleet.counts.ok,
                 "controls_malformed": self.fleet.counts.malformed,
                 "controls_superseded": self.superseded,
+                "controls_refused": sum(self.fleet.counts.refused.values()),
+                "robots_controls_refused": self.fleet.counts.refused_by_slot(self.n),
                 "last_error": self.fleet.counts.last_error,
             },
             "definitions": (
@@ -276,8 +281,9 @@ class RealtimeEngine:
                 "tick, the tick minus the tick of the state the held control was computed "
                 "from (ticks; ms = wall ms); zero_held = robot-ticks before a robot's first "
                 "control (u = 0). departed: robots whose liveliness token vanished (their "
-                "last control stays held). robots: controls received, loops done (newest "
-                "control), "
+                "last control stays held). messages.controls_refused: well-formed controls "
+                "without their slot's secret, never held (per slot: robots_controls_refused). "
+                "robots: controls received, loops done (newest control), "
                 "and each robot's own counts (agent/realtime.py RADIO_COUNTS) as of its "
                 "newest control; totals.loss_fraction = lost / (received - out_of_range - "
                 "reordered)."

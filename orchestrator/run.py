@@ -217,10 +217,12 @@ def fault_report(ledger: dict[str, Any]) -> list[str]:
         )
     m = ledger.get("messages", {})
     bad = m.get("controls_malformed", 0) + sum(m.get("robots_malformed", []))
-    if m.get("deadline_misses") or bad or m.get("controls_unexpected"):
+    misses, late = m.get("deadline_misses", 0), m.get("controls_unexpected", 0)
+    refused = m.get("controls_refused", 0) + m.get("hellos_refused", 0)
+    if misses or bad or late or refused:
         lines.append(
-            f"  deadline misses {m['deadline_misses']}, malformed messages dropped {bad}, "
-            f"late controls {m['controls_unexpected']}"
+            f"  deadline misses {misses}, malformed messages dropped {bad}, "
+            f"late controls {late}, refused controls and hellos {refused}"
         )
     if lines:
         lines.insert(0, f"faults: {totals.get('alive_at_end', '?')} robots alive at the end")

@@ -1,29 +1,43 @@
-"""Authentication and access control on `fluidswarm router --users FILE --acl RUN`.
+"""Authentication and access control on `fluidswarm router --users FILE --acl RUN`, and
+the per-slot authentication of controls (a robot's hello secret) in both time modes.
 
 One router subprocess (loopback, credentials from docker/make-credentials.sh) serves the
-module. Each refusal is paired with a positive control on the same sessions, so a test
-cannot pass because nothing was routed at all.
+module's ACL tests; the lock-step run with a rogue robot container gets a router of its
+own (the ACL names the run). Each refusal is paired with a positive control on the same
+sessions, so a test cannot pass because nothing was routed at all.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
-from common import security, wire, zenohconf
-from orchestrator.emulation import free_endpoint
+from common import lockstep, security, wire, zenohconf
+from common.scenario import load_scenario, parse_override
+from orchestrator import cli
+from orchestrator.emulation import free_endpoint, live_children
+from orchestrator.record import load_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = "sec"
+SECRET = bytes(range(1, lockstep.SECRET_BYTES + 1))
 SETTLE_S = 1.5  # how long a refused message gets to show up anyway
 DEADLINE_S = 20.0  # upper bound for an allowed message to arrive (not a timing assertion)
+SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
+SCN_RUN = "fig3_circle_obstacle"  # the run name of SCENARIO (its name)
 
 
 class Router:
@@ -43,14 +57,20 @@ class Router:
 
 
 @pytest.fixture(scope="module")
-def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Router]:
+def users(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The users file of docker/make-credentials.sh (its env files lie next to it)."""
     creds = tmp_path_factory.mktemp("creds")
     subprocess.run([str(ROOT / "docker" / "make-credentials.sh"), str(creds)], check=True)
-    users = creds / "users.txt"
+    return creds / "users.txt"
+
+
+@contextlib.contextmanager
+def acl_router(users: Path, run: str) -> Iterator[Router]:
+    """`fluidswarm router --users --acl run` on a free loopback port, killed on leaving."""
     passwords = dict(line.split(":", 1) for line in users.read_text().splitlines())
     endpoint = free_endpoint()
     cmd = [sys.executable, "-m", "orchestrator.cli", "router", "--listen", endpoint]
-    cmd += ["--users", str(users), "--acl", RUN]
+    cmd += ["--users", str(users), "--acl", run]
     proc = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
@@ -60,12 +80,18 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Router]:
     try:
         assert proc.stdout is not None
         banner = proc.stdout.readline() + proc.stdout.readline()
-        assert "listening" in banner and f"access control for run {RUN}" in banner, banner
+        assert "listening" in banner and f"access control for run {run}" in banner, banner
         yield Router(endpoint, passwords)
     finally:
         if proc.poll() is None:
             proc.kill()
         proc.wait()
+
+
+@pytest.fixture(scope="module")
+def router(users: Path) -> Iterator[Router]:
+    with acl_router(users, RUN) as r:
+        yield r
 
 
 @pytest.fixture(autouse=True)
@@ -242,6 +268,47 @@ def test_a_robot_joins_with_a_liveliness_token_the_orchestrator_sees(router: Rou
         token.undeclare()
 
 
+def test_no_robot_can_read_a_hello_a_control_or_a_join_token(router: Router) -> None:
+    # Hellos and controls carry the slot secrets; a join token names a zid before its
+    # assignment does. A second robot container trying every way in gets none of them.
+    with ExitStack() as stack:
+        orch = router.open(stack, "orchestrator")
+        robot = router.open(stack, "robot")
+        spy = router.open(stack, "robot")
+        fifo = zenoh.handlers.FifoChannel
+        secret_keys = (wire.hello_pattern(RUN), wire.control_pattern(RUN))
+        orch_subs = [orch.declare_subscriber(k, fifo(256)) for k in secret_keys]
+        spy_keys = (f"fluidswarm/{RUN}/**", *secret_keys, wire.control_key(RUN, 3))
+        spy_subs = [spy.declare_subscriber(k, fifo(256)) for k in spy_keys]
+        spy_tokens = spy.liveliness().declare_subscriber(
+            wire.join_pattern(RUN), fifo(256), history=True
+        )
+        token = robot.liveliness().declare_token(wire.join_key(RUN, "r1"))
+        hello = lockstep.encode_hello(lockstep.Hello(SECRET))
+        sent = {wire.hello_key(RUN, "r1"), wire.control_key(RUN, 3)}
+        at_orch: list[tuple[str, bytes]] = []
+        at_spy: list[tuple[str, bytes]] = []
+
+        def tick() -> None:
+            robot.put(wire.hello_key(RUN, "r1"), hello)
+            robot.put(wire.control_key(RUN, 3), b"control")
+            for sub in orch_subs:
+                drain(sub, at_orch)
+            for sub in spy_subs:
+                drain(sub, at_spy)
+
+        assert until(lambda: {k for k, _ in at_orch} == sent, tick), at_orch
+        end = time.monotonic() + SETTLE_S
+        while time.monotonic() < end:
+            tick()
+            time.sleep(0.05)
+        assert at_spy == []
+        assert spy_tokens.handler.try_recv() is None
+        seen = spy.liveliness().get(wire.join_pattern(RUN), timeout=1.0)
+        assert [r for r in seen if r.ok is not None] == []
+        token.undeclare()
+
+
 # ------------------------------------------------------------------ pure parts
 
 
@@ -260,7 +327,22 @@ def test_acl_rules_name_only_the_run_keys_and_deny_by_default() -> None:
         for k in rules[rid]["key_exprs"]
         if rules[rid]["messages"] == ["put"] and rules[rid]["flows"] == ["ingress"]
     ]
-    assert sorted(robot_puts) == [f"fluidswarm/{RUN}/beacon/**", f"fluidswarm/{RUN}/control/*"]
+    assert sorted(robot_puts) == [
+        f"fluidswarm/{RUN}/beacon/**",
+        f"fluidswarm/{RUN}/control/*",
+        f"fluidswarm/{RUN}/hello/*",
+    ]
+    # What carries a slot secret (hellos, controls) or names a zid before its assignment
+    # (join tokens) is never subscribed to nor delivered to a robot.
+    secret_keys = {f"fluidswarm/{RUN}/{k}" for k in ("hello/*", "control/*", "join/*")}
+    for rid in robot["rules"]:
+        rule = rules[rid]
+        if "egress" in rule["flows"] and set(rule["messages"]) & {"put", "liveliness_token"}:
+            assert not secret_keys & set(rule["key_exprs"]), rid
+        if "declare_subscriber" in rule["messages"] and "ingress" in rule["flows"]:
+            assert not secret_keys & set(rule["key_exprs"]), rid
+    robot_all = {m for rid in robot["rules"] for m in rules[rid]["messages"]}
+    assert not robot_all & {"declare_liveliness_subscriber", "liveliness_query"}
     robot_msgs = {
         m
         for rid in robot["rules"]
@@ -289,3 +371,213 @@ def test_a_user_without_a_password_is_an_error() -> None:
         zenohconf.client_config(user="robot")
     conf = zenohconf.client_config()
     assert '"user":null' in conf.get_json("transport/auth/usrpwd")
+
+
+# ------------------------------------------------------------------ per-slot controls
+
+SMALL = ["swarm.count=6", "swarm.start.rows=3", "swarm.start.cols=2", "time.duration=1"]
+VICTIM = 4
+ROGUE_TICKS = range(5, 45)  # of 100: every rogue control has arrived long before the end
+ROGUE_U = np.array([40.0, -40.0])  # m/s^2: far off anything the control law gives
+ROGUE_LOOP = 10**9  # real time: would supersede every real control if it were held
+STOP_S = 30.0
+
+
+class Rogue(threading.Thread):
+    """A compromised robot container (robot credentials, any code) that wants to steer
+    robot VICTIM. It learns the victim's zid from its assignment and sends a hello for it
+    with its own secret (a rebind), then, on each of the victim's states in ROGUE_TICKS,
+    sends the victim's control with a guessed secret and with its own, plus once one
+    without a secret. A second session of its listens on every hello and control key
+    (`leaked`; its own puts would be delivered to its own session without the router)."""
+
+    def __init__(self, config: zenoh.Config, realtime: bool = False) -> None:
+        super().__init__(daemon=True)
+        self.config = config
+        self.realtime = realtime
+        self.ready = threading.Event()
+        self.done = threading.Event()
+        self.sent = 0  # well-formed controls with a wrong secret
+        self.malformed = 0
+        self.rebinds: list[str] = []  # victim zids a hello was forged for
+        self.leaked: list[str] = []
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except BaseException as err:  # reported by the test, never lost in the thread
+            self.error = err
+        finally:
+            self.ready.set()
+
+    def _control(self, tick: int, secret: bytes) -> bytes:
+        if self.realtime:
+            counts = dict.fromkeys(lockstep.REALTIME_COUNTS, 0)
+            c = lockstep.RealtimeControl(
+                ROGUE_LOOP + tick, tick, VICTIM, ROGUE_U, 1.0, counts, secret
+            )
+            return lockstep.encode_realtime_control(c)
+        c = lockstep.Control(tick, VICTIM, ROGUE_U, 1000.0, 0, pid=1, secret=secret)
+        return lockstep.encode_control(c)
+
+    def _run(self) -> None:
+        fifo = zenoh.handlers.FifoChannel
+        with zenoh.open(self.config) as s, zenoh.open(self.config) as ear:
+            run = SCN_RUN
+            assigns = s.declare_subscriber(f"fluidswarm/{run}/assign/*", fifo(256))
+            states = s.declare_subscriber(wire.state_key(run, VICTIM), fifo(1 << 14))
+            spies = [
+                ear.declare_subscriber(k, fifo(1 << 14))
+                for k in (wire.hello_pattern(run), wire.control_pattern(run))
+            ]
+            control = s.declare_publisher(wire.control_key(run, VICTIM))
+            own, guessed = os.urandom(lockstep.SECRET_BYTES), os.urandom(lockstep.SECRET_BYTES)
+            self.ready.set()
+            while not self.done.is_set():
+                while (a := assigns.handler.try_recv()) is not None:
+                    if lockstep.decode_assignment(a.payload.to_bytes()).slot == VICTIM:
+                        zid = str(a.key_expr).rsplit("/", 1)[1]
+                        s.put(wire.hello_key(run, zid), lockstep.encode_hello(lockstep.Hello(own)))
+                        self.rebinds.append(zid)
+                for spy in spies:
+                    self.leaked += [str(x.key_expr) for x in iter(spy.handler.try_recv, None)]
+                sample = states.handler.try_recv()
+                if sample is None:
+                    self.done.wait(0.002)
+                    continue
+                state = lockstep.decode_state(sample.payload.to_bytes())
+                if isinstance(state, lockstep.Stop) or state.tick not in ROGUE_TICKS:
+                    continue
+                for secret in (guessed, own):
+                    control.put(self._control(state.tick, secret))
+                    self.sent += 1
+                if not self.malformed:
+                    m = wire.decode_map(self._control(state.tick, own), 4096)
+                    control.put(wire.encode({k: v for k, v in m.items() if k != "secret"}))
+                    self.malformed += 1
+
+
+def run_argv(out: Path, *extra: str) -> list[str]:
+    argv = ["run", str(SCENARIO), "--out", str(out), "--record-every", "1", "--quiet"]
+    return argv + list(extra) + [a for s in SMALL for a in ("--set", s)]
+
+
+@contextlib.contextmanager
+def rogue_running(rogue: Rogue, wait: bool = True) -> Iterator[Rogue]:
+    """The rogue thread, subscribed before the run starts if `wait` (its router is up);
+    stopped and checked on leaving."""
+    rogue.start()
+    try:
+        assert not wait or rogue.ready.wait(DEADLINE_S), "the rogue never connected"
+        assert rogue.error is None, rogue.error
+        yield rogue
+    finally:
+        rogue.done.set()
+        rogue.join(timeout=STOP_S)
+    assert not rogue.is_alive() and rogue.error is None, rogue.error
+
+
+def assert_refused(out: Path, rogue: Rogue) -> dict:
+    """The run completed and refused exactly the rogue's controls, all on VICTIM."""
+    assert json.loads((out / "status.json").read_text())["state"] == "complete"
+    messages = json.loads((out / "ledger.json").read_text())["messages"]
+    # Lock-step states are never dropped; a real-time one may be (DROP), so fewer there.
+    assert rogue.sent == 2 * len(ROGUE_TICKS) or (rogue.realtime and rogue.sent > 0)
+    expected = [0] * 6
+    expected[VICTIM] = rogue.sent
+    assert messages["robots_controls_refused"] == expected
+    assert messages["controls_refused"] == rogue.sent
+    assert messages["controls_malformed"] == rogue.malformed == 1
+    assert "missing key(s): secret" in messages["last_error"]
+    return messages
+
+
+def test_a_rogue_robot_cannot_control_another_robots_slot_in_lockstep(
+    users: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With the ACL router and robot credentials, a rogue robot container sends robot
+    VICTIM's controls during a lock-step run: every one is refused and counted, the rebind
+    of the victim's secret is refused, and the trajectory is the in-process one (nothing of
+    the rogue reached the physics). Robots and field service are external processes with
+    their role's credentials (as containers are) and start before the orchestrator."""
+    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SMALL))
+    scenario_file = tmp_path / "scenario.toml"
+    scenario_file.write_text(scn.to_toml())
+    out, ref, logs = tmp_path / "rogue", tmp_path / "inproc", tmp_path / "logs"
+    logs.mkdir()
+    procs: list[subprocess.Popen] = []
+    with acl_router(users, SCN_RUN) as router, ExitStack() as stack:
+
+        def start(name: str, role: str, argv: list[str]) -> None:
+            env = os.environ | {
+                zenohconf.USER_ENV: role,
+                zenohconf.PASSWORD_ENV: router.passwords[role],
+            }
+            log = stack.enter_context(open(logs / f"{name}.log", "wb"))
+            cmd = [sys.executable, "-m", "orchestrator.cli", *argv, "--connect", router.endpoint]
+            procs.append(
+                subprocess.Popen(
+                    [*cmd, "--run", SCN_RUN],
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                )
+            )
+
+        try:
+            rogue = stack.enter_context(rogue_running(Rogue(router.config("robot"))))
+            start("fieldsvc", "fieldsvc", ["fieldsvc", str(scenario_file), "--spin-us", "0"])
+            for i in range(scn.swarm.count):
+                start(f"agent-{i}", "robot", ["agent"])
+            monkeypatch.setenv(zenohconf.USER_ENV, "orchestrator")
+            monkeypatch.setenv(zenohconf.PASSWORD_ENV, router.passwords["orchestrator"])
+            external = ["--engine", "processes", "--connect", router.endpoint]
+            external += ["--external-robots", "--external-fieldsvc"]
+            assert cli.main(run_argv(out, *external)) == 0
+            agents = procs[1:]
+            for p in agents:  # robots stop by themselves at the end of the run
+                p.wait(timeout=STOP_S)
+            assert [p.returncode for p in agents] == [0] * scn.swarm.count
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    messages = assert_refused(out, rogue)
+    assert len(rogue.rebinds) == 1  # it did learn the victim's zid before the run started
+    assert rogue.leaked == []  # the ACL kept every hello and control from the rogue
+    assert messages["hellos_refused"] == 1 and messages["hellos_ok"] >= scn.swarm.count + 1
+    assert messages["deadline_misses"] == 0 and messages["controls_unexpected"] == 0
+    assert cli.main(run_argv(ref)) == 0  # the same scenario in process: no rogue there
+    a, b = load_trajectory(out), load_trajectory(ref)
+    assert a["x"].shape == (101, 6, 2)
+    assert np.abs(a["x"][-1] - a["x"][0]).max() > 0.1  # the swarm did move
+    for key in ("x", "v", "rho"):
+        assert np.array_equal(a[key], b[key]), key
+
+
+def test_a_rogue_control_is_never_held_in_realtime(tmp_path: Path) -> None:
+    """The same rogue in a real-time run (the run's own router: real time has no external
+    robots yet, so no ACL; the slot check is the orchestrator's, independent of it): its
+    controls, with loop numbers that would supersede every real one, are refused and
+    counted, and the victim's held control is always its own."""
+    endpoint = free_endpoint()
+    out = tmp_path / "rt"
+    before = set(live_children())  # the module's router, if it is running
+    rogue = Rogue(zenohconf.client_config([endpoint]), realtime=True)
+    # It connects once the run's router is up (and then, as a rule, before the robots
+    # are assigned: a rebind is attempted, but that is not guaranteed here).
+    with rogue_running(rogue, wait=False):
+        argv = ["--engine", "processes", "--realtime", "--time-scale", "0.5"]
+        assert cli.main(run_argv(out, *argv, "--listen", endpoint)) == 0
+    messages = assert_refused(out, rogue)
+    assert len(rogue.rebinds) <= 1 and messages["controls_refused"] > 0
+    ledger = json.loads((out / "ledger.json").read_text())
+    loops = ledger["robots"]["loops"]
+    assert 0 < loops[VICTIM] < ROGUE_LOOP  # its newest held control came from itself
+    assert ledger["robots"]["controls"][VICTIM] > 0
+    assert ledger["messages"]["controls_superseded"] == 0
+    assert set(live_children()) <= before

@@ -8,7 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from common import wire, zenohconf
+from common import lockstep, wire, zenohconf
 
 
 def test_keys_follow_the_architecture_table() -> None:
@@ -21,6 +21,8 @@ def test_keys_follow_the_architecture_table() -> None:
     assert wire.beacon_key("r1", -2, 3, 7) == "fluidswarm/r1/beacon/-2/3/7"
     assert wire.beacon_cell_pattern("r1", -2, 3) == "fluidswarm/r1/beacon/-2/3/*"
     assert wire.field_key("fig2_field") == "fluidswarm/fig2_field/field"
+    assert wire.hello_key("r1", "abc123") == "fluidswarm/r1/hello/abc123"
+    assert wire.hello_pattern("r1") == "fluidswarm/r1/hello/*"
     assert wire.state_key("r1", np.int64(4)) == "fluidswarm/r1/state/4"
 
 
@@ -172,3 +174,54 @@ def test_zenoh_configs_set_the_platform_lessons() -> None:
     assert client.get_json("connect/timeout_ms") == "-1"
     assert '"period_init_ms":50' in client.get_json("connect/retry").replace(" ", "")
     assert client.get_json("scouting/multicast/enabled") == "false"
+
+
+# ------------------------------------------------------------------ slot secrets
+
+SECRET = bytes(range(1, lockstep.SECRET_BYTES + 1))
+
+
+def test_hello_and_controls_carry_the_secret_as_16_bytes_of_binary() -> None:
+    assert lockstep.decode_hello(lockstep.encode_hello(lockstep.Hello(SECRET))).secret == SECRET
+    c = lockstep.Control(4, 2, np.array([0.5, -1.0]), 1000.0, 0, 99, 1, 0, SECRET)
+    assert lockstep.decode_control(lockstep.encode_control(c)).secret == SECRET
+    counts = dict.fromkeys(lockstep.REALTIME_COUNTS, 0)
+    r = lockstep.RealtimeControl(7, 5, 2, np.zeros(2), 1.0, counts, SECRET)
+    assert lockstep.decode_realtime_control(lockstep.encode_realtime_control(r)).secret == SECRET
+    # on the wire: a msgpack bin (0xc4, length 16), not a str
+    assert b"\xc4\x10" + SECRET in lockstep.encode_control(c)
+
+
+@pytest.mark.parametrize(
+    "secret", [None, "0123456789abcdef", SECRET[:-1], SECRET + b"x", 7, [1] * 16, "missing"]
+)
+def test_a_missing_or_wrong_typed_secret_is_malformed(secret: object) -> None:
+    c = lockstep.Control(4, 2, np.zeros(2), 1000.0, 0, secret=SECRET)
+    counts = dict.fromkeys(lockstep.REALTIME_COUNTS, 0)
+    r = lockstep.RealtimeControl(7, 5, 2, np.zeros(2), 1.0, counts, SECRET)
+    cases = [
+        (lockstep.encode_control(c), lockstep.decode_control),
+        (lockstep.encode_realtime_control(r), lockstep.decode_realtime_control),
+        (lockstep.encode_hello(lockstep.Hello(SECRET)), lockstep.decode_hello),
+    ]
+    for payload, decode in cases:
+        m = wire.decode_map(payload, 4096)
+        bad = {k: v for k, v in m.items() if k != "secret"}
+        if secret != "missing":
+            bad["secret"] = secret
+        with pytest.raises(wire.MalformedMessage, match="secret"):
+            decode(wire.encode(bad))
+
+
+def test_the_all_zero_secret_is_no_hello() -> None:
+    with pytest.raises(wire.MalformedMessage, match="zero"):
+        lockstep.decode_hello(lockstep.encode_hello(lockstep.Hello(lockstep.NO_SECRET)))
+    assert lockstep.Control(0, 0, np.zeros(2), 1.0, 0).secret == lockstep.NO_SECRET
+
+
+def test_message_counts_count_refusals_by_claimed_slot() -> None:
+    counts = wire.MessageCounts()
+    for slot in (3, 3, 0):
+        counts.count_refused(slot)
+    assert counts.refused_by_slot(5) == [1, 0, 0, 2, 0]
+    assert (counts.ok, counts.malformed) == (0, 0)
