@@ -98,6 +98,7 @@ class RobotNode:
         self.true_x = np.zeros(2)
         self.direction = np.zeros(2)  # the last field answer (held during an outage)
         self.late = 0  # beacons for a tick already heard: the ordering claim failed
+        self.late_from: dict[int, int] = {}  # the same per sender slot
         self.field_failures = 0
         self._buffer: dict[int, dict[int, lockstep.Beacon]] = {}
 
@@ -107,6 +108,7 @@ class RobotNode:
             return
         if b.tick < self.tick:
             self.late += 1
+            self.late_from[b.sender] = self.late_from.get(b.sender, 0) + 1
             return
         self._buffer.setdefault(b.tick, {})[b.sender] = b
 
@@ -258,6 +260,7 @@ class Link:
             node.field_failures,
             node.late,
             self.secret,
+            tuple(sorted(node.late_from.items())),
         )
         self.control.put(lockstep.encode_control(c))
 

@@ -9,6 +9,7 @@ Units: metres and seconds in the scenario's world frame; rho in kg/m^2; u in m/s
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +32,8 @@ KILLED = "killed"
 orchestrator cannot signal the process itself, e.g. in another container)."""
 READY_TICK = -1
 """The tick of the control a robot sends once it is subscribed and ready for tick 0."""
+MAX_LATE_SENDERS = 1024
+"""Senders a control may name in late_from (a robot hears a few dozen; keeps it small)."""
 SECRET_BYTES = 16
 """A robot's slot secret: 128 random bits, drawn by the robot process when it starts."""
 NO_SECRET = bytes(SECRET_BYTES)
@@ -102,8 +105,10 @@ class Control:
     """Robot -> orchestrator: u (2,) of `tick` (READY_TICK: ready, u unused), the robot's
     density rho for the record, and its process's counters so far: its pid (so the
     orchestrator can kill it for real), payloads dropped as malformed, field queries that
-    got no answer, beacons that came too late for their tick; and the secret of its hello,
-    which proves the slot is its own (a control whose secret is not the slot's is refused)."""
+    got no answer, beacons that came too late for their tick (in all, and per sender
+    slot in late_from: (sender, count) pairs, ascending sender, counts > 0); and the
+    secret of its hello, which proves the slot is its own (a control whose secret is not
+    the slot's is refused)."""
 
     tick: int
     slot: int
@@ -114,6 +119,7 @@ class Control:
     field_failures: int = 0
     late: int = 0
     secret: bytes = NO_SECRET
+    late_from: tuple[tuple[int, int], ...] = ()
 
 
 REALTIME_COUNTS = (
@@ -317,6 +323,7 @@ def encode_control(c: Control) -> bytes:
             "field_failures": c.field_failures,
             "late": c.late,
             "secret": _secret(c.secret),
+            "late_from": [[int(s), int(n)] for s, n in c.late_from],
         }
     )
 
@@ -324,7 +331,7 @@ def encode_control(c: Control) -> bytes:
 def decode_control(payload: bytes | None) -> Control:
     m = wire.decode_map(payload, MAX_TICK_BYTES)
     keys = {"tick", "slot", "u", "rho", "malformed", "pid", "field_failures", "late", "secret"}
-    wire.require_keys(m, keys)
+    wire.require_keys(m, keys | {"late_from"})
     return Control(
         _integer(m["tick"], "tick", READY_TICK),
         _integer(m["slot"], "slot", 0),
@@ -335,7 +342,23 @@ def decode_control(payload: bytes | None) -> Control:
         _integer(m["field_failures"], "field_failures", 0),
         _integer(m["late"], "late", 0),
         _secret(m["secret"]),
+        _late_from(m["late_from"]),
     )
+
+
+def _late_from(value: object) -> tuple[tuple[int, int], ...]:
+    """(sender, count) pairs: at most MAX_SLOTS, senders ascending, counts >= 1."""
+    if not isinstance(value, list) or len(value) > MAX_LATE_SENDERS:
+        raise wire.MalformedMessage(f"late_from: expected a list of at most {MAX_LATE_SENDERS}")
+    pairs = []
+    for item in value:
+        if not isinstance(item, list) or len(item) != 2:
+            raise wire.MalformedMessage("late_from: expected [sender, count] pairs")
+        sender = _integer(item[0], "late_from sender", 0)
+        pairs.append((sender, _integer(item[1], "late_from count", 1)))
+    if any(a[0] >= b[0] for a, b in itertools.pairwise(pairs)):
+        raise wire.MalformedMessage("late_from: senders must be ascending and distinct")
+    return tuple(pairs)
 
 
 def encode_realtime_control(c: RealtimeControl) -> bytes:

@@ -102,10 +102,15 @@ class Ledger:
         for name in ("_delivered", "_lost", "_inactive"):
             getattr(self, name)[:] = 0
 
-    def as_dict(self, heard: np.ndarray) -> dict[str, Any]:
+    def as_dict(
+        self, heard: np.ndarray, late: dict[tuple[int, int], int] | None = None
+    ) -> dict[str, Any]:
         """The ledger as plain lists (columnar): links ever in range, robots, totals.
 
-        heard (N,): beacons each robot's radio released to it (delivered and due).
+        heard (N,): beacons each robot's radio released to it (delivered and due); late:
+        per (sender, receiver), beacons that reached the receiver's process after it had
+        heard their tick, before any radio decision (robot processes report them; none
+        in process).
         """
         self._fold()
         sender, receiver = np.divmod(self._total_keys, self.n)
@@ -114,6 +119,9 @@ class Ledger:
         # A link is only tracked while its ends are candidates of the pair list: the
         # beacons sent while it was not are out of range as well.
         out_of_range = sent - delivered - lost - inactive
+        late = late or {}
+        pairs = zip(sender.tolist(), receiver.tolist(), strict=True)
+        late_links = [late.get(pair, 0) for pair in pairs]
         return {
             "links": {
                 "sender": sender.tolist(),
@@ -123,6 +131,7 @@ class Ledger:
                 "lost": lost.tolist(),
                 "out_of_range": out_of_range.tolist(),
                 "to_inactive": inactive.tolist(),
+                "late": late_links,
             },
             "robots": {"sent": self.sent.tolist(), "heard": heard.tolist()},
             "totals": {
@@ -131,6 +140,7 @@ class Ledger:
                 "lost": int(lost.sum()),
                 "to_inactive": int(inactive.sum()),
                 "heard": int(heard.sum()),
+                "late": sum(late.values()),
             },
             "definitions": (
                 "per directed link that was ever in range: sent = beacons its sender "
@@ -138,7 +148,9 @@ class Ledger:
                 "comm_range, to_inactive = in range but the receiver was dead or frozen "
                 "at the next tick, delivered / lost = in range of a listening receiver "
                 "and passed / dropped by the radio model (loss, burst, partition); per "
-                "robot: heard = beacons released to it by the end"
+                "robot: heard = beacons released to it by the end; late = beacons that "
+                "reached the receiver's process after it had heard their tick (robot "
+                "processes only; the lock-step ordering guarantee makes it 0)"
             ),
         }
 
@@ -190,5 +202,5 @@ class Channel:
         )
         self.ledger.count(sending, near, heard, delivered)
 
-    def ledger_dict(self) -> dict[str, Any]:
-        return self.ledger.as_dict(self.radio.heard)
+    def ledger_dict(self, late: dict[tuple[int, int], int] | None = None) -> dict[str, Any]:
+        return self.ledger.as_dict(self.radio.heard, late)

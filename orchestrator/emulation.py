@@ -197,6 +197,7 @@ class Fleet:
         self.robot_malformed = np.zeros(self.n, np.int64)
         self.field_failures = np.zeros(self.n, np.int64)
         self.late = np.zeros(self.n, np.int64)
+        self.late_from: list[tuple[tuple[int, int], ...]] = [()] * self.n  # per receiver
         self.deadline_misses = np.zeros(self.n, np.int64)
         self.gone: set[int] = set()  # slots whose liveliness token vanished, not yet killed
         # Slot secrets: the first hello of a zid binds its secret (a rogue cannot know a
@@ -386,6 +387,7 @@ class Fleet:
             self.pids[c.slot] = c.pid
             self.field_failures[c.slot] = c.field_failures
             self.late[c.slot] = c.late
+            self.late_from[c.slot] = c.late_from
         return u, rho, got
 
     def kill(self, slot: int) -> None:
@@ -563,7 +565,13 @@ class ProcessEngine(Engine):
     def run(self, *args: Any, **kwargs: Any) -> RunSummary:
         summary = super().run(*args, **kwargs)
         messages = self.fleet.messages() | {"fast_ticks": self.fast_ticks}
-        return replace(summary, ledger=summary.ledger | {"messages": messages})
+        late = {
+            (sender, receiver): count
+            for receiver, pairs in enumerate(self.fleet.late_from)
+            for sender, count in pairs
+        }
+        ledger = summary.ledger | self.channel.ledger_dict(late) | {"messages": messages}
+        return replace(summary, ledger=ledger)
 
 
 @contextlib.contextmanager

@@ -198,7 +198,11 @@ def test_processes_reproduce_inproc_bit_for_bit(inproc: Path, processes: Path) -
     ledger = json.loads((processes / "ledger.json").read_text())
     assert ledger["totals"]["lost"] > 0  # the lossy radio was on
     assert ledger["messages"]["fast_ticks"] == 0  # beacon cells were always right
-    assert ledger["totals"] == json.loads((inproc / "ledger.json").read_text())["totals"]
+    reference = json.loads((inproc / "ledger.json").read_text())
+    assert ledger["totals"] == reference["totals"]
+    # Every link's counts agree, and no beacon reached a robot after its tick was heard.
+    assert ledger["links"] == reference["links"]
+    assert ledger["links"]["late"] == [0] * len(ledger["links"]["sender"])
 
 
 def test_two_processes_runs_are_identical_despite_malformed_messages(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import msgpack
@@ -225,3 +226,49 @@ def test_message_counts_count_refusals_by_claimed_slot() -> None:
         counts.count_refused(slot)
     assert counts.refused_by_slot(5) == [1, 0, 0, 2, 0]
     assert (counts.ok, counts.malformed) == (0, 0)
+
+
+# ------------------------------------------------------------------ late beacons per link
+
+
+def test_controls_name_the_senders_of_late_beacons() -> None:
+    c = lockstep.Control(4, 2, np.zeros(2), 1000.0, 0, late=3, late_from=((1, 2), (7, 1)))
+    assert lockstep.decode_control(lockstep.encode_control(c)).late_from == ((1, 2), (7, 1))
+    assert (
+        lockstep.decode_control(
+            lockstep.encode_control(dataclasses.replace(c, late_from=()))
+        ).late_from
+        == ()
+    )
+
+
+@pytest.mark.parametrize(
+    "late_from",
+    [
+        None,
+        3,
+        [[1]],
+        [[1, 0]],
+        [[-1, 2]],
+        [[1, 1.5]],
+        [[2, 1], [1, 1]],
+        [[1, 1], [1, 1]],
+        [[i, 1] for i in range(lockstep.MAX_LATE_SENDERS + 1)],
+    ],
+)
+def test_a_bad_late_from_is_malformed(late_from: object) -> None:
+    m = wire.decode_map(lockstep.encode_control(lockstep.Control(4, 2, np.zeros(2), 1.0, 0)), 4096)
+    m["late_from"] = late_from
+    with pytest.raises(wire.MalformedMessage, match="late_from"):
+        lockstep.decode_control(wire.encode(m))
+
+
+def test_a_robot_counts_late_beacons_per_sender() -> None:
+    from agent.node import RobotNode
+    from common.scenario import load_scenario
+
+    node = RobotNode(load_scenario("scenarios/fig3_circle_obstacle.toml"), slot=0, n=81)
+    node.tick = 5
+    for sender, tick in [(3, 4), (3, 2), (9, 4), (9, 5), (0, 1)]:
+        node.buffer(lockstep.Beacon(tick, sender, np.ones(6), np.zeros(2)))
+    assert node.late == 3 and node.late_from == {3: 2, 9: 1}  # its own beacon is dropped
