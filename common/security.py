@@ -31,6 +31,21 @@ from common import wire
 
 ROLES = ("orchestrator", "fieldsvc", "robot")
 """The user names of the users file; each is one subject of the ACL."""
+ROUTER_USER = "router"
+"""What a router presents when it links to another (one router per host): the only user
+that may exchange everything of the run, because it forwards what the clients of the
+other router were allowed to send there."""
+LINK_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "declare_queryable",
+    "query",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+]
 
 
 def _rule(rid: str, messages: list[str], flows: list[str], keys: list[str]) -> dict[str, Any]:
@@ -43,10 +58,17 @@ def _rule(rid: str, messages: list[str], flows: list[str], keys: list[str]) -> d
     }
 
 
-def acl_rules(run: str) -> dict[str, Any]:
+def acl_rules(run: str, link_interfaces: tuple[str, ...] = ()) -> dict[str, Any]:
     """The `access_control` config section (zenoh 1.x schema) for run `run`.
 
-    Pure: the same run name gives the same dict. Raises ValueError on a bad run name.
+    A router linked to another grants everything of the run to the `router` subject:
+    the user ROUTER_USER on the router that accepts the link, and on the one that opens it
+    (zenoh's usrpwd authenticates only the side that opens a link, so this side learns no
+    user name) the network interfaces `link_interfaces` that lead to the other router, a
+    network only the routers are on. Each router still filters its own clients by role,
+    so nothing a robot may not send reaches a link.
+
+    Pure: the same arguments give the same dict. Raises ValueError on a bad run name.
     """
     base = wire.field_key(run).rsplit("/", 1)[0]  # fluidswarm/<run>, validated by wire
     field = wire.field_key(run)
@@ -110,14 +132,23 @@ def acl_rules(run: str) -> dict[str, Any]:
         ],
         "fieldsvc": ["fieldsvc_queryable", "fieldsvc_query", "fieldsvc_reply"],
     }
+    rules.append(_rule("router_link", LINK_MESSAGES, ["ingress", "egress"], [f"{base}/**"]))
+    subjects = [{"id": role, "usernames": [role]} for role in ROLES]
+    subjects.append({"id": "router_user", "usernames": [ROUTER_USER]})
+    links = ["router_user"]
+    if link_interfaces:
+        subjects.append({"id": "router_link", "interfaces": list(link_interfaces)})
+        links.append("router_link")
+    policies = [
+        {"id": f"{role}_policy", "subjects": [role], "rules": grants[role]} for role in ROLES
+    ]
+    policies.append({"id": "router_policy", "subjects": links, "rules": ["router_link"]})
     return {
         "enabled": True,
         "default_permission": "deny",
         "rules": rules,
-        "subjects": [{"id": role, "usernames": [role]} for role in ROLES],
-        "policies": [
-            {"id": f"{role}_policy", "subjects": [role], "rules": grants[role]} for role in ROLES
-        ],
+        "subjects": subjects,
+        "policies": policies,
     }
 
 

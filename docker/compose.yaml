@@ -14,6 +14,9 @@
 #   FS_RUN           run name: the zenoh keys fluidswarm/FS_RUN/... (default: fluidswarm)
 #   FS_MODE          lockstep (the in-process trajectory bits) or realtime
 #   FS_ARGS          extra `fluidswarm run` options for the orchestrator, e.g. --deadline 20
+#   FS_CREDENTIALS   host directory from docker/make-credentials.sh: users.txt for the
+#                    router, {orchestrator,fieldsvc,robot}.env for the clients (required:
+#                    the router authenticates every session and enforces the run's ACL)
 # The run record goes to the volume `record` (/record/run in the orchestrator).
 
 x-role: &role
@@ -27,11 +30,21 @@ x-role: &role
 services:
   router:
     <<: *role
-    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    volumes:
+      - ${FS_CREDENTIALS:?set FS_CREDENTIALS (docker/make-credentials.sh DIR)}/users.txt:/creds/users.txt:ro
+    command:
+      - router
+      - --listen
+      - tcp/0.0.0.0:7447
+      - --users
+      - /creds/users.txt
+      - --acl
+      - ${FS_RUN:-fluidswarm}
 
   fieldsvc:
     <<: *role
     depends_on: [router]
+    env_file: ${FS_CREDENTIALS:?set FS_CREDENTIALS}/fieldsvc.env
     volumes:
       - ${FS_SCENARIO_DIR:?set FS_SCENARIO_DIR}:/scenario:ro
     command:
@@ -47,6 +60,7 @@ services:
   orchestrator:
     <<: *role
     depends_on: [router]
+    env_file: ${FS_CREDENTIALS:?set FS_CREDENTIALS}/orchestrator.env
     volumes:
       - ${FS_SCENARIO_DIR:?set FS_SCENARIO_DIR}:/scenario:ro
       - record:/record
@@ -73,6 +87,7 @@ services:
   agent:
     <<: *role
     depends_on: [router]
+    env_file: ${FS_CREDENTIALS:?set FS_CREDENTIALS}/robot.env
     command: ["agent", "--connect", "tcp/router:7447", "--run", "${FS_RUN:-fluidswarm}"]
 
 volumes:

@@ -4,7 +4,11 @@
 
 One container per robot (anonymous replicas of the `agent` service, slots given by the
 orchestrator when they join), one for the field service, one for the orchestrator and
-one zenoh router, on a compose project of their own. The command:
+one zenoh router, on a compose project of their own; the router authenticates every
+session with credentials made for this deploy (one per role) and enforces the run's ACL.
+`--routers 2` adds a second, linked router with half the robots behind it
+(docker/compose.two-routers.yaml); `--impair-loss P` drops packets inside the robot
+containers (docker/compose.impair.yaml). The command:
 1. builds what is missing, never pulling: the local Debian base (docker/build-base.sh)
    unless --base-image names another local one, wheels of the project on the host
    (docker/wheels/), and the image fluidswarm:src-<hash of the sources>;
@@ -42,8 +46,12 @@ from common.scenario import Scenario, ScenarioError, load_scenario, parse_overri
 ROOT = Path(__file__).resolve().parent.parent
 DOCKER_DIR = ROOT / "docker"
 COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
+TWO_ROUTERS_FILE = DOCKER_DIR / "compose.two-routers.yaml"
+"""Override: router_b on a second network, linked to router; robots split between them."""
+IMPAIR_FILE = DOCKER_DIR / "compose.impair.yaml"
+"""Override: iptables packet drop inside every robot container (FS_IMPAIR_LOSS)."""
 WHEELS = DOCKER_DIR / "wheels"
-LOCAL_BASE = "fluidswarm-base:bookworm"
+LOCAL_BASE = "fluidswarm-base:bookworm-v2"
 """Made by docker/build-base.sh from Debian packages; the default base here."""
 IMAGE_REPO = "fluidswarm"
 PROJECT_LABEL = "com.docker.compose.project"
@@ -84,6 +92,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--deadline", type=float, metavar="S", help="lock-step control deadline (fluidswarm run)"
     )
     parser.add_argument(
+        "--routers",
+        type=int,
+        choices=(1, 2),
+        default=1,
+        help="zenoh routers: 2 links a second router on a network of its own and puts half "
+        "the robots behind it (docker/compose.two-routers.yaml)",
+    )
+    parser.add_argument(
+        "--impair-loss",
+        type=float,
+        metavar="P",
+        help="drop each packet in and out of every robot container with probability P "
+        "(iptables in its network namespace, docker/compose.impair.yaml; one router only)",
+    )
+    parser.add_argument(
         "--base-image",
         default=LOCAL_BASE,
         metavar="IMAGE",
@@ -113,17 +136,25 @@ def deploy(args: argparse.Namespace) -> int:
     if args.mode == "realtime":
         # orchestrator/realtime.launched does not pass the external-process flags yet.
         raise ScenarioError("--mode realtime is not supported by deploy yet: use lockstep")
+    if args.impair_loss is not None and not 0.0 <= args.impair_loss < 1.0:
+        raise ScenarioError(f"--impair-loss must be in [0, 1), got {args.impair_loss:g}")
+    if args.routers == 2 and args.robots < 2:
+        raise ScenarioError("--routers 2 needs at least 2 robots (one behind each router)")
+    if args.impair_loss is not None and args.routers != 1:
+        raise ScenarioError("--impair-loss works with one router only (agent_b is not impaired)")
     scn = resolve(args)
     out = args.out or ROOT / "runs" / f"deploy-{scn.name}"
     compose = compose_command()
     image = ensure_image(args.base_image)
     project = f"fluidswarm-{secrets.token_hex(4)}"
     with tempfile.TemporaryDirectory(prefix="fluidswarm-deploy-") as tmp:
-        scenario_dir = Path(tmp)
+        scenario_dir = Path(tmp) / "scenario"
+        scenario_dir.mkdir(mode=0o755)
         (scenario_dir / "scenario.toml").write_text(scn.to_toml())
-        scenario_dir.chmod(0o755)
+        credentials = make_credentials(Path(tmp) / "credentials")
         env = os.environ | {
             "FS_IMAGE": image,
+            "FS_CREDENTIALS": str(credentials),
             "FS_SCENARIO_DIR": str(scenario_dir),
             "FS_SCENARIO": "scenario.toml",
             "FS_ROBOTS": str(args.robots),
@@ -131,11 +162,27 @@ def deploy(args: argparse.Namespace) -> int:
             "FS_MODE": args.mode,
             "FS_ARGS": "--quiet" + (f" --deadline {args.deadline:g}" if args.deadline else ""),
         }
-        stack = Stack(compose, project, env)
+        files, scale = [COMPOSE_FILE], {"agent": args.robots}
+        if args.routers == 2:
+            files.append(TWO_ROUTERS_FILE)
+            scale = {"agent": args.robots // 2, "agent_b": args.robots - args.robots // 2}
+        if args.impair_loss is not None:
+            files.append(IMPAIR_FILE)
+            env["FS_IMPAIR_LOSS"] = f"{args.impair_loss:g}"
+        stack = Stack(compose, project, env, files)
         with interruptible():
             try:
-                print(f"deploy: project {project}: {args.robots} robots, image {image}")
-                stack.up(args.robots)
+                print(
+                    f"deploy: project {project}: {args.robots} robots, image {image}, "
+                    f"access control on (run {scn.name}, one credential per role)"
+                )
+                if args.routers == 2:
+                    print(
+                        f"deploy: two linked routers, robots {scale['agent']} + {scale['agent_b']}"
+                    )
+                if args.impair_loss is not None:
+                    print(f"deploy: robot containers drop packets with p = {args.impair_loss:g}")
+                stack.up(scale)
                 code = stack.wait(scn.ticks, args.timeout)
             except KeyboardInterrupt:
                 print("\ndeploy: interrupted: stopping the run", file=sys.stderr)
@@ -159,6 +206,14 @@ def resolve(args: argparse.Namespace) -> Scenario:
     if args.seed is not None:
         overrides["seed"] = args.seed
     return load_scenario(args.scenario, overrides)
+
+
+def make_credentials(directory: Path) -> Path:
+    """Fresh per-role credentials for this deploy only (docker/make-credentials.sh):
+    users.txt for the router, one env file per role. They live in the deploy's temporary
+    directory, apart from the mounted scenario, and are removed with it."""
+    _run(["sh", str(DOCKER_DIR / "make-credentials.sh"), str(directory)])
+    return directory
 
 
 def compose_command() -> list[str]:
@@ -187,9 +242,15 @@ def image_exists(image: str) -> bool:
     return _quiet(["docker", "image", "inspect", image])
 
 
-def source_hash() -> str:
-    """Of everything that goes into the image: the packages, pyproject, the Dockerfile."""
+def source_hash(base: str = "") -> str:
+    """Of everything that goes into the image: the base image (its id), the packages,
+    pyproject, the Dockerfile."""
     h = hashlib.sha256()
+    if base:
+        done = subprocess.run(
+            ["docker", "image", "inspect", "-f", "{{.Id}}", base], capture_output=True, text=True
+        )
+        h.update(done.stdout.strip().encode() + b"\0")
     files = [ROOT / "pyproject.toml", DOCKER_DIR / "Dockerfile"]
     for pkg in SOURCES:
         files += sorted((ROOT / pkg).rglob("*.py"))
@@ -202,14 +263,14 @@ def ensure_image(base: str) -> str:
     """The project image for the current sources, built if missing (never pulling)."""
     if not COMPOSE_FILE.exists():
         raise DeployError(f"{COMPOSE_FILE} not found: deploy runs from a source checkout")
-    image = f"{IMAGE_REPO}:src-{source_hash()}"
-    if image_exists(image):
-        return image
     if not image_exists(base):
         if base != LOCAL_BASE:
             raise DeployError(f"base image {base} is not local and deploy never pulls")
         print(f"deploy: building the base image {base} (debootstrap, ~1-4 min)")
         _run(["bash", str(DOCKER_DIR / "build-base.sh"), base])
+    image = f"{IMAGE_REPO}:src-{source_hash(base)}"
+    if image_exists(image):
+        return image
     print("deploy: building wheels on the host")
     WHEELS.mkdir(exist_ok=True)
     for old in WHEELS.glob("fluidswarm-*.whl"):
@@ -233,15 +294,19 @@ def ensure_image(base: str) -> str:
 class Stack:
     """One compose project of a deploy: up, wait, copy out, down."""
 
-    def __init__(self, compose: list[str], project: str, env: dict[str, str]) -> None:
-        self.compose = [*compose, "-f", str(COMPOSE_FILE), "-p", project]
+    def __init__(
+        self, compose: list[str], project: str, env: dict[str, str], files: list[Path]
+    ) -> None:
+        self.compose = [*compose, *[a for f in files for a in ("-f", str(f))], "-p", project]
         self.project = project
         self.env = env
         self.orchestrator = ""  # container id, once up
         self.shown = 0  # log lines printed so far
 
-    def up(self, robots: int) -> None:
-        _run([*self.compose, "up", "-d", "--no-build", "--scale", f"agent={robots}"], env=self.env)
+    def up(self, scale: dict[str, int]) -> None:
+        """Start the stack with `scale` replicas per robot service."""
+        scales = [a for name, n in scale.items() for a in ("--scale", f"{name}={n}")]
+        _run([*self.compose, "up", "-d", "--no-build", *scales], env=self.env)
         ids = _run([*self.compose, "ps", "-q", "orchestrator"], env=self.env).stdout.split()
         if not ids:
             raise DeployError("the orchestrator container did not start")

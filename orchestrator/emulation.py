@@ -54,6 +54,11 @@ TOKEN_WAIT_S = 5.0
 FIELDSVC = "fieldsvc"
 STOP_GRACE_S = 5.0
 """How long children get to exit after the stop message or SIGTERM before SIGKILL."""
+REJOIN_GRACE_S = 5.0
+"""A robot whose liveliness token vanished is dead only if the token has not come back
+this long after: a router restart withdraws every token at once, and the robots'
+sessions re-declare theirs on reconnecting (about 1 s with zenohconf.RETRY). The
+lock-step waits (the world does not advance) while a live robot's token is away."""
 POLL_S = 0.5
 """While waiting for controls: how often to look for dead children and departures."""
 IDLE_S = 0.0001
@@ -199,7 +204,10 @@ class Fleet:
         self.late = np.zeros(self.n, np.int64)
         self.late_from: list[tuple[tuple[int, int], ...]] = [()] * self.n  # per receiver
         self.deadline_misses = np.zeros(self.n, np.int64)
-        self.gone: set[int] = set()  # slots whose liveliness token vanished, not yet killed
+        # slot -> monotonic time its liveliness token vanished (it has not come back yet)
+        self.gone: dict[int, float] = {}
+        self.rejoins = np.zeros(self.n, np.int64)  # tokens that came back (reconnects)
+        self.rejoined: list[int] = []  # slots back since the engine last looked
         # Slot secrets: the first hello of a zid binds its secret (a rogue cannot know a
         # zid before its assignment is published, and a later hello cannot rebind it);
         # a slot takes the secret of the zid it is assigned to.
@@ -258,12 +266,34 @@ class Fleet:
         self._notice_hellos()
         while (sample := self._liveliness.handler.try_recv()) is not None:
             zid = str(sample.key_expr).rsplit("/", 1)[1]
+            slot = self.zids.index(zid) if zid in self.zids else None
             if sample.kind != zenoh.SampleKind.DELETE:
                 self.joined.add(zid)
+                if slot is not None and self.gone.pop(slot, None) is not None:
+                    self.rejoins[slot] += 1  # its session reconnected (e.g. router restart)
+                    self.rejoined.append(slot)
                 continue
             self.joined.discard(zid)
-            if zid in self.zids:
-                self.gone.add(self.zids.index(zid))
+            if slot is not None:
+                self.gone.setdefault(slot, time.monotonic())
+
+    def wait_rejoin(self, alive: np.ndarray) -> list[int]:
+        """Wait until every alive slot's token is back or has been away REJOIN_GRACE_S
+        (a robot process of ours that has exited is dead at once): the slots still away
+        then (dead), sorted."""
+        while True:
+            self._notice_departures()
+            now = time.monotonic()
+            away = [s for s in self.gone if alive[s]]
+            if all(now - self.gone[s] >= REJOIN_GRACE_S or self._exited(s) for s in away):
+                return sorted(away)
+            self.check()
+            time.sleep(0.05)
+
+    def _exited(self, slot: int) -> bool:
+        """True if the slot's process is a child of ours that has exited."""
+        name = self.children.by_pid(int(self.pids[slot])) if self.children else None
+        return name is not None and self.children.procs[name].poll() is not None
 
     def wait_field(self, timeout: float = JOIN_TIMEOUT_S) -> None:
         """Block until the field service answers a query."""
@@ -402,7 +432,7 @@ class Fleet:
         while slot not in self.gone and time.monotonic() < deadline:
             time.sleep(0.005)
             self._notice_departures()
-        self.gone.discard(slot)
+        self.gone.pop(slot, None)
 
     def restart(self, slot: int, x: np.ndarray, restarts: int) -> bool:
         """Start a new robot process and give it `slot` at true position x (it starts
@@ -472,6 +502,8 @@ class Fleet:
             "robots_field_failures": self.field_failures.tolist(),
             "robots_late_beacons": self.late.tolist(),
             "robots_deadline_misses": self.deadline_misses.tolist(),
+            "robots_rejoins": self.rejoins.tolist(),
+            "rejoins": int(self.rejoins.sum()),
             "deadline_misses": int(self.deadline_misses.sum()),
             "last_error": self.counts.last_error,
         }
@@ -498,9 +530,12 @@ class ProcessEngine(Engine):
         self._heard_x = self._now_x
 
     def _apply_faults(self) -> None:
-        self.fleet._notice_departures()
-        died = sorted(s for s in self.fleet.gone if self.alive[s])
-        self.fleet.gone.clear()
+        died = self.fleet.wait_rejoin(self.alive)
+        for s in died:
+            del self.fleet.gone[s]
+        if self.fleet.rejoined:
+            self.faults.log(self.tick, "rejoined", sorted(set(self.fleet.rejoined)))
+            self.fleet.rejoined.clear()
         if died:
             # Not scheduled: the process crashed or lost its link. Noticed, never waited for.
             super()._kill(np.array(died, np.int64))

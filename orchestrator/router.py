@@ -9,15 +9,24 @@ SIGTERM and prints how many sessions it saw.
 
 With `--users FILE` it refuses sessions without a user/password from that zenoh
 dictionary file, and with `--acl RUN` it enforces the per-role access control of run RUN
-(common/security.py, docs/security.md).
+(common/security.py, docs/security.md). Linked under access control (`--connect` with
+`--users`), it authenticates to the other router as FLUIDSWARM_USER / FLUIDSWARM_PASSWORD
+(user `router` of docker/make-credentials.sh) and grants the link everything of the run,
+matched by that user on the accepting side and by the interface that leads to the other
+router on this one (security.acl_rules).
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
+import os
 import signal
+import socket
+import struct
 import sys
 import threading
+import time
 from pathlib import Path
 
 import zenoh
@@ -25,6 +34,10 @@ import zenoh
 from common import security, zenohconf
 
 STATUS_EVERY_S = 30.0
+RESOLVE_WAIT_S = 60.0
+"""How long to wait for the other router's host name to resolve (its container may start
+later)."""
+_SIOCGIFADDR = 0x8915
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -73,13 +86,31 @@ def main(args: argparse.Namespace) -> int:
     if args.users is not None and not args.users.is_file():
         print(f"router: users file {args.users} not found", file=sys.stderr)
         return 2
+    link_user = link_password = None
+    if args.connect and args.users is not None:
+        link_user = os.environ.get(zenohconf.USER_ENV)
+        link_password = os.environ.get(zenohconf.PASSWORD_ENV)
+        if not (link_user and link_password):
+            print(
+                f"router: --connect with --users needs {zenohconf.USER_ENV} and "
+                f"{zenohconf.PASSWORD_ENV} (the other router's `{security.ROUTER_USER}` user)",
+                file=sys.stderr,
+            )
+            return 2
     try:
-        acl = None if args.acl is None else security.acl_rules(args.acl)
-    except ValueError as err:
+        links = tuple(interface_towards(e) for e in args.connect) if args.acl else ()
+        acl = None if args.acl is None else security.acl_rules(args.acl, links)
+    except (ValueError, OSError) as err:
         print(f"router: {err}", file=sys.stderr)
         return 2
     conf = zenohconf.router_config(
-        listen, max_sessions=args.max_sessions, connect=args.connect, users=args.users, acl=acl
+        listen,
+        max_sessions=args.max_sessions,
+        connect=args.connect,
+        users=args.users,
+        acl=acl,
+        link_user=link_user,
+        link_password=link_password,
     )
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -87,7 +118,8 @@ def main(args: argparse.Namespace) -> int:
     with zenoh.open(conf) as session:
         print(f"router {session.info.zid()}: listening on {listen}", flush=True)
         if args.connect:
-            print(f"router: linking to {args.connect}", flush=True)
+            via = f" (link interfaces {list(links)})" if acl else ""
+            print(f"router: linking to {args.connect}{via}", flush=True)
         if args.users is not None:
             what = f"access control for run {args.acl}" if acl else "no access control"
             print(f"router: authentication on ({args.users}), {what}", flush=True)
@@ -96,6 +128,33 @@ def main(args: argparse.Namespace) -> int:
             print(f"router: {peers} peer or router links", flush=True)
     print("router: stopped", flush=True)
     return 0
+
+
+def interface_towards(endpoint: str) -> str:
+    """The name of the local network interface this host uses to reach `endpoint`
+    (tcp/HOST:PORT), e.g. `lo` for a router on loopback."""
+    host, port = endpoint.split("/", 1)[-1].rsplit(":", 1)
+    deadline = time.monotonic() + RESOLVE_WAIT_S
+    while True:
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.connect((host.strip("[]"), int(port)))  # UDP: only a route is chosen
+                local = s.getsockname()[0]
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for _, name in socket.if_nameindex():
+            request = struct.pack("256s", name.encode()[:15])
+            try:
+                address = socket.inet_ntoa(fcntl.ioctl(s.fileno(), _SIOCGIFADDR, request)[20:24])
+            except OSError:
+                continue  # no IPv4 address
+            if address == local:
+                return name
+    raise OSError(f"no local interface has the address {local} that reaches {endpoint}")
 
 
 if __name__ == "__main__":

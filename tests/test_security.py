@@ -65,21 +65,27 @@ def users(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @contextlib.contextmanager
-def acl_router(users: Path, run: str) -> Iterator[Router]:
-    """`fluidswarm router --users --acl run` on a free loopback port, killed on leaving."""
+def acl_router(users: Path, run: str, connect: str | None = None) -> Iterator[Router]:
+    """`fluidswarm router --users --acl run` on a free loopback port, killed on leaving;
+    with `connect`, linked to that router as user `router` (docker/make-credentials.sh)."""
     passwords = dict(line.split(":", 1) for line in users.read_text().splitlines())
     endpoint = free_endpoint()
     cmd = [sys.executable, "-m", "orchestrator.cli", "router", "--listen", endpoint]
     cmd += ["--users", str(users), "--acl", run]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FLUIDSWARM_")}
+    if connect is not None:
+        cmd += ["--connect", connect]
+        env |= {zenohconf.USER_ENV: "router", zenohconf.PASSWORD_ENV: passwords["router"]}
     proc = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        env=env,
     )
     try:
         assert proc.stdout is not None
-        banner = proc.stdout.readline() + proc.stdout.readline()
+        banner = "".join(proc.stdout.readline() for _ in range(2 if connect is None else 3))
         assert "listening" in banner and f"access control for run {run}" in banner, banner
         yield Router(endpoint, passwords)
     finally:
@@ -210,6 +216,52 @@ def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_a
         # the orchestrator receives controls only (nothing on its control pattern is forged
         # as a state), and a robot's own put is never echoed back through the router
         assert {k for k, _ in at_orch} == {wire.control_key(RUN, 3), wire.control_key(RUN, 7)}
+
+
+def test_linked_acl_routers_carry_what_each_side_allows_and_nothing_else(users: Path) -> None:
+    """Router B links to router A as user `router`: a robot behind B reaches the
+    orchestrator behind A (beacons, controls), the orchestrator's states cross the link
+    the other way, and a state a robot behind A forges does not reach a robot behind B
+    (A filters its own clients by role while the link may carry everything).
+
+    Router B trusts the link by interface; on loopback its own clients share that
+    interface, so what B's clients may not send is checked where they cannot share it
+    (tests/test_deploy.py, the two-router stack: the link on a network of its own)."""
+    with acl_router(users, RUN) as a, acl_router(users, RUN, connect=a.endpoint) as b:
+        with ExitStack() as stack:
+            orch = a.open(stack, "orchestrator")
+            robot_a = a.open(stack, "robot")
+            robot_b = b.open(stack, "robot")
+            fifo = zenoh.handlers.FifoChannel
+            controls = orch.declare_subscriber(wire.control_pattern(RUN), fifo(256))
+            beacons_a = robot_a.declare_subscriber(wire.beacon_cell_pattern(RUN, 0, 0), fifo(256))
+            states_b = robot_b.declare_subscriber(wire.state_key(RUN, 2), fifo(256))
+            got_orch: list[tuple[str, bytes]] = []
+            got_a: list[tuple[str, bytes]] = []
+            got_b: list[tuple[str, bytes]] = []
+
+            def tick() -> None:
+                robot_b.put(wire.control_key(RUN, 2), b"from b")
+                robot_b.put(wire.beacon_key(RUN, 0, 0, 2), b"from b")
+                robot_a.put(wire.state_key(RUN, 2), b"forged by a")
+                orch.put(wire.state_key(RUN, 2), b"from orchestrator")
+                drain(controls, got_orch)
+                drain(beacons_a, got_a)
+                drain(states_b, got_b)
+
+            def crossed() -> bool:
+                return (
+                    (wire.control_key(RUN, 2), b"from b") in got_orch
+                    and (wire.beacon_key(RUN, 0, 0, 2), b"from b") in got_a
+                    and (wire.state_key(RUN, 2), b"from orchestrator") in got_b
+                )
+
+            assert until(crossed, tick), (got_orch, got_a, got_b)
+            end = time.monotonic() + SETTLE_S
+            while time.monotonic() < end:
+                tick()
+                time.sleep(0.05)
+            assert (wire.state_key(RUN, 2), b"forged by a") not in got_b
 
 
 def field_replies(session: zenoh.Session) -> list[bytes]:
