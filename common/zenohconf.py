@@ -33,6 +33,15 @@ MAX_SESSIONS = 10_000
 USER_ENV = "FLUIDSWARM_USER"
 PASSWORD_ENV = "FLUIDSWARM_PASSWORD"
 """Environment variables a client reads its credentials from when none are passed."""
+RUNTIME_ENV = "ZENOH_RUNTIME"
+CLIENT_RUNTIME = (
+    "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
+    "acc: (handover: app), net: (handover: app))"
+)
+"""zenoh's thread pools for a one-robot process: a single worker thread instead of ~6.
+Hundreds of robot processes share two cores; fewer threads mean fewer wake-ups and
+context switches per message. Set before the first session opens, unless the user set
+ZENOH_RUNTIME already."""
 RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 """Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
 
@@ -45,6 +54,8 @@ def router_config(
     connect: Sequence[str] = (),
     users: Path | None = None,
     acl: Mapping[str, Any] | None = None,
+    link_user: str | None = None,
+    link_password: str | None = None,
 ) -> zenoh.Config:
     """A router that accepts client sessions on the `listen` endpoints (e.g. tcp/IP:PORT)
     and links to the routers at `connect` (router-to-router, retried with back-off).
@@ -52,7 +63,9 @@ def router_config(
     `users`: a zenoh user/password dictionary file (one `user:password` a line); sessions
     without matching credentials are refused. `acl`: an `access_control` section (e.g.
     `security.acl_rules(run)`), enforced on every session of this router; it is fixed for
-    the router's life (zenoh cannot change ACL rules without a restart).
+    the router's life (zenoh cannot change ACL rules without a restart). `link_user`,
+    `link_password`: what this router presents to the routers at `connect` when they
+    require authentication (security.ROUTER_USER).
     """
     conf = _base("router", lease_ms)
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -61,8 +74,13 @@ def router_config(
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/retry", json.dumps(RETRY))
     conf.insert_json5("transport/unicast/max_sessions", json.dumps(max_sessions))
+    usrpwd: dict[str, str] = {}
     if users is not None:
-        conf.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(users)}))
+        usrpwd["dictionary_file"] = str(users)
+    if link_user is not None and link_password is not None:
+        usrpwd |= {"user": link_user, "password": link_password}
+    if usrpwd:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
     if acl is not None:
         conf.insert_json5("access_control", json.dumps(dict(acl)))
     return conf
@@ -104,3 +122,8 @@ def _base(mode: str, lease_ms: int | None) -> zenoh.Config:
     if lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
     return conf
+
+
+def lean_runtime() -> None:
+    """Use CLIENT_RUNTIME for this process's zenoh sessions (call before the first one)."""
+    os.environ.setdefault(RUNTIME_ENV, CLIENT_RUNTIME)

@@ -1,6 +1,11 @@
 """`fluidswarm deploy` end to end, with docker (docs/deploy.md): fig3 with 20 robot
 containers converges, bit for bit as the in-process engine, and nothing of the compose
-project is left; Ctrl-C mid-run also leaves nothing and keeps a partial record.
+project is left; Ctrl-C mid-run also leaves nothing and keeps a partial record. Every
+stack runs its router with per-deploy credentials and the run's ACL: a client without
+them is refused. A robot container killed mid-run is noticed (liveliness) and the run
+completes; so does a run whose router is restarted mid-run. Two routers linked
+router-to-router with 20 robot containers split between them converge; the impairment
+override really drops packets inside the robot containers.
 
 Needs docker: docker/setup-host.sh installs and starts it if it is not there (.ci/run
 calls it first). The first run also builds the Debian base image and the project image
@@ -15,13 +20,14 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from orchestrator.deploy import leftovers
+from orchestrator.deploy import PROJECT_LABEL, leftovers
 from orchestrator.record import load_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -75,6 +81,107 @@ def assert_nothing_left(project: str) -> None:
     assert not [v for v in volumes if v.startswith(project)]
 
 
+PROBE = """
+import zenoh
+from common import zenohconf
+
+
+def attempt(**credentials):
+    try:
+        conf = zenohconf.client_config(["tcp/router:7447"], timeout_ms=3000, **credentials)
+        session = zenoh.open(conf)
+    except zenoh.ZError as err:
+        return "refused " + str(err).split(".")[0]
+    session.close()
+    return "connected"
+
+
+print("none:", attempt(user="", password=""))
+print("wrong:", attempt(user="robot", password="wrong"))
+print("env:", attempt())
+
+import time
+import numpy as np
+from common import lockstep, wire
+
+RUN = "fig3_circle_obstacle"
+rogue = lockstep.Control(0, 2, np.array([50.0, 50.0]), 1000.0, 0, secret=bytes(range(16)))
+with zenoh.open(zenohconf.client_config(["tcp/router:7447"], timeout_ms=3000)) as s:
+    for _ in range(20):
+        for slot in range(6):
+            s.put(wire.state_key(RUN, slot), b"forged state")
+        s.put(wire.control_key(RUN, 2), lockstep.encode_control(rogue))
+        time.sleep(0.05)
+print("forged: sent")
+"""
+"""Run inside a robot container: a session without credentials, one with a wrong
+password, and one with the container's own (robot) credentials; then, with those, 20
+rounds of a forged state for every slot and a control for slot 2 with a guessed
+secret."""
+
+
+class Deploying:
+    """`fluidswarm deploy` in the background, its output collected line by line."""
+
+    def __init__(self, argv: list[str]) -> None:
+        self.proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, pattern: str, timeout: float = DEPLOY_TIMEOUT_S) -> re.Match:
+        """The first output line matching `pattern` (fails if deploy ends first)."""
+        deadline = time.monotonic() + timeout
+        seen = 0
+        while time.monotonic() < deadline:
+            for line in self.lines[seen:]:
+                if found := re.search(pattern, line):
+                    return found
+            seen = len(self.lines)
+            assert self.proc.poll() is None or seen < len(self.lines), self.output
+            time.sleep(0.2)
+        raise AssertionError(f"no line matching {pattern!r} in time:\n{self.output}")
+
+    def finish(self, timeout: float = DEPLOY_TIMEOUT_S) -> int:
+        self.proc.wait(timeout=timeout)
+        self._reader.join(timeout=10)
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def containers(project: str, service: str) -> list[str]:
+    """Ids of the running containers of one service of the compose project."""
+    argv = ["docker", "ps", "-q", "--filter", f"label={PROJECT_LABEL}={project}"]
+    argv += ["--filter", f"label=com.docker.compose.service={service}"]
+    return subprocess.run(argv, capture_output=True, text=True, check=True).stdout.split()
+
+
+def record(out: Path) -> tuple[dict, dict, dict]:
+    """metrics, status and ledger of a copied-out run record."""
+    metrics = json.loads((out / "metrics.json").read_text())
+    status = json.loads((out / "status.json").read_text())
+    return metrics, status, json.loads((out / "ledger.json").read_text())
+
+
+SMALL = ["swarm.start.rows=2", "swarm.start.cols=3", "time.duration=40"]
+"""6 robots, 4,000 ticks: long enough for what a test does to the stack mid-run."""
+
+
 def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
     done = subprocess.run(
@@ -87,6 +194,7 @@ def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Pa
     project = project_of(output)
     assert_nothing_left(project)
     assert done.returncode == 0, output
+    assert "access control on" in output
 
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["n_robots"] == ROBOTS
@@ -98,8 +206,11 @@ def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Pa
     assert sum(messages["robots_late_beacons"]) == 0
     assert re.search(r"tick [1-9]\d*/4000 ", output), output  # progress was shown
 
-    # Lock-step over containers gives the in-process trajectory, bit for bit.
-    ref = tmp_path / "inproc"
+    assert_same_as_inproc(out, tmp_path / "inproc")
+
+
+def assert_same_as_inproc(out: Path, ref: Path) -> None:
+    """Lock-step over containers gives the in-process trajectory of FIG3_20, bit for bit."""
     argv = [sys.executable, "-m", "orchestrator.cli", "run", str(SCENARIO), "--out", str(ref)]
     argv += ["--quiet", *[a for s in [f"swarm.count={ROBOTS}", *FIG3_20] for a in ("--set", s)]]
     subprocess.run(argv, check=True, timeout=600)
@@ -137,3 +248,115 @@ def test_ctrl_c_brings_everything_down_and_keeps_a_partial_record(tmp_path: Path
     assert status["state"] == "interrupted"
     partial = load_trajectory(out)
     assert not partial["complete"] and 0 < len(partial["t"]) < 30000
+
+
+def test_anonymous_client_is_refused_and_a_killed_robot_container_is_noticed(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "deploy"
+    run = Deploying(deploy_argv(out, 6, SMALL))
+    try:
+        project = run.wait_for(r"deploy: project (fluidswarm-[0-9a-f]+)").group(1)
+        run.wait_for(r"tick [1-9]\d*/4000")
+        agents = containers(project, "agent")
+        assert len(agents) == 6
+        probe = subprocess.run(
+            ["docker", "exec", agents[0], "python3", "-c", PROBE],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert "none: refused" in probe.stdout, probe.stdout + probe.stderr
+        assert "wrong: refused" in probe.stdout, probe.stdout + probe.stderr
+        assert "env: connected" in probe.stdout, probe.stdout + probe.stderr  # reachable
+        assert "forged: sent" in probe.stdout, probe.stdout + probe.stderr
+        subprocess.run(["docker", "kill", agents[1]], check=True, capture_output=True)
+        code = run.finish()
+    finally:
+        run.kill()
+    assert_nothing_left(project)
+    assert code == 0, run.output
+    metrics, status, ledger = record(out)
+    assert status["state"] == "complete"
+    died = [e for e in ledger["faults"]["events"] if e["kind"] == "died"]
+    assert len(died) == 1 and len(died[0]["robots"]) == 1, ledger["faults"]
+    assert 0 < died[0]["tick"] < 4000
+    assert ledger["faults"]["totals"]["alive_at_end"] == 5
+    assert metrics["obstacle_penetrations"] == 0
+    messages = ledger["messages"]
+    # The forged states never reached a robot (the ACL drops them at the router: no
+    # robot counted a malformed payload); the rogue controls were refused, never applied.
+    assert sum(messages["robots_malformed"]) == 0, messages
+    assert messages["robots_controls_refused"][2] >= 20, messages
+
+
+def test_router_restart_mid_run_is_survived(tmp_path: Path) -> None:
+    out = tmp_path / "deploy"
+    run = Deploying(deploy_argv(out, 6, SMALL))
+    try:
+        project = run.wait_for(r"deploy: project (fluidswarm-[0-9a-f]+)").group(1)
+        run.wait_for(r"tick [1-9]\d*/4000")
+        (router,) = containers(project, "router")
+        subprocess.run(["docker", "restart", "-t", "1", router], check=True, capture_output=True)
+        code = run.finish()
+    finally:
+        run.kill()
+    assert_nothing_left(project)
+    assert code == 0, run.output
+    metrics, status, ledger = record(out)
+    assert status["state"] == "complete"
+    # Every robot's liveliness token vanished with the router and came back: none is dead,
+    # and the record says they reconnected.
+    assert ledger["faults"]["totals"]["alive_at_end"] == 6, ledger["faults"]
+    assert ledger["messages"]["rejoins"] == 6, ledger["messages"]
+    assert any(e["kind"] == "rejoined" for e in ledger["faults"]["events"])
+    assert metrics["obstacle_penetrations"] == 0
+
+
+def test_two_linked_routers_with_20_robot_containers_converge(tmp_path: Path) -> None:
+    out = tmp_path / "deploy"
+    done = subprocess.run(
+        [*deploy_argv(out, ROBOTS, FIG3_20), "--routers", "2"],
+        capture_output=True,
+        text=True,
+        timeout=DEPLOY_TIMEOUT_S,
+    )
+    output = done.stdout + done.stderr
+    assert_nothing_left(project_of(output))
+    assert done.returncode == 0, output
+    assert "two linked routers, robots 10 + 10" in output
+    metrics, status, ledger = record(out)
+    assert status["state"] == "complete"
+    assert metrics["n_robots"] == ROBOTS
+    assert metrics["in_band_fraction"] >= 0.9
+    assert metrics["obstacle_penetrations"] == 0
+    assert ledger["faults"]["totals"]["alive_at_end"] == ROBOTS
+    assert ledger["messages"]["deadline_misses"] == 0
+    assert sum(ledger["messages"]["robots_late_beacons"]) == 0  # ordering held across the link
+    assert_same_as_inproc(out, tmp_path / "inproc")
+
+
+def test_impairment_drops_packets_inside_the_robot_containers(tmp_path: Path) -> None:
+    out = tmp_path / "deploy"
+    small = ["swarm.start.rows=2", "swarm.start.cols=2", "time.duration=10"]
+    run = Deploying([*deploy_argv(out, 4, small), "--impair-loss", "0.02"])
+    try:
+        project = run.wait_for(r"deploy: project (fluidswarm-[0-9a-f]+)").group(1)
+        run.wait_for(r"tick [1-9]\d*/1000")
+        agent = containers(project, "agent")[0]
+        rules = subprocess.run(
+            ["docker", "exec", agent, "iptables", "-L", "-v", "-n", "-x"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        code = run.finish()
+    finally:
+        run.kill()
+    assert_nothing_left(project)
+    assert code == 0, run.output
+    drops = [line.split() for line in rules.stdout.splitlines() if "DROP" in line]
+    assert len(drops) == 2, rules.stdout + rules.stderr  # INPUT and OUTPUT
+    assert all("statistic" in line for line in rules.stdout.splitlines() if "DROP" in line)
+    assert sum(int(d[0]) for d in drops) > 0, rules.stdout  # packets were really dropped
+    assert record(out)[1]["state"] == "complete"
