@@ -19,7 +19,10 @@ Per lock-step tick k (docs/architecture.md, "Lock-step emulation"):
 Beacons from a later tick (a fast neighbour) wait in a buffer keyed by their send tick.
 
 Beacon cells: a robot publishes on the cell of its true position and subscribes to every
-cell within comm_range + margin of it, margin = MOVE_MARGIN comm_range. Subscriptions
+cell within comm_range + margin of it, margin = MOVE_MARGIN comm_range (the cells that
+meet the disc of that radius, ~21 cells half that radius wide: every beacon zenoh carries
+costs both ends CPU, and these cells carry ~1.7 beacons per one in range, 3 x 3 cells of
+the full radius ~2.9). Subscriptions
 chosen at tick k are in place for the beacons of tick k+1 (declared before control_k on
 the same FIFO link), and they cover comm_range around x_(k+1) as long as a robot moves
 at most the margin in one tick; the orchestrator checks that.
@@ -63,9 +66,9 @@ BLOCK = {
 
 
 def cell_size(comm_range: float) -> float:
-    """Edge of a beacon cell (m): >= the reach comm_range (1 + MOVE_MARGIN), so the reach
-    around a point touches at most 3 x 3 cells."""
-    return comm_range * (1.0 + MOVE_MARGIN)
+    """Edge of a beacon cell (m): half the reach comm_range (1 + MOVE_MARGIN), so the reach
+    around a point meets at most 5 x 5 cells (~21: cells_near leaves out the corners)."""
+    return 0.5 * comm_range * (1.0 + MOVE_MARGIN)
 
 
 def cell_of(xy: np.ndarray, size: float) -> tuple[int, int]:
@@ -73,10 +76,20 @@ def cell_of(xy: np.ndarray, size: float) -> tuple[int, int]:
 
 
 def cells_near(xy: np.ndarray, reach: float, size: float) -> set[tuple[int, int]]:
-    """Every cell that a point within `reach` of xy can lie in (its bounding box)."""
-    x0, y0 = math.floor((xy[0] - reach) / size), math.floor((xy[1] - reach) / size)
-    x1, y1 = math.floor((xy[0] + reach) / size), math.floor((xy[1] + reach) / size)
-    return {(cx, cy) for cx in range(x0, x1 + 1) for cy in range(y0, y1 + 1)}
+    """Every cell that a point within `reach` of xy can lie in: the cells of the disc's
+    bounding box whose square comes within `reach` (plus a rounding slack) of xy."""
+    x, y = float(xy[0]), float(xy[1])
+    x0, y0 = math.floor((x - reach) / size), math.floor((y - reach) / size)
+    x1, y1 = math.floor((x + reach) / size), math.floor((y + reach) / size)
+    limit = (reach * (1.0 + 1e-9)) ** 2
+    cells = set()
+    for cx in range(x0, x1 + 1):
+        dx = max(cx * size - x, 0.0, x - (cx + 1) * size)
+        for cy in range(y0, y1 + 1):
+            dy = max(cy * size - y, 0.0, y - (cy + 1) * size)
+            if dx * dx + dy * dy <= limit:
+                cells.add((cx, cy))
+    return cells
 
 
 @dataclass

@@ -90,8 +90,8 @@ def run(engine: str, n: int, ticks: int, out: Path) -> dict[str, float]:
     if engine == "processes":
         sampler.join()
     log = (out / "log.txt").read_text()
-    rate = float(re.search(r"\((\d+) ticks/s\)", log).group(1))
-    result = {"ticks_per_s": rate}
+    metrics = json.loads((out / "metrics.json").read_text())
+    result = {"ticks_per_s": round(metrics["ticks_per_second"], 1)}
     if m := re.search(r"robots up in ([\d.]+) s", log):
         result["startup_s"] = float(m.group(1))
     if sampled:

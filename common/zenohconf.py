@@ -33,15 +33,6 @@ MAX_SESSIONS = 10_000
 USER_ENV = "FLUIDSWARM_USER"
 PASSWORD_ENV = "FLUIDSWARM_PASSWORD"
 """Environment variables a client reads its credentials from when none are passed."""
-RUNTIME_ENV = "ZENOH_RUNTIME"
-CLIENT_RUNTIME = (
-    "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
-    "acc: (handover: app), net: (handover: app))"
-)
-"""zenoh's thread pools for a one-robot process: a single worker thread instead of ~6.
-Hundreds of robot processes share two cores; fewer threads mean fewer wake-ups and
-context switches per message. Set before the first session opens, unless the user set
-ZENOH_RUNTIME already."""
 RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 """Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
 
@@ -122,8 +113,3 @@ def _base(mode: str, lease_ms: int | None) -> zenoh.Config:
     if lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
     return conf
-
-
-def lean_runtime() -> None:
-    """Use CLIENT_RUNTIME for this process's zenoh sessions (call before the first one)."""
-    os.environ.setdefault(RUNTIME_ENV, CLIENT_RUNTIME)

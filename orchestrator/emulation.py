@@ -62,7 +62,10 @@ lock-step waits (the world does not advance) while a live robot's token is away.
 POLL_S = 0.5
 """While waiting for controls: how often to look for dead children and departures."""
 IDLE_S = 0.0001
-"""Sleep between polls of an empty control queue (the GIL stays free for the rest)."""
+"""First sleep between polls of an empty control queue (the GIL stays free for the rest);
+it doubles while the queue stays empty, up to IDLE_MAX_S: the robots need the CPU more
+than the orchestrator needs to notice the last control of a tick at once."""
+IDLE_MAX_S = 0.001
 CONTROL_QUEUE = 1 << 16
 
 
@@ -376,11 +379,13 @@ class Fleet:
         waiting = np.ones(self.n, bool) if expect is None else expect.copy()
         deadline = time.monotonic() + timeout
         next_check = time.monotonic() + POLL_S
+        idle = IDLE_S
         while waiting.any():
             sample = self._controls.handler.try_recv()
             if sample is None:
                 if time.monotonic() < next_check:
-                    time.sleep(IDLE_S)
+                    time.sleep(idle)
+                    idle = min(2.0 * idle, IDLE_MAX_S)
                     continue
                 next_check = time.monotonic() + POLL_S
                 self.check()
@@ -396,6 +401,7 @@ class Fleet:
                     self.deadline_misses[late] += 1
                     break
                 continue
+            idle = IDLE_S
             try:
                 c = lockstep.decode_control(sample.payload.to_bytes())
                 if c.slot >= self.n:

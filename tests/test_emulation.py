@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from agent.node import cell_of, cell_size
+from agent.node import MOVE_MARGIN, cell_of, cell_size, cells_near
 from common import lockstep, wire, zenohconf
 from common.geometry import start_positions
 from common.scenario import load_scenario, parse_override
@@ -277,3 +277,23 @@ def test_a_crashed_robot_is_noticed_and_a_stalled_one_misses_deadlines(
     assert faults["robots"]["alive_at_end"][stalled] is True
     assert "deadline misses" in (out / "log.txt").read_text()
     assert live_children() == []
+
+
+def test_beacon_cells_cover_the_reach_and_little_more() -> None:
+    """Every point within reach of a robot lies in a cell it subscribes to, and the
+    cells it subscribes to cover ~1.7x the disc (5 x 5 at most)."""
+    rng = np.random.default_rng(3)
+    comm = 1.5
+    reach, size = comm * (1.0 + MOVE_MARGIN), cell_size(comm)
+    counts = []
+    for _ in range(2000):
+        p = rng.uniform(-20.0, 20.0, 2)
+        cells = cells_near(p, reach, size)
+        counts.append(len(cells))
+        angle = rng.uniform(0.0, 2.0 * np.pi, 30)
+        radius = reach * np.sqrt(rng.uniform(0.0, 1.0, 30))
+        radius[:4] = reach  # on the rim
+        for q in p + radius[:, None] * np.column_stack([np.cos(angle), np.sin(angle)]):
+            assert cell_of(q, size) in cells
+    assert max(counts) <= 25
+    assert np.mean(counts) * size * size < 1.8 * np.pi * reach * reach
