@@ -74,7 +74,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--robots", type=int, required=True, metavar="N", help="robot containers (swarm.count)"
     )
     parser.add_argument(
-        "--mode", choices=MODES, default="lockstep", help="how the robots run (default lockstep)"
+        "--mode",
+        choices=MODES,
+        default="lockstep",
+        help="how the robots run (default lockstep: the in-process trajectory bits; realtime: "
+        "physics on the wall clock, robots on their own loops)",
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        metavar="S",
+        help="--mode realtime: simulated seconds per wall second (fluidswarm run's default "
+        "if not given)",
     )
     parser.add_argument(
         "--out", type=Path, help="where the run record is copied (default runs/deploy-NAME)"
@@ -133,9 +144,8 @@ def deploy(args: argparse.Namespace) -> int:
         sys.stdout.reconfigure(line_buffering=True)  # progress shows at once, also in a pipe
     if args.robots < 1:
         raise ScenarioError(f"--robots must be >= 1, got {args.robots}")
-    if args.mode == "realtime":
-        # orchestrator/realtime.launched does not pass the external-process flags yet.
-        raise ScenarioError("--mode realtime is not supported by deploy yet: use lockstep")
+    if args.time_scale is not None and args.mode != "realtime":
+        raise ScenarioError("--time-scale is for --mode realtime")
     if args.impair_loss is not None and not 0.0 <= args.impair_loss < 1.0:
         raise ScenarioError(f"--impair-loss must be in [0, 1), got {args.impair_loss:g}")
     if args.routers == 2 and args.robots < 2:
@@ -160,7 +170,7 @@ def deploy(args: argparse.Namespace) -> int:
             "FS_ROBOTS": str(args.robots),
             "FS_RUN": scn.name,
             "FS_MODE": args.mode,
-            "FS_ARGS": "--quiet" + (f" --deadline {args.deadline:g}" if args.deadline else ""),
+            "FS_ARGS": run_options(args),
         }
         files, scale = [COMPOSE_FILE], {"agent": args.robots}
         if args.routers == 2:
@@ -206,6 +216,16 @@ def resolve(args: argparse.Namespace) -> Scenario:
     if args.seed is not None:
         overrides["seed"] = args.seed
     return load_scenario(args.scenario, overrides)
+
+
+def run_options(args: argparse.Namespace) -> str:
+    """The orchestrator's extra `fluidswarm run` options (FS_ARGS of docker/compose.yaml)."""
+    options = ["--quiet"]
+    if args.deadline:
+        options.append(f"--deadline {args.deadline:g}")
+    if args.time_scale is not None:
+        options.append(f"--time-scale {args.time_scale:g}")
+    return " ".join(options)
 
 
 def make_credentials(directory: Path) -> Path:

@@ -318,9 +318,11 @@ def launched(
     listen: str | None = None,
     log: Callable[[str], None] = print,
     time_scale: float = DEFAULT_TIME_SCALE,
+    **external: Any,
 ) -> Iterator[RealtimeEngine]:
     """A RealtimeEngine with its router, field service and robot processes running (the
-    lock-step launch, orchestrator.emulation.fleet_launched, in "realtime" mode)."""
+    lock-step launch, orchestrator.emulation.fleet_launched, in "realtime" mode);
+    `external`: its connect, spawn_robots and spawn_fieldsvc (deployments)."""
     if not (time_scale > 0.0 and np.isfinite(time_scale)):
         raise ScenarioError(f"--time-scale must be a finite number > 0, got {time_scale}")
     if scn.faults or scn.failure.fraction > 0:
@@ -342,6 +344,7 @@ def launched(
         mode="realtime",
         time_scale=time_scale,
         make_fleet=make_fleet,
+        **external,
     ) as fleet:
         assert isinstance(fleet, RealtimeFleet)
         period = scn.time.dt / time_scale

@@ -142,12 +142,6 @@ def main(args: argparse.Namespace) -> int:
         "spawn_robots": not args.external_robots,
         "spawn_fieldsvc": not args.external_fieldsvc,
     }
-    if args.realtime and (args.connect or args.external_robots or args.external_fieldsvc):
-        print(
-            "fluidswarm run: --realtime with external processes is not supported yet",
-            file=sys.stderr,
-        )
-        return 2
     t0 = time.perf_counter()
     field = Field.from_scenario(scn)
     field_note = f"field: {field.info.source} in {time.perf_counter() - t0:.2f} s"
@@ -165,6 +159,7 @@ def main(args: argparse.Namespace) -> int:
                     args.listen,
                     recorder.write_log,
                     time_scale=args.time_scale,
+                    **external,
                 )
             else:
                 launch = emulation.launched(

@@ -360,3 +360,22 @@ def test_impairment_drops_packets_inside_the_robot_containers(tmp_path: Path) ->
     assert all("statistic" in line for line in rules.stdout.splitlines() if "DROP" in line)
     assert sum(int(d[0]) for d in drops) > 0, rules.stdout  # packets were really dropped
     assert record(out)[1]["state"] == "complete"
+
+
+def test_realtime_mode_runs_the_containers_on_the_wall_clock(tmp_path: Path) -> None:
+    """--mode realtime: 6 anonymous robot containers get their slots and steer on their
+    own loops; the physics keeps its schedule at time scale 0.5 (10 s in ~20 s)."""
+    out = tmp_path / "deploy"
+    argv = deploy_argv(out, 6, ["swarm.start.rows=2", "swarm.start.cols=3", "time.duration=10"])
+    argv += ["--mode", "realtime", "--time-scale", "0.5"]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=DEPLOY_TIMEOUT_S)
+    output = done.stdout + done.stderr
+    assert_nothing_left(project_of(output))
+    assert done.returncode == 0, output
+    metrics, status, ledger = record(out)
+    assert status["state"] == "complete"
+    assert "realtime: time scale 0.5" in output
+    assert ledger["schedule"]["ticks"] == 1000
+    traj = load_trajectory(out)
+    assert np.abs(traj["x"][-1] - traj["x"][0]).max() > 1.0  # the robots steered themselves
+    assert metrics["obstacle_penetrations"] == 0
