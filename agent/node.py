@@ -50,6 +50,8 @@ from common.scenario import Scenario, scenario_from_dict
 
 MOVE_MARGIN = 0.05
 """How far (in comm_range) a robot may move in one tick with its beacon cells still right."""
+SUBSCRIBE_SLACK = 0.02
+"""How far (in reach) a robot may move before its beacon cells are chosen again."""
 DEFAULT_RUN = "default"
 FIELD_TIMEOUT_S = 5.0
 FIELD_ATTEMPTS = 3
@@ -186,11 +188,22 @@ class Link:
         self.querier = session.declare_querier(wire.field_key(run), timeout=FIELD_TIMEOUT_S)
         self.problem = ""  # why the last field query failed
         self._cells: dict[tuple[int, int], zenoh.Subscriber] = {}
+        self._around: np.ndarray | None = None  # where the subscribed cells were chosen
+        self._slack = SUBSCRIBE_SLACK * self.reach
         self._beacon_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
 
     def subscribe_around(self, true_x: np.ndarray) -> None:
-        """Subscribe to the cells within reach of true_x, drop the others (rarely changes)."""
-        wanted = cells_near(true_x, self.reach, self.size)
+        """Subscribe to the cells within reach of true_x, drop the others (rarely changes).
+
+        The cells are chosen for a reach SUBSCRIBE_SLACK longer, around a point that moves
+        only once the robot is more than the slack away from it, so that most ticks cost
+        one distance instead of ~25 cell tests."""
+        if self._around is not None:
+            d = true_x - self._around
+            if d[0] * d[0] + d[1] * d[1] <= self._slack * self._slack:
+                return
+        self._around = np.array(true_x, dtype=float)
+        wanted = cells_near(true_x, self.reach + self._slack, self.size)
         for cell in set(self._cells) - wanted:
             self._drain(self._cells.pop(cell))
             # Undeclared after draining: what it still held came from out of range.

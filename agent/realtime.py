@@ -427,6 +427,8 @@ def serve_realtime(
             deadline = now  # no catching up: the next iteration starts at once
         else:
             time.sleep(deadline - now)
+    if link.stop.reason == lockstep.KILLED:
+        os._exit(137)  # a kill fault on a robot the orchestrator cannot signal: die now
     c, cpu = robot.counts(link.counts.malformed), os.times()
     print(
         f"agent {a.slot}: stopped ({link.stop.reason}); realtime, {loop} controls, loop "

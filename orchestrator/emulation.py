@@ -288,12 +288,12 @@ class Fleet:
             self._notice_departures()
             now = time.monotonic()
             away = [s for s in self.gone if alive[s]]
-            if all(now - self.gone[s] >= REJOIN_GRACE_S or self._exited(s) for s in away):
+            if all(now - self.gone[s] >= REJOIN_GRACE_S or self.exited(s) for s in away):
                 return sorted(away)
             self.check()
             time.sleep(0.05)
 
-    def _exited(self, slot: int) -> bool:
+    def exited(self, slot: int) -> bool:
         """True if the slot's process is a child of ours that has exited."""
         name = self.children.by_pid(int(self.pids[slot])) if self.children else None
         return name is not None and self.children.procs[name].poll() is not None

@@ -15,6 +15,12 @@ It counts overruns (ticks that ended after the next tick was due: the physics fe
 behind its schedule, then catches up by running ticks back to back) and the age of the
 controls used (tick minus the tick of the state each control was computed from).
 
+Robot failures: `kill` faults and `[failure]` kill the robot processes at their tick
+(SIGKILL), and a robot whose liveliness token stays away REJOIN_GRACE_S (a crash) is
+dead too; a dead robot's motors stop (u = 0, v = 0 from then on: it stays where it
+died) and its late controls are ignored. The other fault kinds (restart, freeze, field
+outage, channel zones, partitions) need the lock-step and are refused at start.
+
 The per-link radio ledger of lock-step cannot be kept here: each robot's radio layer
 decides alone, on the wall clock, so the ledger carries the counts the robots report.
 """
@@ -31,10 +37,10 @@ import numpy as np
 import zenoh
 
 from common import lockstep, wire
-from common.faults import ChannelState
+from common.faults import ChannelState, Schedule
 from common.scenario import Scenario, ScenarioError
-from orchestrator.emulation import JOIN_TIMEOUT_S, Fleet, fleet_launched
-from orchestrator.engine import SKIN_H, DirectionField, FrameSink, RunSummary
+from orchestrator.emulation import JOIN_TIMEOUT_S, REJOIN_GRACE_S, Fleet, fleet_launched
+from orchestrator.engine import SKIN_H, DirectionField, FaultLog, FrameSink, RunSummary
 from orchestrator.physics import World
 from orchestrator.proximity import PairList
 from orchestrator.sensing import sense
@@ -165,6 +171,43 @@ class RealtimeEngine:
         self.max_lag = 0.0  # s a tick started after it was due, at most
         self.tick = 0
         self.poll_every = max(1, round(POLL_S / self.period))
+        self.schedule = Schedule.from_scenario(scn)
+        self.alive = np.ones(n, bool)
+        self.faults = FaultLog(n)
+
+    def _apply_faults(self, tick: int) -> None:
+        """The scheduled kills of this tick (launched() lets no other kind through)."""
+        for event in self.schedule.events_at(tick):
+            robots = [r for r in event.robots if self.alive[r]]
+            for slot in robots:
+                self.fleet.kill(slot)
+            self._stop(tick, "kill", robots)
+
+    def _notice_deaths(self, tick: int) -> None:
+        """Robots whose token has been away REJOIN_GRACE_S (or whose process of ours has
+        exited) died; tokens that came back are logged."""
+        fleet, now = self.fleet, time.monotonic()
+        died = sorted(
+            s
+            for s, since in fleet.gone.items()
+            if self.alive[s] and (now - since >= REJOIN_GRACE_S or fleet.exited(s))
+        )
+        for s in died:
+            del fleet.gone[s]
+        self._stop(tick, "died", died)
+        if fleet.rejoined:
+            self.faults.log(tick, "rejoined", sorted(set(fleet.rejoined)))
+            fleet.rejoined.clear()
+
+    def _stop(self, tick: int, kind: str, robots: list[int]) -> None:
+        """These robots are dead from `tick` on: their motors stop where they are."""
+        if not robots:
+            return
+        self.alive[robots] = False
+        self.u[robots] = 0.0
+        self.world.v[robots] = 0.0
+        self.faults.deaths[robots] += 1
+        self.faults.log(tick, kind, robots)
 
     def sensed(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
         """What the robots sense of their own state at `tick` (orchestrator.sensing: the
@@ -174,6 +217,8 @@ class RealtimeEngine:
     def _take(self) -> None:
         for c in self.fleet.take():
             i = c.slot
+            if not self.alive[i]:
+                continue  # sent before it died: its motors have stopped
             self.controls[i] += 1
             if c.loop <= self.loop[i]:
                 self.superseded += 1
@@ -218,6 +263,7 @@ class RealtimeEngine:
             else:
                 self.max_lag = max(self.max_lag, now - due)
             self.tick = k
+            self._apply_faults(k)
             self.fleet.publish(k, *self.sensed(k), self.world.x)
             self._take()
             self._record(sink, k)
@@ -229,6 +275,7 @@ class RealtimeEngine:
                 progress(every)
             if k % self.poll_every == 0:
                 self.fleet.poll()
+                self._notice_deaths(k + 1)
         self.tick = ticks
         self._take()
         self._record(sink, ticks)
@@ -249,6 +296,7 @@ class RealtimeEngine:
         totals["loss_fraction"] = totals["lost"] / in_range if in_range else None
         return {
             "mode": "realtime",
+            "faults": self.faults.as_dict(self.alive),
             "schedule": {
                 "time_scale": self.time_scale,
                 "period_ms": self.period * 1e3,
@@ -325,9 +373,11 @@ def launched(
     `external`: its connect, spawn_robots and spawn_fieldsvc (deployments)."""
     if not (time_scale > 0.0 and np.isfinite(time_scale)):
         raise ScenarioError(f"--time-scale must be a finite number > 0, got {time_scale}")
-    if scn.faults or scn.failure.fraction > 0:
+    other = sorted({f.kind for f in scn.faults} - {"kill"})
+    if other:
         raise ScenarioError(
-            "[[faults]] and [failure] are not applied in real-time mode yet: remove them"
+            f"real-time mode applies kill faults and [failure] only, not {', '.join(other)}: "
+            "use lock-step for those"
         )
 
     def make_fleet(

@@ -230,7 +230,8 @@ class FakeFleet:
         self.counts = wire.MessageCounts()
         self.clock = clock
         self.script = script
-        self.gone: set[int] = set()
+        self.gone: dict[int, float] = {}
+        self.rejoined: list[int] = []
         self.polls = 0
         self.published: list[int] = []
         self.noise: list[float] = []  # largest |sensed x - true x| of each state (m)
@@ -244,6 +245,9 @@ class FakeFleet:
 
     def poll(self) -> None:
         self.polls += 1
+
+    def exited(self, slot: int) -> bool:
+        return False
 
     def take(self) -> list[lockstep.RealtimeControl]:
         return self.script.pop(self._tick, [])
@@ -303,12 +307,38 @@ def test_states_carry_the_sensing_noise_and_the_true_position() -> None:
 
 
 def test_realtime_refuses_what_it_does_not_apply(tmp_path: Path) -> None:
-    argv = ["run", str(SCENARIO), "--out", str(tmp_path), "--engine", "processes"]
-    argv += ["--realtime", "--quiet", "--set", "failure.fraction=0.1"]
-    argv += [a for s in SMALL for a in ("--set", s)]
+    scenario = tmp_path / "frozen.toml"
+    scenario.write_text(
+        SCENARIO.read_text() + '\n[[faults]]\nkind = "freeze"\nat = 1.0\nrobots = [0]\n'
+    )
+    argv = ["run", str(scenario), "--out", str(tmp_path / "out"), "--engine", "processes"]
+    argv += ["--realtime", "--quiet", *[a for s in SMALL for a in ("--set", s)]]
     assert cli.main(argv) == 2
     assert live_children() == []
-    assert not (tmp_path / "processes").exists()  # refused before anything started
+    assert not (tmp_path / "out" / "processes").exists()  # refused before anything started
+
+
+def test_realtime_kills_robots_for_real_and_they_stop_where_they_die(tmp_path: Path) -> None:
+    argv = ["run", str(SCENARIO), "--out", str(tmp_path), "--engine", "processes", "--realtime"]
+    argv += ["--time-scale", "0.25", "--record-every", "1", "--quiet"]
+    settings = [*SMALL, "failure.fraction=0.34", "failure.at=1.0"]
+    argv += [a for s in settings for a in ("--set", s)]
+    assert cli.main(argv) == 0
+    faults = json.loads((tmp_path / "ledger.json").read_text())["faults"]
+    kills = [e for e in faults["events"] if e["kind"] == "kill"]
+    assert len(kills) == 1 and kills[0]["tick"] == 100 and len(kills[0]["robots"]) == 3
+    assert faults["totals"]["alive_at_end"] == 6
+    dead = kills[0]["robots"]
+    traj = load_trajectory(tmp_path)
+    assert np.array_equal(
+        traj["x"][100:, dead], np.broadcast_to(traj["x"][100, dead], traj["x"][100:, dead].shape)
+    )
+    assert np.abs(traj["x"][-1] - traj["x"][100]).max() > 0.05  # the survivors moved on
+    logs = sorted((tmp_path / "processes").glob("agent-*.log"))
+    said_goodbye = [p for p in logs if "stopped (run over)" in p.read_text()]
+    assert len(logs) == 9 and len(said_goodbye) == 6  # the killed ones died without a word
+    assert json.loads((tmp_path / "metrics.json").read_text())["n_alive"] == 6
+    assert live_children() == []
 
 
 # ------------------------------------------------------------------ a real run
