@@ -685,6 +685,7 @@ def fleet_launched(
             # Faults act on the processes (None: on robots it does not own, see above).
             fleet.children = children if spawn_robots else None
             fleet._agent_argv = ["agent", *argv_connect, "--run", run]
+            t0 = time.perf_counter()  # from the first spawn: starting N interpreters is most of it
             if spawn_fieldsvc:
                 children.start(
                     FIELDSVC,
@@ -694,7 +695,6 @@ def fleet_launched(
                 )
             for i in range(fleet.n if spawn_robots else 0):
                 children.start(f"agent-{i:04d}", ["agent", *argv_connect, "--run", run])
-            t0 = time.perf_counter()
             fleet.wait_field()
             fleet.admit(mode=mode, time_scale=time_scale)
             children.tolerated.update(n for n in children.procs if n != FIELDSVC)
