@@ -177,6 +177,28 @@ class Network(_Model):
     latency_ms: NonNegFloat = 0.0  # realtime mode only: wall-clock delivery delay
     jitter_ms: NonNegFloat = 0.0  # realtime mode only: delay + U[-jitter, jitter] ms
 
+    def warnings(self) -> list[str]:
+        """What makes the lock-step radio useless although the values are valid.
+
+        A beacon sent at tick k is released at k + 1 + delay and forgotten once older than
+        max_beacon_age ticks, i.e. at once if delay >= max_beacon_age: with
+        latency - jitter >= max_beacon_age no beacon is ever heard (the robots are deaf,
+        ignore each other and pile up, docs/robustness.md), and above latency + jitter
+        >= max_beacon_age some are lost that way."""
+        if self.latency - self.jitter >= self.max_beacon_age:
+            return [
+                f"network.latency {self.latency} (jitter {self.jitter}) >= "
+                f"network.max_beacon_age {self.max_beacon_age}: every beacon is forgotten "
+                "as it is released, the robots hear nothing"
+            ]
+        if self.latency + self.jitter >= self.max_beacon_age:
+            return [
+                f"network.latency + jitter {self.latency + self.jitter} >= "
+                f"network.max_beacon_age {self.max_beacon_age}: the later beacons are "
+                "forgotten as they are released"
+            ]
+        return []
+
 
 class Sensing(_Model):
     """Localisation noise: Gaussian, per axis, drawn from keyed streams (seed, tick, robot)."""

@@ -147,6 +147,9 @@ def main(args: argparse.Namespace) -> int:
     field_note = f"field: {field.info.source} in {time.perf_counter() - t0:.2f} s"
     with RunRecorder(args.out, scn, scn.swarm.count, args.record_every) as recorder:
         recorder.write_log(f"scenario {scn.name}, seed {scn.seed}, {scn.swarm.count} robots")
+        for warning in scn.network.warnings():
+            recorder.write_log(f"warning: {warning}")
+            print(f"fluidswarm run: warning: {warning}", file=sys.stderr)
         recorder.write_log(field_note)
         if args.engine == "processes":
             scenario_file = args.out / "scenario.toml"  # the recorder wrote the resolved one

@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.radio import Radio, RadioModel
 from common import geometry
 from common.scenario import (
+    Network,
     ScenarioError,
     load_scenario,
     parse_override,
@@ -220,3 +222,29 @@ def test_band_capacity_of_shipped_scenarios() -> None:
             assert scn.swarm.start.spacing**2 == pytest.approx(d0_sq, rel=0.01), path.stem
         cap = 2 * scn.pattern.band * geometry.curve_length(scn) / (scn.swarm.count * d0_sq)
         assert 0.6 <= cap <= 0.85, (path.stem, cap)
+
+
+@pytest.mark.parametrize(("latency", "jitter", "deaf"), [(4, 0, False), (5, 0, True), (6, 1, True)])
+def test_a_latency_the_beacon_age_cannot_hold_is_warned_and_really_deafens(
+    latency: int, jitter: int, deaf: bool
+) -> None:
+    """The warning says what the radio does: at latency - jitter >= max_beacon_age (5) a
+    robot never holds a beacon."""
+    net = Network(latency=latency, jitter=jitter)
+    assert bool(net.warnings()) == deaf
+    if deaf:
+        assert "hear nothing" in net.warnings()[0]
+    scn = scenario_from_dict(
+        copy.deepcopy(BASE) | {"network": {"latency": latency, "jitter": jitter}}
+    )
+    radio = Radio(RadioModel.from_scenario(scn), np.array([0]), 2)
+    held = 0
+    for k in range(40):
+        radio.hear(k, np.array([0]), np.array([1]), np.ones((1, 6)))
+        held += int(radio.inbox(k + 1).valid.sum())
+    assert (held == 0) == deaf
+
+
+def test_latency_plus_jitter_at_the_beacon_age_is_warned() -> None:
+    assert "later beacons" in Network(latency=3, jitter=2).warnings()[0]
+    assert Network(latency=3, jitter=1).warnings() == []
