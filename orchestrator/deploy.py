@@ -55,6 +55,10 @@ LOCAL_BASE = "fluidswarm-base:bookworm-v2"
 """Made by docker/build-base.sh from Debian packages; the default base here."""
 IMAGE_REPO = "fluidswarm"
 PROJECT_LABEL = "com.docker.compose.project"
+NETWORKS_OF = "{{range $name, $_ := .NetworkSettings.Networks}}{{$name}} {{end}}"
+"""docker inspect format: the names of the networks a container is attached to."""
+DOWN_RETRY_S = 30.0
+"""How long `down` keeps removing what compose left of the project."""
 RECORD = "/record/run"
 POLL_S = 3.0
 STOP_TIMEOUT_S = 20
@@ -395,18 +399,34 @@ class Stack:
 
     def down(self) -> None:
         """Remove every container, network and volume of the project, whatever is left."""
+        subprocess.run([*self.compose, "stop", "-t", "5"], env=self.env, capture_output=True)
+        # Each container leaves its networks before it is removed: dockerd 20.10 removing
+        # many containers of several networks at once can leave an endpoint behind that
+        # only a daemon restart clears (the network then "has active endpoints").
+        for container in leftovers(self.project, "container"):
+            networks = subprocess.run(
+                ["docker", "inspect", "-f", NETWORKS_OF, container],
+                capture_output=True,
+                text=True,
+            ).stdout.split()
+            for network in networks:
+                _quiet(["docker", "network", "disconnect", "-f", network, container])
         subprocess.run(
             [*self.compose, "down", "-v", "--remove-orphans", "-t", "5"],
             env=self.env,
             capture_output=True,
         )
-        for kind in ("container", "network", "volume"):
-            for left in leftovers(self.project, kind):
-                _quiet(
-                    ["docker", kind, "rm", "-f", left]
-                    if kind == "container"
-                    else ["docker", kind, "rm", left]
-                )
+        # A network can keep an endpoint for a moment after its last container is gone:
+        # retry until nothing of the project is left.
+        deadline = time.monotonic() + DOWN_RETRY_S
+        kinds = ("container", "network", "volume")
+        while any(left := {kind: leftovers(self.project, kind) for kind in kinds}.values()):
+            if time.monotonic() > deadline:
+                return
+            for kind, ids in left.items():
+                for i in ids:
+                    _quiet(["docker", kind, "rm", *(["-f"] if kind == "container" else []), i])
+            time.sleep(0.5)
 
 
 def leftovers(project: str, kind: str) -> list[str]:
