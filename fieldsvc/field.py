@@ -154,9 +154,7 @@ class Field:
             return self._sample_one(float(a[0, 0]), float(a[0, 1]))[1]
         if len(a) > _BLOCK:
             return np.concatenate([self.direction(a[b]) for b in _blocks(len(a))])
-        cell, t = locate(self.grid, a)
-        code = self._region_map().classify(self._regions, cell, a)
-        return self._direction(a, code, interpolate(self.grid, cell, t))
+        return self._direction(a, *self._lookup(a))
 
     def sample(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(V (n,), E/|E| (n, 2), region (n,) int8) at points xy (n, 2), in one pass."""
@@ -166,12 +164,16 @@ class Field:
             return self._sample_one(float(a[0, 0]), float(a[0, 1]))
         v, e, code = np.empty(n), np.empty((n, 2)), np.empty(n, dtype=np.int8)
         for b in _blocks(n):
-            cell, t = locate(self.grid, a[b])
-            code[b] = cb = self._region_map().classify(self._regions, cell, a[b])
-            values = interpolate(self.grid, cell, t)
+            cb, values = self._lookup(a[b])
+            code[b] = cb
             v[b] = self._potential(cb, values)
             e[b] = self._direction(a[b], cb, values)
         return v, e, code
+
+    def _lookup(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Region codes (n,) and interpolated (V, Ex, Ey) (n, 3) at points a (n, 2)."""
+        cell, t = locate(self.grid, a)
+        return self._region_map().classify(self._regions, cell, a), interpolate(self.grid, cell, t)
 
     def _region_map(self) -> RegionMap:
         """Built on the first batch query: a robot's one-point queries never need it."""

@@ -41,7 +41,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from common.scenario import Scenario, ScenarioError, load_scenario, parse_override
+from common.scenario import ScenarioError
+from orchestrator.overrides import add_scenario_options, resolve
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCKER_DIR = ROOT / "docker"
@@ -94,15 +95,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, help="where the run record is copied (default runs/deploy-NAME)"
     )
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, e.g. --set time.duration=40 (repeatable)",
-    )
-    parser.add_argument("--seed", type=int, help="run seed (overrides the scenario's)")
+    add_scenario_options(parser, "time.duration=40")
     parser.add_argument(
         "--deadline", type=float, metavar="S", help="lock-step control deadline (fluidswarm run)"
     )
@@ -156,7 +149,7 @@ def deploy(args: argparse.Namespace) -> int:
         raise ScenarioError("--routers 2 needs at least 2 robots (one behind each router)")
     if args.impair_loss is not None and args.routers != 1:
         raise ScenarioError("--impair-loss works with one router only (agent_b is not impaired)")
-    scn = resolve(args)
+    scn = resolve(args, **{"swarm.count": args.robots})
     out = args.out or ROOT / "runs" / f"deploy-{scn.name}"
     compose = compose_command()
     image = ensure_image(args.base_image)
@@ -212,14 +205,6 @@ def deploy(args: argparse.Namespace) -> int:
         print(f"deploy: run record in {out}")
         print(summary_text(out))
     return code
-
-
-def resolve(args: argparse.Namespace) -> Scenario:
-    overrides = dict(parse_override(text) for text in args.overrides)
-    overrides["swarm.count"] = args.robots
-    if args.seed is not None:
-        overrides["seed"] = args.seed
-    return load_scenario(args.scenario, overrides)
 
 
 def run_options(args: argparse.Namespace) -> str:

@@ -281,17 +281,35 @@ class Fleet:
                 self.gone.setdefault(slot, time.monotonic())
 
     def wait_rejoin(self, alive: np.ndarray) -> list[int]:
-        """Wait until every alive slot's token is back or has been away REJOIN_GRACE_S
-        (a robot process of ours that has exited is dead at once): the slots still away
-        then (dead), sorted."""
+        """Wait until every alive slot's token is back or the slot is dead (`dead`): the
+        dead slots, sorted. The lock-step does not advance meanwhile."""
+        died: list[int] = []
         while True:
             self._notice_departures()
-            now = time.monotonic()
-            away = [s for s in self.gone if alive[s]]
-            if all(now - self.gone[s] >= REJOIN_GRACE_S or self.exited(s) for s in away):
-                return sorted(away)
+            died += self.dead(alive)
+            if not any(alive[s] for s in self.gone):
+                return sorted(died)
             self.check()
             time.sleep(0.05)
+
+    def dead(self, alive: np.ndarray) -> list[int]:
+        """The alive slots whose token has been away REJOIN_GRACE_S, or whose process of
+        ours has exited, sorted; they leave `gone` (their death is the caller's to act on)."""
+        now = time.monotonic()
+        died = sorted(
+            s
+            for s, since in self.gone.items()
+            if alive[s] and (now - since >= REJOIN_GRACE_S or self.exited(s))
+        )
+        for s in died:
+            del self.gone[s]
+        return died
+
+    def take_rejoined(self) -> list[int]:
+        """The slots whose token came back since the last call, sorted."""
+        back = sorted(set(self.rejoined))
+        self.rejoined.clear()
+        return back
 
     def exited(self, slot: int) -> bool:
         """True if the slot's process is a child of ours that has exited."""
@@ -537,11 +555,8 @@ class ProcessEngine(Engine):
 
     def _apply_faults(self) -> None:
         died = self.fleet.wait_rejoin(self.alive)
-        for s in died:
-            del self.fleet.gone[s]
-        if self.fleet.rejoined:
-            self.faults.log(self.tick, "rejoined", sorted(set(self.fleet.rejoined)))
-            self.fleet.rejoined.clear()
+        if back := self.fleet.take_rejoined():
+            self.faults.log(self.tick, "rejoined", back)
         if died:
             # Not scheduled: the process crashed or lost its link. Noticed, never waited for.
             super()._kill(np.array(died, np.int64))
@@ -606,13 +621,15 @@ class ProcessEngine(Engine):
     def run(self, *args: Any, **kwargs: Any) -> RunSummary:
         summary = super().run(*args, **kwargs)
         messages = self.fleet.messages() | {"fast_ticks": self.fast_ticks}
-        late = {
+        return replace(summary, ledger=summary.ledger | {"messages": messages})
+
+    def _late_beacons(self) -> dict[tuple[int, int], int]:
+        """What the robot processes last reported, per (sender, receiver)."""
+        return {
             (sender, receiver): count
             for receiver, pairs in enumerate(self.fleet.late_from)
             for sender, count in pairs
         }
-        ledger = summary.ledger | self.channel.ledger_dict(late) | {"messages": messages}
-        return replace(summary, ledger=ledger)
 
 
 @contextlib.contextmanager

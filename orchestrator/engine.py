@@ -317,8 +317,15 @@ class Engine:
         events = self.world.log.as_events()
         if not np.isfinite(events["min_pair_distance"]):
             events["min_pair_distance"] = None
-        ledger = self.channel.ledger_dict() | {"faults": self.faults.as_dict(self.alive)}
+        ledger = self.channel.ledger_dict(self._late_beacons()) | {
+            "faults": self.faults.as_dict(self.alive)
+        }
         return RunSummary(events, ledger, ticks, wall)
+
+    def _late_beacons(self) -> dict[tuple[int, int], int]:
+        """Beacons per (sender, receiver) that came after their tick was heard: none in
+        one process (robot processes report theirs, orchestrator.emulation)."""
+        return {}
 
     def _final_rho(self) -> np.ndarray:
         """The densities of the last recorded frame: each active robot's from one more

@@ -39,7 +39,7 @@ import zenoh
 from common import lockstep, wire
 from common.faults import ChannelState, Schedule
 from common.scenario import Scenario, ScenarioError
-from orchestrator.emulation import JOIN_TIMEOUT_S, REJOIN_GRACE_S, Fleet, fleet_launched
+from orchestrator.emulation import JOIN_TIMEOUT_S, Fleet, fleet_launched
 from orchestrator.engine import SKIN_H, DirectionField, FaultLog, FrameSink, RunSummary
 from orchestrator.physics import World
 from orchestrator.proximity import PairList
@@ -186,18 +186,9 @@ class RealtimeEngine:
     def _notice_deaths(self, tick: int) -> None:
         """Robots whose token has been away REJOIN_GRACE_S (or whose process of ours has
         exited) died; tokens that came back are logged."""
-        fleet, now = self.fleet, time.monotonic()
-        died = sorted(
-            s
-            for s, since in fleet.gone.items()
-            if self.alive[s] and (now - since >= REJOIN_GRACE_S or fleet.exited(s))
-        )
-        for s in died:
-            del fleet.gone[s]
-        self._stop(tick, "died", died)
-        if fleet.rejoined:
-            self.faults.log(tick, "rejoined", sorted(set(fleet.rejoined)))
-            fleet.rejoined.clear()
+        self._stop(tick, "died", self.fleet.dead(self.alive))
+        if back := self.fleet.take_rejoined():
+            self.faults.log(tick, "rejoined", back)
 
     def _stop(self, tick: int, kind: str, robots: list[int]) -> None:
         """These robots are dead from `tick` on: their motors stop where they are."""

@@ -19,12 +19,13 @@ from typing import Any
 
 from tqdm import tqdm
 
-from common.scenario import Scenario, load_scenario, parse_override
+from common.scenario import Scenario
 from fieldsvc.field import Field
 from orchestrator import emulation, realtime
 from orchestrator.engine import Engine, RunSummary
 from orchestrator.figures import render_figures
 from orchestrator.metrics import compute_metrics
+from orchestrator.overrides import add_scenario_options, resolve
 from orchestrator.record import RunRecorder
 
 ENGINES = ("inproc", "processes")
@@ -109,27 +110,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="--lockstep: wall seconds a robot has for its control before it is held at "
         f"zero acceleration for the tick and counted (default {emulation.TICK_DEADLINE_S:g})",
     )
-    parser.add_argument("--seed", type=int, help="run seed (overrides the scenario's)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, e.g. --set network.loss=0.2 (repeatable)",
-    )
+    add_scenario_options(parser, "network.loss=0.2")
     parser.add_argument(
         "--record-every", type=int, default=10, metavar="N", help="keep every N-th tick (10)"
     )
     parser.add_argument("--gif", action="store_true", help="also write animation.gif")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
-
-
-def resolve(args: argparse.Namespace) -> Scenario:
-    overrides = dict(parse_override(text) for text in args.overrides)
-    if args.seed is not None:
-        overrides["seed"] = args.seed
-    return load_scenario(args.scenario, overrides)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -65,20 +65,14 @@ def project_of(output: str) -> str:
 def assert_nothing_left(project: str) -> None:
     for kind in ("container", "network", "volume"):
         assert leftovers(project, kind) == [], f"{kind}s of {project} left"
-    names = subprocess.run(
-        ["docker", "network", "ls", "--format", "{{.Name}}"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.split()
-    assert not [n for n in names if n.startswith(project)]
-    volumes = subprocess.run(
-        ["docker", "volume", "ls", "--format", "{{.Name}}"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.split()
-    assert not [v for v in volumes if v.startswith(project)]
+    for kind in ("network", "volume"):  # also by name, whatever their labels
+        names = subprocess.run(
+            ["docker", kind, "ls", "--format", "{{.Name}}"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split()
+        assert not [n for n in names if n.startswith(project)], f"{kind}s of {project} left"
 
 
 PROBE = """

@@ -231,7 +231,6 @@ class FakeFleet:
         self.clock = clock
         self.script = script
         self.gone: dict[int, float] = {}
-        self.rejoined: list[int] = []
         self.polls = 0
         self.published: list[int] = []
         self.noise: list[float] = []  # largest |sensed x - true x| of each state (m)
@@ -246,8 +245,11 @@ class FakeFleet:
     def poll(self) -> None:
         self.polls += 1
 
-    def exited(self, slot: int) -> bool:
-        return False
+    def dead(self, alive: np.ndarray) -> list[int]:
+        return []
+
+    def take_rejoined(self) -> list[int]:
+        return []
 
     def take(self) -> list[lockstep.RealtimeControl]:
         return self.script.pop(self._tick, [])
