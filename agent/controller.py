@@ -17,10 +17,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agent import sph
+from fluidswarm.agent import sph
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 BEACON_WIDTH = 6
 """Columns of a beacon row: x, y, vx, vy, rho, P."""

@@ -42,11 +42,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from agent.controller import ControllerParams, ControlOutput, RobotState, control
-from agent.radio import Radio, RadioModel, squared_distance, within_range
-from common import lockstep, wire, zenohconf
-from common.faults import ChannelState
-from common.scenario import Scenario, scenario_from_dict
+from fluidswarm.agent.controller import ControllerParams, ControlOutput, RobotState, control
+from fluidswarm.agent.radio import Radio, RadioModel, squared_distance, within_range
+from fluidswarm.common import messages, wire, zenohconf
+from fluidswarm.common.faults import ChannelState
+from fluidswarm.common.scenario import Scenario, scenario_from_dict
 
 MOVE_MARGIN = 0.05
 """How far (in comm_range) a robot may move in one tick with its beacon cells still right."""
@@ -115,9 +115,9 @@ class RobotNode:
         self.late = 0  # beacons for a tick already heard: the ordering claim failed
         self.late_from: dict[int, int] = {}  # the same per sender slot
         self.field_failures = 0
-        self._buffer: dict[int, dict[int, lockstep.Beacon]] = {}
+        self._buffer: dict[int, dict[int, messages.Beacon]] = {}
 
-    def buffer(self, b: lockstep.Beacon) -> None:
+    def buffer(self, b: messages.Beacon) -> None:
         """Keep a received beacon until its send tick is heard (own beacons are dropped)."""
         if b.sender == self.slot:
             return
@@ -144,7 +144,7 @@ class RobotNode:
         rows = np.zeros(len(senders), np.int64)
         self.radio.hear(tick, rows, senders, beacons, channel, sender_x, receiver_x[near])
 
-    def step(self, state: lockstep.State, direction: np.ndarray | None) -> ControlOutput:
+    def step(self, state: messages.State, direction: np.ndarray | None) -> ControlOutput:
         """Tick state.tick: hear tick-1 (unless this is the robot's first tick: it was
         not listening before), release the inbox, compute u and the beacon.
 
@@ -176,7 +176,7 @@ class Link:
         self.session = session
         self.run = run
         self.node = node
-        self.secret = secret  # sent with every control: proves the slot (lockstep.Hello)
+        self.secret = secret  # sent with every control: proves the slot (messages.Hello)
         self.counts = wire.MessageCounts()
         comm = node.scn.control.comm_range
         self.size = cell_size(comm)
@@ -215,14 +215,14 @@ class Link:
     def _drain(self, sub: zenoh.Subscriber) -> None:
         while (sample := sub.handler.try_recv()) is not None:
             try:
-                beacon = lockstep.decode_beacon(sample.payload.to_bytes())
+                beacon = messages.decode_beacon(sample.payload.to_bytes())
             except wire.MalformedMessage as err:
                 self.counts.count_malformed(err)
                 continue
             self.counts.count_ok()
             self._take(beacon)
 
-    def _take(self, beacon: lockstep.Beacon) -> None:
+    def _take(self, beacon: messages.Beacon) -> None:
         """Where a well-formed beacon goes: the lock-step buffer, keyed by send tick."""
         self.node.buffer(beacon)
 
@@ -230,12 +230,12 @@ class Link:
         for sub in self._cells.values():
             self._drain(sub)
 
-    def next_state(self) -> lockstep.State | lockstep.Stop:
+    def next_state(self) -> messages.State | messages.Stop:
         """Block until a well-formed state or stop arrives (malformed ones are counted)."""
         while True:
             sample = self.states.handler.recv()
             try:
-                message = lockstep.decode_state(sample.payload.to_bytes())
+                message = messages.decode_state(sample.payload.to_bytes())
             except wire.MalformedMessage as err:
                 self.counts.count_malformed(err)
                 continue
@@ -271,12 +271,12 @@ class Link:
         if pub is None:
             key = wire.beacon_key(self.run, *cell, self.node.slot)
             pub = self._beacon_pubs[cell] = self.session.declare_publisher(key, **BLOCK)
-        pub.put(lockstep.encode_beacon(tick, self.node.slot, out.beacon[0], true_x))
+        pub.put(messages.encode_beacon(tick, self.node.slot, out.beacon[0], true_x))
         self.report(tick, out.u[0], float(out.rho[0]))
 
     def report(self, tick: int, u: np.ndarray, rho: float) -> None:
         node = self.node
-        c = lockstep.Control(
+        c = messages.Control(
             tick,
             node.slot,
             u,
@@ -288,21 +288,21 @@ class Link:
             self.secret,
             tuple(sorted(node.late_from.items())),
         )
-        self.control.put(lockstep.encode_control(c))
+        self.control.put(messages.encode_control(c))
 
 
 def new_secret() -> bytes:
     """A fresh slot secret from the OS's cryptographic source: a credential, not a
     simulation draw (common/streams.py), so it must not be reproducible from the seed; it
     never reaches the controller, so no trajectory depends on it."""
-    while (secret := secrets.token_bytes(lockstep.SECRET_BYTES)) == lockstep.NO_SECRET:
+    while (secret := secrets.token_bytes(messages.SECRET_BYTES)) == messages.NO_SECRET:
         pass
     return secret
 
 
 def wait_assignment(
     session: zenoh.Session, run: str, secret: bytes
-) -> tuple[lockstep.Assignment, zenoh.LivelinessToken]:
+) -> tuple[messages.Assignment, zenoh.LivelinessToken]:
     """Say hello with `secret`, declare the join token (after the assign subscriber and
     the first hello: the orchestrator gives a slot only to a zid whose secret it has),
     wait for a valid assignment, repeating the hello every HELLO_EVERY_S. The token lives
@@ -310,7 +310,7 @@ def wait_assignment(
     zid = str(session.info.zid())
     assign = session.declare_subscriber(wire.assign_key(run, zid), zenoh.handlers.FifoChannel(16))
     hello = session.declare_publisher(wire.hello_key(run, zid), **BLOCK)
-    payload = lockstep.encode_hello(lockstep.Hello(secret))
+    payload = messages.encode_hello(messages.Hello(secret))
     hello.put(payload)
     token = session.liveliness().declare_token(wire.join_key(run, zid))
     said = time.monotonic()
@@ -324,7 +324,7 @@ def wait_assignment(
             time.sleep(ASSIGN_POLL_S)
             continue
         try:
-            a = lockstep.decode_assignment(sample.payload.to_bytes())
+            a = messages.decode_assignment(sample.payload.to_bytes())
         except wire.MalformedMessage as err:
             print(f"agent {zid}: dropped assignment: {err}", file=sys.stderr, flush=True)
             continue
@@ -342,17 +342,17 @@ def serve(session: zenoh.Session, run: str) -> int:
         print(f"agent: bad scenario in the assignment: {err}", file=sys.stderr, flush=True)
         return 2
     if a.mode == "realtime":
-        from agent.realtime import serve_realtime
+        from fluidswarm.agent.realtime import serve_realtime
 
         return serve_realtime(session, run, a, scn, secret)
     node = RobotNode(scn, a.slot, a.n)
     link = Link(session, run, node, secret)
     link.subscribe_around(a.x0)
-    link.report(lockstep.READY_TICK, np.zeros(2), float(node.rho[0]))
+    link.report(messages.READY_TICK, np.zeros(2), float(node.rho[0]))
     while True:
         message = link.next_state()
-        if isinstance(message, lockstep.Stop):
-            if message.reason == lockstep.KILLED:
+        if isinstance(message, messages.Stop):
+            if message.reason == messages.KILLED:
                 os._exit(137)  # die as abruptly as SIGKILL: no goodbye, no cleanup
             break
         link.drain_beacons()

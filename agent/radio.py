@@ -24,12 +24,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agent.controller import BEACON_WIDTH, Neighbours
-from common import streams
-from common.faults import ChannelState
+from fluidswarm.agent.controller import BEACON_WIDTH, Neighbours
+from fluidswarm.common import streams
+from fluidswarm.common.faults import ChannelState
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 MAX_SLOTS = 65_535
 """Slots a radio can address: (receiver, sender) keys and send ticks share one int64."""

@@ -14,7 +14,7 @@ iteration it:
    control with agent.controller.control (a batch of one, the same law), publishes its
    beacon on the cell of its true position (node.Link, as the lock-step robot does) with
    its true position and its control count as sequence number, then its control
-   (lockstep.RealtimeControl, with its cumulative counts). Without a new state it
+   (messages.RealtimeControl, with its cumulative counts). Without a new state it
    publishes nothing: a robot never outruns the world.
 A robot that overruns its period counts it and starts the next iteration at once, without
 trying to catch up: a late control is held by the physics (zero-order hold) either way.
@@ -38,12 +38,18 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.controller import BEACON_WIDTH, ControllerParams, ControlOutput, Neighbours, RobotState
-from agent.controller import control as control_law
-from agent.node import Link
-from agent.radio import RadioModel, burst_bad_probability
-from common import lockstep, streams, wire
-from common.scenario import Scenario
+from fluidswarm.agent.controller import (
+    BEACON_WIDTH,
+    ControllerParams,
+    ControlOutput,
+    Neighbours,
+    RobotState,
+)
+from fluidswarm.agent.controller import control as control_law
+from fluidswarm.agent.node import Link
+from fluidswarm.agent.radio import RadioModel, burst_bad_probability
+from fluidswarm.common import messages, streams, wire
+from fluidswarm.common.scenario import Scenario
 
 ROBOT_NICE = 19
 """How much a real-time robot lowers its own CPU priority (see `yield_to_the_world`)."""
@@ -120,7 +126,7 @@ class RealtimeRadio:
         return len(self._flight)
 
     def receive(
-        self, beacons: Sequence[lockstep.Beacon], now: float, own_true_x: np.ndarray
+        self, beacons: Sequence[messages.Beacon], now: float, own_true_x: np.ndarray
     ) -> None:
         """Take beacons drained at wall time `now`; own_true_x (2,) is this robot's newest
         true position (m). The robot's own beacons are ignored (not counted)."""
@@ -228,7 +234,7 @@ class RealtimeRobot:
         self.params = ControllerParams.from_scenario(scn)
         self.radio = RealtimeRadio(RadioModel.from_scenario(scn), slot, self.timing)
         self.rho = np.full(1, scn.sph.rho0)
-        self.state: lockstep.State | None = None
+        self.state: messages.State | None = None
         self.true_x = np.asarray(x0, dtype=float)
         self.direction = np.zeros(2)
         self.direction_tick = -1  # the state tick `direction` was asked for
@@ -237,7 +243,7 @@ class RealtimeRobot:
         self.skipped_states = 0
         self.idle_loops = 0
 
-    def take(self, state: lockstep.State) -> bool:
+    def take(self, state: messages.State) -> bool:
         """Keep `state` if it is newer than the one held; True if it was kept."""
         if self.state is not None:
             if state.tick <= self.state.tick:
@@ -256,7 +262,7 @@ class RealtimeRobot:
         return out
 
     def counts(self, malformed: int) -> dict[str, int]:
-        """lockstep.REALTIME_COUNTS of this robot; `malformed` from its message layer."""
+        """messages.REALTIME_COUNTS of this robot; `malformed` from its message layer."""
         return self.radio.counts | {
             "malformed": malformed,
             "field_failures": self.field_failures,
@@ -284,7 +290,7 @@ class RealtimeLink(Link):
         super().__init__(session, run, robot, secret)
         self.robot = robot
         self.clock = clock
-        self._taken: list[lockstep.Beacon] = []
+        self._taken: list[messages.Beacon] = []
         self.states.undeclare()
         self.states = session.declare_subscriber(
             wire.state_key(run, robot.slot), zenoh.handlers.RingChannel(STATE_RING)
@@ -294,9 +300,9 @@ class RealtimeLink(Link):
         # to a service that is late because it is overloaded.
         self.querier.undeclare()
         self.querier = session.declare_querier(wire.field_key(run), timeout=robot.timing.period)
-        self.stop: lockstep.Stop | None = None
+        self.stop: messages.Stop | None = None
 
-    def _take(self, beacon: lockstep.Beacon) -> None:
+    def _take(self, beacon: messages.Beacon) -> None:
         self._taken.append(beacon)
 
     def drain_beacons(self) -> None:
@@ -310,12 +316,12 @@ class RealtimeLink(Link):
         new = False
         while (sample := self.states.handler.try_recv()) is not None:
             try:
-                message = lockstep.decode_state(sample.payload.to_bytes())
+                message = messages.decode_state(sample.payload.to_bytes())
             except wire.MalformedMessage as err:
                 self.counts.count_malformed(err)
                 continue
             self.counts.count_ok()
-            if isinstance(message, lockstep.Stop):
+            if isinstance(message, messages.Stop):
                 self.stop = message
             else:
                 new = self.robot.take(message) or new
@@ -353,8 +359,8 @@ class RealtimeLink(Link):
         """The lock-step ready control: subscribed, waiting for the first state (with the
         pid, so the orchestrator can signal this process)."""
         rho = float(self.robot.rho[0])
-        c = lockstep.Control(
-            lockstep.READY_TICK,
+        c = messages.Control(
+            messages.READY_TICK,
             self.robot.slot,
             np.zeros(2),
             rho,
@@ -362,14 +368,14 @@ class RealtimeLink(Link):
             pid=os.getpid(),
             secret=self.secret,
         )
-        self.control.put(lockstep.encode_control(c))
+        self.control.put(messages.encode_control(c))
 
     def report(self, tick: int, u: np.ndarray, rho: float) -> None:
         state = self.robot.state
         assert state is not None
         counts = self.robot.counts(self.counts.malformed)
-        c = lockstep.RealtimeControl(tick, state.tick, self.robot.slot, u, rho, counts, self.secret)
-        self.control.put(lockstep.encode_realtime_control(c))
+        c = messages.RealtimeControl(tick, state.tick, self.robot.slot, u, rho, counts, self.secret)
+        self.control.put(messages.encode_realtime_control(c))
 
 
 def yield_to_the_world(nice: int = ROBOT_NICE) -> None:
@@ -388,7 +394,7 @@ def yield_to_the_world(nice: int = ROBOT_NICE) -> None:
 def serve_realtime(
     session: zenoh.Session,
     run: str,
-    assignment: lockstep.Assignment,
+    assignment: messages.Assignment,
     scn: Scenario,
     secret: bytes,
 ) -> int:
@@ -427,13 +433,13 @@ def serve_realtime(
             deadline = now  # no catching up: the next iteration starts at once
         else:
             time.sleep(deadline - now)
-    if link.stop.reason == lockstep.KILLED:
+    if link.stop.reason == messages.KILLED:
         os._exit(137)  # a kill fault on a robot the orchestrator cannot signal: die now
     c, cpu = robot.counts(link.counts.malformed), os.times()
     print(
         f"agent {a.slot}: stopped ({link.stop.reason}); realtime, {loop} controls, loop "
         f"period {period * 1e3:.1f} ms; "
-        + ", ".join(f"{k.replace('_', ' ')} {c[k]}" for k in lockstep.REALTIME_COUNTS)
+        + ", ".join(f"{k.replace('_', ' ')} {c[k]}" for k in messages.REALTIME_COUNTS)
         + f", beacons in flight {robot.radio.in_flight}"
         + (f" (last field failure: {link.problem})" if c["field_failures"] else "")
         + f"; cpu {cpu.user + cpu.system:.2f} s",

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 KERNEL_NORM_2D = 10.0 / (7.0 * math.pi)
 """s h^2 of the 2-D cubic spline (3): the kernel integrates to 1 over the plane."""

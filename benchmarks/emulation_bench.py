@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.record import load_trajectory
+from fluidswarm.orchestrator.lab.record import load_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -66,7 +66,15 @@ def robots_pss_mb(marker: str) -> float:
 
 def run(engine: str, n: int, ticks: int, out: Path) -> dict[str, float]:
     scenario = scenario_for(n)
-    argv = [sys.executable, "-m", "orchestrator.cli", "run", str(scenario), "--out", str(out)]
+    argv = [
+        sys.executable,
+        "-m",
+        "fluidswarm.orchestrator.cli",
+        "run",
+        str(scenario),
+        "--out",
+        str(out),
+    ]
     argv += ["--engine", engine, "--quiet", "--record-every", "1"]
     argv += [a for s in settings(n, ticks) for a in ("--set", s)]
     sampled: list[float] = []

@@ -22,9 +22,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from common.scenario import Scenario, scenario_from_dict
-from fieldsvc.field import Field
-from orchestrator.engine import Engine
+from fluidswarm.common.scenario import Scenario, scenario_from_dict
+from fluidswarm.fieldsvc.field import Field
+from fluidswarm.orchestrator.sim.engine import Engine
 
 SIZES = (81, 324, 1000, 10_000)
 TICKS = {81: 2000, 324: 1000, 1000: 300, 10_000: 60}

@@ -32,10 +32,10 @@ import msgpack
 import numpy as np
 import zenoh
 
-from common import wire, zenohconf
-from common.scenario import Scenario, load_scenario
-from fieldsvc import Field
-from fieldsvc.service import DEFAULT_SPIN_US
+from fluidswarm.common import wire, zenohconf
+from fluidswarm.common.scenario import Scenario, load_scenario
+from fluidswarm.fieldsvc import Field
+from fluidswarm.fieldsvc.service import DEFAULT_SPIN_US
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = "fieldbench"
@@ -65,8 +65,8 @@ def best_rate(fn, xy: np.ndarray, repeats: int) -> float:
 # service's decoding and encoding, without the field library.
 STUB_SERVER = """
 import sys, numpy as np, zenoh
-from common import zenohconf
-from fieldsvc.service import FieldService
+from fluidswarm.common import zenohconf
+from fluidswarm.fieldsvc.service import FieldService
 class Constant:
     def sample(self, xy):
         n = len(xy)
@@ -129,7 +129,15 @@ def zenoh_bench(
     """Round trips to fieldsvc and, interleaved so both see the same machine, to a stub."""
     key, stub_key = wire.field_key(RUN), f"{wire.PREFIX}/{RUN}/stub"
     field_at, stub_at = free_endpoint(), free_endpoint()
-    cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(scenario), "--run", RUN]
+    cmd = [
+        sys.executable,
+        "-m",
+        "fluidswarm.orchestrator.cli",
+        "fieldsvc",
+        str(scenario),
+        "--run",
+        RUN,
+    ]
     procs = [
         subprocess.Popen(
             [*cmd, "--listen", field_at, "--spin-us", str(spin_us)], cwd=ROOT, stdout=DEVNULL

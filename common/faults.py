@@ -27,10 +27,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from common import streams
+from fluidswarm.common import streams
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 Segment = tuple[tuple[float, float], tuple[float, float]]
 Rect = tuple[tuple[float, float], tuple[float, float]]
@@ -120,7 +120,7 @@ class ChannelState:
 
 def channel_from_wire(m: dict[str, Any]) -> ChannelState:
     """Inverse of ChannelState.to_wire; raises ValueError/KeyError/TypeError on bad input
-    (common.lockstep turns them into MalformedMessage)."""
+    (common.messages turns them into MalformedMessage)."""
     zones = tuple(
         Zone(
             None if z["rect"] is None else (tuple(z["rect"][0]), tuple(z["rect"][1])),

@@ -15,10 +15,10 @@ import shapely
 from shapely.geometry import LinearRing, LineString, Point, Polygon
 from shapely.ops import polylabel, unary_union
 
-from common import streams
+from fluidswarm.common import streams
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 _JOIN_MITRE = 2  # shapely's join_style for sharp corners: grown rectangles stay rectangles
 

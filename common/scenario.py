@@ -357,7 +357,7 @@ class Scenario(_Model):
         object.__setattr__(self, "control", ctl)
         object.__setattr__(self, "field", fld)
         # Geometry checks need shapely; imported here to keep the model importable cheaply.
-        from common.geometry import validate_geometry
+        from fluidswarm.common.geometry import validate_geometry
 
         validate_geometry(self)
         return self

@@ -27,7 +27,7 @@ import secrets
 from pathlib import Path
 from typing import Any
 
-from common import wire
+from fluidswarm.common import wire
 
 ROLES = ("orchestrator", "fieldsvc", "robot")
 """The user names of the users file; each is one subject of the ACL."""

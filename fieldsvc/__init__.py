@@ -4,8 +4,8 @@ Importing the package is light (numpy, shapely, the scenario model): meshing, th
 solve and plotting are imported only when used.
 """
 
-from fieldsvc.field import DIRECTION_THRESHOLD, Field, FieldInfo
-from fieldsvc.regions import (
+from fluidswarm.fieldsvc.field import DIRECTION_THRESHOLD, Field, FieldInfo
+from fluidswarm.fieldsvc.regions import (
     REGION_BAND,
     REGION_FREE,
     REGION_NAMES,

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.scenario import load_scenario, parse_override
-from fieldsvc.cache import ENV_VAR
-from fieldsvc.field import DIRECTION_THRESHOLD, Field
-from fieldsvc.regions import REGION_NAMES
+from fluidswarm.common.scenario import load_scenario, parse_override
+from fluidswarm.fieldsvc.cache import ENV_VAR
+from fluidswarm.fieldsvc.field import DIRECTION_THRESHOLD, Field
+from fluidswarm.fieldsvc.regions import REGION_NAMES
 
 OUT_COLUMNS = ("x", "y", "V", "Ex", "Ey", "region")
 
@@ -85,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     print(_summary(field))
     if args.plot is not None:
         # Plotting pulls in matplotlib: only when a figure is asked for.
-        from fieldsvc.plot import plot_field
+        from fluidswarm.fieldsvc.plot import plot_field
 
         plot_field(field, args.plot)
         print(f"wrote {args.plot}")

@@ -29,11 +29,11 @@ from pathlib import Path
 import numpy as np
 from shapely.geometry import Polygon
 
-from common.scenario import Scenario, load_scenario
-from fieldsvc import cache
-from fieldsvc.regionmap import RegionMap
-from fieldsvc.regions import REGION_BAND, REGION_FREE, REGION_OBSTACLE, Regions
-from fieldsvc.sampler import Grid, grid_over, interpolate, interpolate_one, locate
+from fluidswarm.common.scenario import Scenario, load_scenario
+from fluidswarm.fieldsvc import cache
+from fluidswarm.fieldsvc.regionmap import RegionMap
+from fluidswarm.fieldsvc.regions import REGION_BAND, REGION_FREE, REGION_OBSTACLE, Regions
+from fluidswarm.fieldsvc.sampler import Grid, grid_over, interpolate, interpolate_one, locate
 
 # Relative to 1/D, the order of |E| over the domain (V spans 1 over a length ~ D).
 # 1e-9 only cancels true zeros (saddle points, cancellation in the electrode's centre):
@@ -110,9 +110,9 @@ class Field:
         """Mesh, solve and resample, without the cache."""
         # The meshing and FEM stack is imported only when a field must be computed, so
         # loading a cached field (robot processes, the field service) stays light.
-        from fieldsvc.mesh import mesh_free_space
-        from fieldsvc.resample import build_grid
-        from fieldsvc.solve import solve_laplace
+        from fluidswarm.fieldsvc.mesh import mesh_free_space
+        from fluidswarm.fieldsvc.resample import build_grid
+        from fluidswarm.fieldsvc.solve import solve_laplace
 
         t0 = time.perf_counter()
         mesh = mesh_free_space(scn)

@@ -22,10 +22,10 @@ import numpy as np
 import triangle
 from shapely.geometry import Point, Polygon
 
-from common import geometry
+from fluidswarm.common import geometry
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 # p: PSLG; q30: no angle below 30 degrees; D: conforming Delaunay; A: regional attributes
 # (marks band triangles); Q: quiet. The area bound is appended at run time.

@@ -16,12 +16,12 @@ from matplotlib.patches import PathPatch
 from matplotlib.path import Path as MplPath
 from shapely.geometry import Polygon
 
-from common import geometry
-from fieldsvc.regions import REGION_FREE
+from fluidswarm.common import geometry
+from fluidswarm.fieldsvc.regions import REGION_FREE
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
-    from fieldsvc.field import Field
+    from fluidswarm.common.scenario import Scenario
+    from fluidswarm.fieldsvc.field import Field
 
 WALL = "#222222"
 OBSTACLE = "#8c8c8c"

@@ -27,8 +27,8 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
-from fieldsvc.regions import Regions
-from fieldsvc.sampler import Grid
+from fluidswarm.fieldsvc.regions import Regions
+from fluidswarm.fieldsvc.sampler import Grid
 
 UNSURE = -1
 _SAMPLE = 0.25  # boundary sample spacing, in cells

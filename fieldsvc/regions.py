@@ -20,10 +20,10 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from common import geometry
+from fluidswarm.common import geometry
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 REGION_FREE = 0
 REGION_BAND = 1

@@ -15,9 +15,9 @@ import shapely
 from matplotlib.tri import TrapezoidMapTriFinder, Triangulation
 from scipy import ndimage
 
-from fieldsvc.mesh import FreeSpaceMesh
-from fieldsvc.sampler import Grid, grid_over
-from fieldsvc.solve import P2_EDGES, Solution
+from fluidswarm.fieldsvc.mesh import FreeSpaceMesh
+from fluidswarm.fieldsvc.sampler import Grid, grid_over
+from fluidswarm.fieldsvc.solve import P2_EDGES, Solution
 
 
 def build_grid(

@@ -25,9 +25,9 @@ import time
 
 import zenoh
 
-from common import wire, zenohconf
-from common.scenario import load_scenario, parse_override
-from fieldsvc import Field
+from fluidswarm.common import wire, zenohconf
+from fluidswarm.common.scenario import load_scenario, parse_override
+from fluidswarm.fieldsvc import Field
 
 MSGPACK = zenoh.Encoding("application/msgpack")
 QUEUE = 1024  # queries waiting for the worker; beyond it zenoh holds them back

@@ -17,7 +17,7 @@ import numpy as np
 import skfem
 from skfem.models.poisson import laplace
 
-from fieldsvc.mesh import FreeSpaceMesh
+from fluidswarm.fieldsvc.mesh import FreeSpaceMesh
 
 # Local node order of `Solution.local_values`: the triangle's vertices, then (P2) the
 # midpoints of its edges (0, 1), (1, 2), (0, 2). skfem's ElementTriP2 uses this order;

@@ -10,18 +10,30 @@ import argparse
 import importlib
 import sys
 
-from common.scenario import ScenarioError
+from fluidswarm.common.scenario import ScenarioError
 
 # name -> (module with configure(parser) and main(args), one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("orchestrator.run", "run a scenario and write a run record"),
-    "sweep": ("orchestrator.sweep", "run a grid of runs over scenario keys and seeds, and report"),
-    "field": ("fieldsvc.command", "solve a scenario's field: plot it (paper Fig. 2) or sample it"),
-    "fieldsvc": ("fieldsvc.service", "serve a scenario's field as a zenoh queryable"),
-    "router": ("orchestrator.router", "a standalone zenoh router (for deployments)"),
-    "deploy": ("orchestrator.deploy", "run a scenario as containers: one per robot (docker)"),
+    "run": ("fluidswarm.orchestrator.commands.run", "run a scenario and write a run record"),
+    "sweep": (
+        "fluidswarm.orchestrator.lab.sweep",
+        "run a grid of runs over scenario keys and seeds, and report",
+    ),
+    "field": (
+        "fluidswarm.fieldsvc.command",
+        "solve a scenario's field: plot it (paper Fig. 2) or sample it",
+    ),
+    "fieldsvc": ("fluidswarm.fieldsvc.service", "serve a scenario's field as a zenoh queryable"),
+    "router": (
+        "fluidswarm.orchestrator.emulation.router",
+        "a standalone zenoh router (for deployments)",
+    ),
+    "deploy": (
+        "fluidswarm.orchestrator.deploy.compose",
+        "run a scenario as containers: one per robot (docker)",
+    ),
     "agent": (
-        "agent.node",
+        "fluidswarm.agent.node",
         "one robot process of a lock-step run (started by run --engine processes)",
     ),
 }

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import shapely
 
-from common import geometry
-from common.scenario import Scenario, scenario_from_dict
-from fieldsvc import REGION_BAND, REGION_FREE, Field
+from fluidswarm.common import geometry
+from fluidswarm.common.scenario import Scenario, scenario_from_dict
+from fluidswarm.fieldsvc import REGION_BAND, REGION_FREE, Field
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"

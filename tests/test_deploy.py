@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.deploy import PROJECT_LABEL, leftovers
-from orchestrator.record import load_trajectory
+from fluidswarm.orchestrator.deploy.compose import PROJECT_LABEL, leftovers
+from fluidswarm.orchestrator.lab.record import load_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -51,7 +51,15 @@ def docker_host() -> None:
 
 
 def deploy_argv(out: Path, robots: int, overrides: list[str]) -> list[str]:
-    argv = [sys.executable, "-m", "orchestrator.cli", "deploy", str(SCENARIO), "--out", str(out)]
+    argv = [
+        sys.executable,
+        "-m",
+        "fluidswarm.orchestrator.cli",
+        "deploy",
+        str(SCENARIO),
+        "--out",
+        str(out),
+    ]
     argv += ["--robots", str(robots)]
     return argv + [a for s in overrides for a in ("--set", s)]
 
@@ -77,7 +85,7 @@ def assert_nothing_left(project: str) -> None:
 
 PROBE = """
 import zenoh
-from common import zenohconf
+from fluidswarm.common import zenohconf
 
 
 def attempt(**credentials):
@@ -96,15 +104,15 @@ print("env:", attempt())
 
 import time
 import numpy as np
-from common import lockstep, wire
+from fluidswarm.common import messages, wire
 
 RUN = "fig3_circle_obstacle"
-rogue = lockstep.Control(0, 2, np.array([50.0, 50.0]), 1000.0, 0, secret=bytes(range(16)))
+rogue = messages.Control(0, 2, np.array([50.0, 50.0]), 1000.0, 0, secret=bytes(range(16)))
 with zenoh.open(zenohconf.client_config(["tcp/router:7447"], timeout_ms=3000)) as s:
     for _ in range(20):
         for slot in range(6):
             s.put(wire.state_key(RUN, slot), b"forged state")
-        s.put(wire.control_key(RUN, 2), lockstep.encode_control(rogue))
+        s.put(wire.control_key(RUN, 2), messages.encode_control(rogue))
         time.sleep(0.05)
 print("forged: sent")
 """
@@ -205,7 +213,15 @@ def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Pa
 
 def assert_same_as_inproc(out: Path, ref: Path) -> None:
     """Lock-step over containers gives the in-process trajectory of FIG3_20, bit for bit."""
-    argv = [sys.executable, "-m", "orchestrator.cli", "run", str(SCENARIO), "--out", str(ref)]
+    argv = [
+        sys.executable,
+        "-m",
+        "fluidswarm.orchestrator.cli",
+        "run",
+        str(SCENARIO),
+        "--out",
+        str(ref),
+    ]
     argv += ["--quiet", *[a for s in [f"swarm.count={ROBOTS}", *FIG3_20] for a in ("--set", s)]]
     subprocess.run(argv, check=True, timeout=600)
     a, b = load_trajectory(out), load_trajectory(ref)

@@ -17,14 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from procscan import live_children
 
-from agent.node import MOVE_MARGIN, cell_of, cell_size, cells_near
-from common import lockstep, wire, zenohconf
-from common.geometry import start_positions
-from common.scenario import load_scenario, parse_override
-from orchestrator import cli
-from orchestrator.emulation import free_endpoint, live_children
-from orchestrator.record import load_trajectory
+from fluidswarm.agent.node import MOVE_MARGIN, cell_of, cell_size, cells_near
+from fluidswarm.common import messages, wire, zenohconf
+from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.scenario import load_scenario, parse_override
+from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -90,7 +91,7 @@ def inject(endpoint: str, done: threading.Event, sent: list[str]) -> None:
             if sample is None:
                 done.wait(0.01)
                 continue
-            if lockstep.decode_control(sample.payload.to_bytes()).tick < INJECT_AT_TICK:
+            if messages.decode_control(sample.payload.to_bytes()).tick < INJECT_AT_TICK:
                 continue
             session.put(wire.state_key(RUN, VICTIM), b"\xc1 not msgpack")
             session.put(wire.control_key(RUN, VICTIM), wire.encode({"tick": True}))
@@ -146,7 +147,7 @@ def crash_and_stall(endpoint: str, done: threading.Event, hurt: list[int]) -> No
             if sample is None:
                 done.wait(0.01)
                 continue
-            if lockstep.decode_control(sample.payload.to_bytes()).tick < HURT_AT_TICK:
+            if messages.decode_control(sample.payload.to_bytes()).tick < HURT_AT_TICK:
                 continue
             agents = [
                 p for p in live_children() if b"agent" in Path(f"/proc/{p}/cmdline").read_bytes()

@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.controller import RobotState, control
-from agent.sph import kernel
-from common.scenario import scenario_from_dict
-from orchestrator import run as run_command
-from orchestrator.engine import Engine, Frames
+from fluidswarm.agent.controller import RobotState, control
+from fluidswarm.agent.sph import kernel
+from fluidswarm.common.scenario import scenario_from_dict
+from fluidswarm.orchestrator.commands import run as run_command
+from fluidswarm.orchestrator.sim.engine import Engine, Frames
 
 BASE = {
     "name": "t",

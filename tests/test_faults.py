@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.faults import ChannelState, Schedule, Zone, crosses, pick, tick_at
-from common.scenario import ScenarioError, scenario_from_dict
-from orchestrator.engine import Engine, Frames
+from fluidswarm.common.faults import ChannelState, Schedule, Zone, crosses, pick, tick_at
+from fluidswarm.common.scenario import ScenarioError, scenario_from_dict
+from fluidswarm.orchestrator.sim.engine import Engine, Frames
 
 BASE = {
     "name": "t",
@@ -217,7 +217,7 @@ def test_failure_shorthand_kills_a_fraction_at_a_time() -> None:
 
 
 def test_localisation_noise_is_keyed_gaussian_and_reaches_the_controller() -> None:
-    from orchestrator.sensing import sense
+    from fluidswarm.orchestrator.sim.sensing import sense
 
     scn = scenario([], sensing={"position_noise": 0.05, "velocity_noise": 0.02})
     x = np.zeros((20_000, 2))
@@ -235,7 +235,7 @@ def test_localisation_noise_is_keyed_gaussian_and_reaches_the_controller() -> No
 
 
 def test_pattern_metrics_count_the_survivors_only() -> None:
-    from orchestrator.metrics import compute_metrics
+    from fluidswarm.orchestrator.lab.metrics import compute_metrics
 
     scn = scenario([], failure={"fraction": 0.25, "at": 0.5})
     traj, _, ledger = run(scn)

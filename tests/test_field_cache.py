@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from field_helpers import SCENARIOS, small_scenario
 
-from common.scenario import Scenario, load_scenario
-from fieldsvc import Field, cache
+from fluidswarm.common.scenario import Scenario, load_scenario
+from fluidswarm.fieldsvc import Field, cache
 
 
 def _small() -> Scenario:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from field_helpers import SCENARIOS, cache_dir, shipped_field
 
-from fieldsvc import command
+from fluidswarm.fieldsvc import command
 
 FIG2 = SCENARIOS / "fig2_field.toml"
 

@@ -9,11 +9,11 @@ from field_helpers import random_points, shipped_field
 from matplotlib.tri import TrapezoidMapTriFinder, Triangulation
 from shapely.geometry import Point
 
-from common import geometry
-from fieldsvc import REGION_BAND, REGION_FREE, REGION_OBSTACLE, REGION_OUTSIDE, Field
-from fieldsvc.mesh import mesh_free_space
-from fieldsvc.resample import evaluate
-from fieldsvc.solve import solve_laplace
+from fluidswarm.common import geometry
+from fluidswarm.fieldsvc import REGION_BAND, REGION_FREE, REGION_OBSTACLE, REGION_OUTSIDE, Field
+from fluidswarm.fieldsvc.mesh import mesh_free_space
+from fluidswarm.fieldsvc.resample import evaluate
+from fluidswarm.fieldsvc.solve import solve_laplace
 
 
 @pytest.fixture(scope="module")

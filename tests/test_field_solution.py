@@ -17,10 +17,10 @@ from field_helpers import (
 from shapely.geometry import Point
 from skfem.models.poisson import laplace
 
-from common import geometry
-from common.scenario import load_scenario
-from fieldsvc import REGION_BAND, REGION_FREE, REGION_OBSTACLE, REGION_OUTSIDE, Field
-from fieldsvc.mesh import mesh_free_space
+from fluidswarm.common import geometry
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.fieldsvc import REGION_BAND, REGION_FREE, REGION_OBSTACLE, REGION_OUTSIDE, Field
+from fluidswarm.fieldsvc.mesh import mesh_free_space
 
 
 @pytest.fixture(scope="module")

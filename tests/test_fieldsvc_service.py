@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 import zenoh
 
-import fieldsvc
-from common import geometry, wire, zenohconf
-from common.scenario import load_scenario
-from fieldsvc import Field
-from fieldsvc.service import FieldService, configure
+from fluidswarm import fieldsvc
+from fluidswarm.common import geometry, wire, zenohconf
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.fieldsvc import Field
+from fluidswarm.fieldsvc.service import FieldService, configure
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig2_field.toml"
@@ -101,7 +101,7 @@ def field(cache_dir: Path) -> Field:
 @pytest.fixture(scope="module")
 def service(field: Field, cache_dir: Path) -> Iterator[Service]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    cmd = [sys.executable, "-m", "orchestrator.cli", "fieldsvc", str(SCENARIO)]
+    cmd = [sys.executable, "-m", "fluidswarm.orchestrator.cli", "fieldsvc", str(SCENARIO)]
     proc = subprocess.Popen(
         [*cmd, "--listen", endpoint, "--run", RUN],
         cwd=ROOT,

@@ -10,10 +10,10 @@ import pytest
 from field_helpers import SCENARIOS, shipped_field
 from PIL import Image
 
-from common.geometry import start_positions
-from common.scenario import load_scenario
-from orchestrator import figures
-from orchestrator.metrics import compute_metrics
+from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.orchestrator.lab import figures
+from fluidswarm.orchestrator.lab.metrics import compute_metrics
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

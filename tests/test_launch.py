@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.emulation import free_endpoint
-from orchestrator.record import load_trajectory
+from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -38,7 +38,15 @@ def processes_with(text: str) -> list[int]:
 
 
 def start(out: Path, endpoint: str) -> subprocess.Popen:
-    argv = [sys.executable, "-m", "orchestrator.cli", "run", str(SCENARIO), "--out", str(out)]
+    argv = [
+        sys.executable,
+        "-m",
+        "fluidswarm.orchestrator.cli",
+        "run",
+        str(SCENARIO),
+        "--out",
+        str(out),
+    ]
     argv += ["--engine", "processes", "--listen", endpoint, "--quiet", "--record-every", "1"]
     argv += [a for s in SMALL for a in ("--set", s)]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

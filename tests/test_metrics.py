@@ -13,9 +13,9 @@ import pytest
 import shapely
 from shapely.geometry import LineString, MultiPoint, Point, Polygon
 
-from common.geometry import curve_geometry, pattern_curve, start_positions
-from common.scenario import load_scenario, scenario_from_dict
-from orchestrator import metrics as M
+from fluidswarm.common.geometry import curve_geometry, pattern_curve, start_positions
+from fluidswarm.common.scenario import load_scenario, scenario_from_dict
+from fluidswarm.orchestrator.lab import metrics as M
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.scenario import load_scenario
-from orchestrator.cli import main as cli_main
-from orchestrator.record import load_trajectory
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.orchestrator.cli import main as cli_main
+from fluidswarm.orchestrator.lab.record import load_trajectory
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 

@@ -8,8 +8,8 @@ import shapely
 from shapely.geometry import LineString
 from shapely.geometry import Polygon as ShapelyPolygon
 
-from common.scenario import scenario_from_dict
-from orchestrator.physics import Polygon, World
+from fluidswarm.common.scenario import scenario_from_dict
+from fluidswarm.orchestrator.sim.physics import Polygon, World
 
 OUTER = [[0, 0], [20, 0], [20, 10], [0, 10]]
 OBSTACLE = [[8, 4], [12, 4], [12, 6], [8, 6]]

@@ -9,7 +9,14 @@ import itertools
 import numpy as np
 import pytest
 
-from agent.radio import Burst, Radio, RadioModel, burst_bad_probability, in_range, scalar_power
+from fluidswarm.agent.radio import (
+    Burst,
+    Radio,
+    RadioModel,
+    burst_bad_probability,
+    in_range,
+    scalar_power,
+)
 
 PERFECT = RadioModel(seed=11, comm_range=2.0, loss=0.0, burst=None, latency=0, jitter=0, max_age=5)
 

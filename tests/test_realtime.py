@@ -11,19 +11,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from procscan import live_children
 
-from agent.controller import ControllerParams, RobotState, control
-from agent.radio import Radio, RadioModel
-from agent.realtime import RealtimeRadio, RealtimeTiming
-from common import lockstep, streams, wire
-from common.geometry import start_positions
-from common.scenario import load_scenario, parse_override
-from orchestrator import cli
-from orchestrator.emulation import live_children
-from orchestrator.metrics import curve_distance
-from orchestrator.physics import World
-from orchestrator.realtime import RealtimeEngine
-from orchestrator.record import load_trajectory
+from fluidswarm.agent.controller import ControllerParams, RobotState, control
+from fluidswarm.agent.radio import Radio, RadioModel
+from fluidswarm.agent.realtime import RealtimeRadio, RealtimeTiming
+from fluidswarm.common import messages, streams, wire
+from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.scenario import load_scenario, parse_override
+from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.emulation.realtime import RealtimeEngine
+from fluidswarm.orchestrator.lab.metrics import curve_distance
+from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.sim.physics import World
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -43,9 +43,9 @@ def radio(latency_ms: float = 0.0, jitter_ms: float = 0.0, **kw: object) -> Real
     return RealtimeRadio(model(**kw), SLOT, timing)
 
 
-def beacon(sender: int, seq: int, true_x: tuple[float, float] = (0.5, 0.0)) -> lockstep.Beacon:
+def beacon(sender: int, seq: int, true_x: tuple[float, float] = (0.5, 0.0)) -> messages.Beacon:
     row = np.array([true_x[0], true_x[1], 0.1 * sender, 0.0, 1000.0 + sender, 3.0])
-    return lockstep.Beacon(seq, sender, row, np.array(true_x, dtype=float))
+    return messages.Beacon(seq, sender, row, np.array(true_x, dtype=float))
 
 
 HERE = np.zeros(2)
@@ -110,7 +110,7 @@ def test_loss_is_the_keyed_lockstep_stream_by_sequence_number() -> None:
 
 
 def test_burst_states_at_the_extremes() -> None:
-    from agent.radio import Burst
+    from fluidswarm.agent.radio import Burst
 
     always_bad = radio(burst=Burst(1.0, 0.0, 1.0))
     never_bad = radio(burst=Burst(0.0, 1.0, 1.0))
@@ -167,12 +167,12 @@ def test_the_radio_gives_the_controller_what_the_lockstep_radio_gives() -> None:
 
 
 def test_realtime_control_round_trip_and_strictness() -> None:
-    counts = {k: i for i, k in enumerate(lockstep.REALTIME_COUNTS)}
-    c = lockstep.RealtimeControl(7, 5, 3, np.array([0.5, -1.0]), 1001.5, counts)
-    back = lockstep.decode_realtime_control(lockstep.encode_realtime_control(c))
+    counts = {k: i for i, k in enumerate(messages.REALTIME_COUNTS)}
+    c = messages.RealtimeControl(7, 5, 3, np.array([0.5, -1.0]), 1001.5, counts)
+    back = messages.decode_realtime_control(messages.encode_realtime_control(c))
     assert (back.loop, back.state_tick, back.slot, back.rho) == (7, 5, 3, 1001.5)
     assert np.array_equal(back.u, c.u) and back.counts == counts
-    good = wire.decode_map(lockstep.encode_realtime_control(c), 4096)
+    good = wire.decode_map(messages.encode_realtime_control(c), 4096)
     bad_counts = [
         {k: v for k, v in counts.items() if k != "lost"},
         counts | {"lost": -1},
@@ -183,26 +183,26 @@ def test_realtime_control_round_trip_and_strictness() -> None:
     ]
     for bad in bad_counts:
         with pytest.raises(wire.MalformedMessage):
-            lockstep.decode_realtime_control(wire.encode(good | {"counts": bad}))
+            messages.decode_realtime_control(wire.encode(good | {"counts": bad}))
     for key, value in [("loop", -1), ("u", [0.0, float("nan")]), ("rho", "x")]:
         with pytest.raises(wire.MalformedMessage):
-            lockstep.decode_realtime_control(wire.encode(good | {key: value}))
+            messages.decode_realtime_control(wire.encode(good | {key: value}))
     with pytest.raises(wire.MalformedMessage):  # a lock-step control is not one
-        lockstep.decode_realtime_control(
-            lockstep.encode_control(lockstep.Control(0, 0, np.zeros(2), 1.0, 0))
+        messages.decode_realtime_control(
+            messages.encode_control(messages.Control(0, 0, np.zeros(2), 1.0, 0))
         )
 
 
 def test_assignment_carries_a_valid_time_scale() -> None:
-    a = lockstep.Assignment(1, 4, "name = 'x'", np.array([1.0, 2.0]), "realtime", 0.25)
-    back = lockstep.decode_assignment(lockstep.encode_assignment(a))
+    a = messages.Assignment(1, 4, "name = 'x'", np.array([1.0, 2.0]), "realtime", 0.25)
+    back = messages.decode_assignment(messages.encode_assignment(a))
     assert (back.mode, back.time_scale) == ("realtime", 0.25)
-    good = wire.decode_map(lockstep.encode_assignment(a), 1 << 20)
+    good = wire.decode_map(messages.encode_assignment(a), 1 << 20)
     for value in (0.0, -1.0, float("inf"), True, "1"):
         with pytest.raises(wire.MalformedMessage):
-            lockstep.decode_assignment(wire.encode(good | {"time_scale": value}))
+            messages.decode_assignment(wire.encode(good | {"time_scale": value}))
     with pytest.raises(wire.MalformedMessage):
-        lockstep.decode_assignment(wire.encode({k: v for k, v in good.items() if k != "mode"}))
+        messages.decode_assignment(wire.encode({k: v for k, v in good.items() if k != "mode"}))
 
 
 # ------------------------------------------------------------------ the physics clock
@@ -251,13 +251,13 @@ class FakeFleet:
     def take_rejoined(self) -> list[int]:
         return []
 
-    def take(self) -> list[lockstep.RealtimeControl]:
+    def take(self) -> list[messages.RealtimeControl]:
         return self.script.pop(self._tick, [])
 
 
-def rt_control(slot: int, loop: int, state_tick: int, u: tuple) -> lockstep.RealtimeControl:
-    counts = dict.fromkeys(lockstep.REALTIME_COUNTS, 0) | {"lost": 2, "heard": 3}
-    return lockstep.RealtimeControl(loop, state_tick, slot, np.array(u), 999.0, counts)
+def rt_control(slot: int, loop: int, state_tick: int, u: tuple) -> messages.RealtimeControl:
+    counts = dict.fromkeys(messages.REALTIME_COUNTS, 0) | {"lost": 2, "heard": 3}
+    return messages.RealtimeControl(loop, state_tick, slot, np.array(u), 999.0, counts)
 
 
 def test_physics_holds_the_latest_control_and_counts_overruns_and_ages() -> None:

@@ -16,8 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.scenario import load_scenario, scenario_from_dict
-from orchestrator.record import RunRecorder, load_trajectory, read_status, to_jsonable
+from fluidswarm.common.scenario import load_scenario, scenario_from_dict
+from fluidswarm.orchestrator.lab.record import (
+    RunRecorder,
+    load_trajectory,
+    read_status,
+    to_jsonable,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "open_chevron.toml"
@@ -169,8 +174,8 @@ WRITER = textwrap.dedent(
     import sys, time
     from pathlib import Path
     sys.path[:0] = [{root!r}, {tests!r}]
-    from common.scenario import load_scenario
-    from orchestrator.record import RunRecorder
+    from fluidswarm.common.scenario import load_scenario
+    from fluidswarm.orchestrator.lab.record import RunRecorder
     from test_record import N, state
 
     scn = load_scenario({scenario!r})

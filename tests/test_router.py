@@ -12,14 +12,14 @@ from contextlib import contextmanager
 
 import zenoh
 
-from common import zenohconf
-from orchestrator.emulation import free_endpoint
+from fluidswarm.common import zenohconf
+from fluidswarm.orchestrator.supervision import free_endpoint
 
 
 @contextmanager
 def router(*args: str) -> Iterator[subprocess.Popen]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orchestrator.cli", "router", *args],
+        [sys.executable, "-m", "fluidswarm.orchestrator.cli", "router", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

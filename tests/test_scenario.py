@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.radio import Radio, RadioModel
-from common import geometry
-from common.scenario import (
+from fluidswarm.agent.radio import Radio, RadioModel
+from fluidswarm.common import geometry
+from fluidswarm.common.scenario import (
     Network,
     ScenarioError,
     load_scenario,

@@ -24,16 +24,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from procscan import live_children
 
-from common import lockstep, security, wire, zenohconf
-from common.scenario import load_scenario, parse_override
-from orchestrator import cli
-from orchestrator.emulation import free_endpoint, live_children
-from orchestrator.record import load_trajectory
+from fluidswarm.common import messages, security, wire, zenohconf
+from fluidswarm.common.scenario import load_scenario, parse_override
+from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = "sec"
-SECRET = bytes(range(1, lockstep.SECRET_BYTES + 1))
+SECRET = bytes(range(1, messages.SECRET_BYTES + 1))
 SETTLE_S = 1.5  # how long a refused message gets to show up anyway
 DEADLINE_S = 20.0  # upper bound for an allowed message to arrive (not a timing assertion)
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -70,7 +71,7 @@ def acl_router(users: Path, run: str, connect: str | None = None) -> Iterator[Ro
     with `connect`, linked to that router as user `router` (docker/make-credentials.sh)."""
     passwords = dict(line.split(":", 1) for line in users.read_text().splitlines())
     endpoint = free_endpoint()
-    cmd = [sys.executable, "-m", "orchestrator.cli", "router", "--listen", endpoint]
+    cmd = [sys.executable, "-m", "fluidswarm.orchestrator.cli", "router", "--listen", endpoint]
     cmd += ["--users", str(users), "--acl", run]
     env = {k: v for k, v in os.environ.items() if not k.startswith("FLUIDSWARM_")}
     if connect is not None:
@@ -336,7 +337,7 @@ def test_no_robot_can_read_a_hello_a_control_or_a_join_token(router: Router) -> 
             wire.join_pattern(RUN), fifo(256), history=True
         )
         token = robot.liveliness().declare_token(wire.join_key(RUN, "r1"))
-        hello = lockstep.encode_hello(lockstep.Hello(SECRET))
+        hello = messages.encode_hello(messages.Hello(SECRET))
         sent = {wire.hello_key(RUN, "r1"), wire.control_key(RUN, 3)}
         at_orch: list[tuple[str, bytes]] = []
         at_spy: list[tuple[str, bytes]] = []
@@ -465,13 +466,13 @@ class Rogue(threading.Thread):
 
     def _control(self, tick: int, secret: bytes) -> bytes:
         if self.realtime:
-            counts = dict.fromkeys(lockstep.REALTIME_COUNTS, 0)
-            c = lockstep.RealtimeControl(
+            counts = dict.fromkeys(messages.REALTIME_COUNTS, 0)
+            c = messages.RealtimeControl(
                 ROGUE_LOOP + tick, tick, VICTIM, ROGUE_U, 1.0, counts, secret
             )
-            return lockstep.encode_realtime_control(c)
-        c = lockstep.Control(tick, VICTIM, ROGUE_U, 1000.0, 0, pid=1, secret=secret)
-        return lockstep.encode_control(c)
+            return messages.encode_realtime_control(c)
+        c = messages.Control(tick, VICTIM, ROGUE_U, 1000.0, 0, pid=1, secret=secret)
+        return messages.encode_control(c)
 
     def _run(self) -> None:
         fifo = zenoh.handlers.FifoChannel
@@ -484,13 +485,13 @@ class Rogue(threading.Thread):
                 for k in (wire.hello_pattern(run), wire.control_pattern(run))
             ]
             control = s.declare_publisher(wire.control_key(run, VICTIM))
-            own, guessed = os.urandom(lockstep.SECRET_BYTES), os.urandom(lockstep.SECRET_BYTES)
+            own, guessed = os.urandom(messages.SECRET_BYTES), os.urandom(messages.SECRET_BYTES)
             self.ready.set()
             while not self.done.is_set():
                 while (a := assigns.handler.try_recv()) is not None:
-                    if lockstep.decode_assignment(a.payload.to_bytes()).slot == VICTIM:
+                    if messages.decode_assignment(a.payload.to_bytes()).slot == VICTIM:
                         zid = str(a.key_expr).rsplit("/", 1)[1]
-                        s.put(wire.hello_key(run, zid), lockstep.encode_hello(lockstep.Hello(own)))
+                        s.put(wire.hello_key(run, zid), messages.encode_hello(messages.Hello(own)))
                         self.rebinds.append(zid)
                 for spy in spies:
                     self.leaked += [str(x.key_expr) for x in iter(spy.handler.try_recv, None)]
@@ -498,8 +499,8 @@ class Rogue(threading.Thread):
                 if sample is None:
                     self.done.wait(0.002)
                     continue
-                state = lockstep.decode_state(sample.payload.to_bytes())
-                if isinstance(state, lockstep.Stop) or state.tick not in ROGUE_TICKS:
+                state = messages.decode_state(sample.payload.to_bytes())
+                if isinstance(state, messages.Stop) or state.tick not in ROGUE_TICKS:
                     continue
                 for secret in (guessed, own):
                     control.put(self._control(state.tick, secret))
@@ -567,7 +568,14 @@ def test_a_rogue_robot_cannot_control_another_robots_slot_in_lockstep(
                 zenohconf.PASSWORD_ENV: router.passwords[role],
             }
             log = stack.enter_context(open(logs / f"{name}.log", "wb"))
-            cmd = [sys.executable, "-m", "orchestrator.cli", *argv, "--connect", router.endpoint]
+            cmd = [
+                sys.executable,
+                "-m",
+                "fluidswarm.orchestrator.cli",
+                *argv,
+                "--connect",
+                router.endpoint,
+            ]
             procs.append(
                 subprocess.Popen(
                     [*cmd, "--run", SCN_RUN],

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from agent import sph
-from agent.controller import (
+from fluidswarm.agent import sph
+from fluidswarm.agent.controller import (
     BEACON_WIDTH,
     PADDING_BEACON,
     ControllerParams,
@@ -20,7 +20,7 @@ from agent.controller import (
     RobotState,
     control,
 )
-from common.scenario import scenario_from_dict
+from fluidswarm.common.scenario import scenario_from_dict
 
 H = 1.0
 SCENARIO = {

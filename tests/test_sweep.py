@@ -21,9 +21,10 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from orchestrator import cli, sweep
-from orchestrator.report import TIMING_KEYS, flatten, mean_ci
-from orchestrator.sweep import expand, parse_axes, seed_list, split_top_level
+from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.lab import sweep
+from fluidswarm.orchestrator.lab.report import TIMING_KEYS, flatten, mean_ci
+from fluidswarm.orchestrator.lab.sweep import expand, parse_axes, seed_list, split_top_level
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -49,7 +50,7 @@ def sweep_args(out: Path, *extra: str, duration: str | None = "2") -> list[str]:
 
 def fluidswarm(*argv: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "orchestrator.cli", *argv],
+        [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -294,7 +295,7 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
     argv = sweep_args(out, "--set", "time.duration=2,15", "--jobs", "1", duration=None)
     short, long = out / "time.duration=2,seed=1", out / "time.duration=15,seed=1"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orchestrator.cli", *argv],
+        [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -1,48 +1,32 @@
-"""The lock-step multi-process engine: every robot its own process, the field its own.
-
-The orchestrator opens the run's zenoh router, starts `fluidswarm fieldsvc` and N
-`fluidswarm agent` processes as its clients, gives each joined robot a slot, then runs
-the in-process engine's tick (orchestrator.engine) with one change: the robots' think
-step happens in their processes. Per tick k it publishes state_k to every robot, waits
-for every control_k, and integrates and records exactly as `Engine` does, so a scenario
-and seed give the same trajectory bits with either engine (tests/test_emulation.py).
+"""The orchestrator's zenoh side of an emulation: hellos and join tokens, slots and
+their secrets, assignments, states out, controls in, and the faults that act on the
+robot processes (kill, restart, field service down and up).
 
 Every robot proves its slot on every control with the secret of its hello (agent.node):
 the Fleet binds a slot to the secret of the zid it assigns it to, and refuses (drops and
 counts per slot, never applies) a control whose secret is not its slot's, so a rogue
 control never counts as the robot's for the tick (docs/security.md).
-
-The per-link ledger is accounted here by the same keyed radio model the robots' radio
-layers apply (orchestrator.channel over agent.radio), with beacon contents left out:
-the draws are keyed per link and tick, so it counts the decisions the robots made.
 """
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import hmac
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import replace
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from agent.controller import BEACON_WIDTH, ControlOutput
-from agent.node import BLOCK, MOVE_MARGIN
-from common import lockstep, wire, zenohconf
-from common.faults import ChannelState
-from common.geometry import start_positions
-from common.scenario import Scenario, ScenarioError
-from orchestrator.engine import DirectionField, Engine, RunSummary
+from fluidswarm.agent.node import BLOCK
+from fluidswarm.common import messages, wire
+from fluidswarm.common.faults import ChannelState
+from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.scenario import Scenario
+from fluidswarm.orchestrator.supervision import (
+    Children,
+    EmulationError,
+)
 
 JOIN_TIMEOUT_S = 120.0
 """Starting Python, numpy and zenoh in N processes on 2 cores takes a while."""
@@ -52,8 +36,6 @@ acceleration for the tick and counted (a deadline miss); the run goes on."""
 TOKEN_WAIT_S = 5.0
 """How long a kill or an outage waits for zenoh to see the process gone."""
 FIELDSVC = "fieldsvc"
-STOP_GRACE_S = 5.0
-"""How long children get to exit after the stop message or SIGTERM before SIGKILL."""
 REJOIN_GRACE_S = 5.0
 """A robot whose liveliness token vanished is dead only if the token has not come back
 this long after: a router restart withdraws every token at once, and the robots'
@@ -67,118 +49,6 @@ it doubles while the queue stays empty, up to IDLE_MAX_S: the robots need the CP
 than the orchestrator needs to notice the last control of a tick at once."""
 IDLE_MAX_S = 0.001
 CONTROL_QUEUE = 1 << 16
-
-
-class EmulationError(RuntimeError):
-    """A robot or the field service failed or never answered: the run cannot go on."""
-
-
-def free_endpoint() -> str:
-    """tcp/127.0.0.1:<a port free right now> (loopback only)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-class Children:
-    """The child processes of a run; `stop` ends each: wait, SIGTERM, then SIGKILL."""
-
-    def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.argv: dict[str, list[str]] = {}
-        self.tolerated: set[str] = set()  # may exit during the run (robots once admitted)
-        self._services: list[str] = []
-        self._logs: list[Any] = []
-
-    def start(self, name: str, argv: list[str], *, stops_itself: bool = True) -> None:
-        """Start `fluidswarm ARGV...` (again, if `name` ran before: its log goes on); one
-        that does not stop by itself at the end of a run (a service) is sent SIGTERM as
-        soon as `stop` is called."""
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "ab")
-        self._logs.append(log)
-        self.argv[name] = argv
-        # Own session: a terminal's Ctrl-C reaches the orchestrator only, which stops
-        # the children in order.
-        self.procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "orchestrator.cli", *argv],
-            stdin=subprocess.DEVNULL,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            preexec_fn=_die_with_parent,
-            env=_child_env(),
-        )
-        if not stops_itself and name not in self._services:
-            self._services.append(name)
-
-    def by_pid(self, pid: int) -> str | None:
-        return next((n for n, p in self.procs.items() if p.pid == pid), None)
-
-    def kill(self, name: str) -> None:
-        """SIGKILL a child and reap it: it dies at once, without any cleanup of its own."""
-        p = self.procs[name]
-        self.tolerated.add(name)
-        if p.poll() is None:
-            p.kill()
-        p.wait()
-
-    def terminate(self, name: str) -> None:
-        """SIGTERM a child and wait for it (SIGKILL after STOP_GRACE_S)."""
-        p = self.procs[name]
-        self.tolerated.add(name)
-        self._terminate(p)
-        try:
-            p.wait(timeout=STOP_GRACE_S)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-    def restart(self, name: str) -> None:
-        """Start a stopped child again with its argv."""
-        self.tolerated.discard(name)
-        self.start(name, self.argv[name], stops_itself=name not in self._services)
-
-    def check(self) -> None:
-        """EmulationError naming any child that has exited and was not allowed to."""
-        dead = {
-            n: p.returncode
-            for n, p in self.procs.items()
-            if p.poll() is not None and n not in self.tolerated
-        }
-        if dead:
-            first = sorted(dead)[0]
-            raise EmulationError(
-                f"{len(dead)} child process(es) exited during the run, e.g. {first} with "
-                f"code {dead[first]} (see {self.log_dir / (first + '.log')})"
-            )
-
-    def stop(self, grace: float = STOP_GRACE_S) -> None:
-        """Give every child `grace` s to exit, then SIGTERM, then SIGKILL after STOP_GRACE_S."""
-        for name in self._services:
-            self._terminate(self.procs[name])
-        self._wait(time.monotonic() + grace)
-        for p in self.procs.values():
-            self._terminate(p)
-        self._wait(time.monotonic() + STOP_GRACE_S)
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.kill()
-        for p in self.procs.values():
-            p.wait()
-        for log in self._logs:
-            log.close()
-
-    @staticmethod
-    def _terminate(p: subprocess.Popen) -> None:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-
-    def _wait(self, deadline: float) -> None:
-        for p in self.procs.values():
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=max(0.0, deadline - time.monotonic()))
 
 
 class Fleet:
@@ -246,7 +116,7 @@ class Fleet:
         while (sample := self._hellos.handler.try_recv()) is not None:
             zid = str(sample.key_expr).rsplit("/", 1)[1]
             try:
-                hello = lockstep.decode_hello(sample.payload.to_bytes())
+                hello = messages.decode_hello(sample.payload.to_bytes())
             except wire.MalformedMessage as err:
                 self.hello_counts.count_malformed(err)
                 continue
@@ -335,7 +205,7 @@ class Fleet:
         (the slot only routes messages and indexes records, the control law never reads
         it), starts at start position i and takes that zid's secret. Returns the zids by
         slot once all are ready. mode and time_scale go into the assignments
-        (lockstep.Assignment)."""
+        (messages.Assignment)."""
         deadline = time.monotonic() + timeout
         zids: list[str] = []
         while time.monotonic() < deadline:
@@ -357,13 +227,13 @@ class Fleet:
         self.slot_secrets = [self.secrets[zid] for zid in zids]
         text = robot_scenario(self.scn)
         for slot, zid in enumerate(zids):
-            a = lockstep.Assignment(slot, self.n, text, self.x0[slot], mode, time_scale)
+            a = messages.Assignment(slot, self.n, text, self.x0[slot], mode, time_scale)
             self.session.put(
                 wire.assign_key(self.run, zid),
-                lockstep.encode_assignment(a),
+                messages.encode_assignment(a),
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
-        self._collect(lockstep.READY_TICK, timeout)
+        self._collect(messages.READY_TICK, timeout)
         return zids
 
     def exchange(
@@ -383,7 +253,7 @@ class Fleet:
         answered within `deadline` s is a deadline miss; one whose token vanished is not
         waited for."""
         for i in np.flatnonzero(active):
-            state = lockstep.encode_state(tick, x[i], v[i], true_x[i], heard_x[i], channel)
+            state = messages.encode_state(tick, x[i], v[i], true_x[i], heard_x[i], channel)
             self._states[i].put(state)
         return self._collect(tick, self.deadline, active)
 
@@ -411,7 +281,7 @@ class Fleet:
                 waiting[list(self.gone)] = False
                 if time.monotonic() > deadline:
                     late = np.flatnonzero(waiting)
-                    if tick == lockstep.READY_TICK:
+                    if tick == messages.READY_TICK:
                         raise EmulationError(
                             f"{len(late)} robot(s) never got ready within {timeout:g} s, "
                             f"e.g. slots {late[:10].tolist()}"
@@ -421,7 +291,7 @@ class Fleet:
                 continue
             idle = IDLE_S
             try:
-                c = lockstep.decode_control(sample.payload.to_bytes())
+                c = messages.decode_control(sample.payload.to_bytes())
                 if c.slot >= self.n:
                     raise wire.MalformedMessage(f"slot {c.slot} out of range")
             except wire.MalformedMessage as err:
@@ -451,7 +321,7 @@ class Fleet:
         if name is not None:
             self.children.kill(name)
         else:
-            self._states[slot].put(lockstep.encode_stop(lockstep.KILLED))
+            self._states[slot].put(messages.encode_stop(messages.KILLED))
         deadline = time.monotonic() + TOKEN_WAIT_S
         while slot not in self.gone and time.monotonic() < deadline:
             time.sleep(0.005)
@@ -478,15 +348,15 @@ class Fleet:
         self.zids[slot] = new[0]
         self.slot_secrets[slot] = self.secrets[new[0]]  # the old process's controls: refused
         text = robot_scenario(self.scn)
-        a = lockstep.Assignment(slot, self.n, text, x, self.mode, self.time_scale)
+        a = messages.Assignment(slot, self.n, text, x, self.mode, self.time_scale)
         self.session.put(
             wire.assign_key(self.run, new[0]),
-            lockstep.encode_assignment(a),
+            messages.encode_assignment(a),
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
         only = np.zeros(self.n, bool)
         only[slot] = True
-        self._collect(lockstep.READY_TICK, JOIN_TIMEOUT_S, only)
+        self._collect(messages.READY_TICK, JOIN_TIMEOUT_S, only)
         self.children.tolerated.update(self.children.procs)
         return True
 
@@ -508,7 +378,7 @@ class Fleet:
 
     def stop(self, reason: str) -> None:
         for pub in self._states:
-            pub.put(lockstep.encode_stop(reason))
+            pub.put(messages.encode_stop(reason))
 
     def messages(self) -> dict[str, Any]:
         """What the message layer saw, for the ledger: the orchestrator's own counts and,
@@ -537,231 +407,3 @@ def robot_scenario(scn: Scenario) -> str:
     """The resolved scenario as a robot gets it: without the fault schedule, which only
     the orchestrator knows (a robot learns of a channel change when it takes effect)."""
     return scn.model_copy(update={"faults": []}).to_toml()
-
-
-class ProcessEngine(Engine):
-    """`Engine` whose think step runs in the robot processes of a `Fleet`, and whose
-    faults act on real processes: a kill kills, a restart starts a new process, an
-    outage stops the field service. The orchestrator's own `Radio` only keeps the
-    ledger: the same keyed decisions the robots' radio layers take, without contents."""
-
-    def __init__(self, scn: Scenario, field: DirectionField, fleet: Fleet) -> None:
-        super().__init__(scn, field)
-        self.fleet = fleet
-        self.max_move = MOVE_MARGIN * scn.control.comm_range
-        self.fast_ticks = 0  # ticks in which a robot moved farther than its cells allow
-        self._now_x = self.world.x.copy()  # true positions at this tick and the last
-        self._heard_x = self._now_x
-
-    def _apply_faults(self) -> None:
-        died = self.fleet.wait_rejoin(self.alive)
-        if back := self.fleet.take_rejoined():
-            self.faults.log(self.tick, "rejoined", back)
-        if died:
-            # Not scheduled: the process crashed or lost its link. Noticed, never waited for.
-            super()._kill(np.array(died, np.int64))
-            self.faults.events[-1]["kind"] = "died"
-        super()._apply_faults()
-
-    def _kill(self, robots: np.ndarray) -> None:
-        for slot in robots[self.alive[robots]]:
-            self.fleet.kill(int(slot))
-        super()._kill(robots)
-
-    def _restart(self, robots: np.ndarray) -> None:
-        back = []
-        for slot in robots:
-            if self.alive[slot]:
-                self.fleet.kill(int(slot))
-            if self.fleet.restart(int(slot), self.world.x[slot], int(self.faults.restarts[slot])):
-                back.append(slot)
-        if back:
-            super()._restart(np.array(back, np.int64))
-
-    def _set_outage(self, down: bool) -> None:
-        if down and not self.outage:
-            self.fleet.field_down()
-        elif self.outage and not down:
-            self.fleet.field_up()
-        super()._set_outage(down)
-
-    def _think(self) -> ControlOutput:
-        self.radio.inbox(self.tick)  # the ledger's radio releases (counts what was heard)
-        if self.outage:
-            self.faults.field_failures += self.active  # what the robots will report
-        heard_channel = self.schedule.channel_at(self.tick - 1)
-        x, v = self.sensed()
-        u, rho, got = self.fleet.exchange(
-            self.tick, x, v, self.world.x, self._heard_x, self.active, heard_channel
-        )
-        # A robot that missed the deadline is held at zero acceleration, its density kept.
-        self.active = self.active & got
-        beacon = np.zeros((self.n, BEACON_WIDTH))
-        beacon[:, 4] = rho
-        return ControlOutput(u, beacon, rho)
-
-    def _final_rho(self) -> np.ndarray:
-        self.radio.inbox(self.tick)
-        heard_channel = self.schedule.channel_at(self.tick - 1)
-        x, v = self.sensed()
-        _, rho, got = self.fleet.exchange(
-            self.tick, x, v, self.world.x, self._now_x, self.active, heard_channel
-        )
-        return np.where(self.active & got, rho, self.rho)
-
-    def step(self, sink: Any = None) -> None:
-        x0 = self.world.x
-        self._heard_x = self._now_x
-        self._now_x = x0.copy()
-        super().step(sink)
-        d = self.world.x - x0
-        if (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).max() > self.max_move * self.max_move:
-            self.fast_ticks += 1
-
-    def run(self, *args: Any, **kwargs: Any) -> RunSummary:
-        summary = super().run(*args, **kwargs)
-        messages = self.fleet.messages() | {"fast_ticks": self.fast_ticks}
-        return replace(summary, ledger=summary.ledger | {"messages": messages})
-
-    def _late_beacons(self) -> dict[tuple[int, int], int]:
-        """What the robot processes last reported, per (sender, receiver)."""
-        return {
-            (sender, receiver): count
-            for receiver, pairs in enumerate(self.fleet.late_from)
-            for sender, count in pairs
-        }
-
-
-@contextlib.contextmanager
-def launched(
-    scn: Scenario,
-    field: DirectionField,
-    scenario_file: Path,
-    out_dir: Path,
-    listen: str | None = None,
-    log: Callable[[str], None] = print,
-    deadline: float = TICK_DEADLINE_S,
-    **external: Any,
-) -> Iterator[ProcessEngine]:
-    """A ProcessEngine with its router, field service and robot processes running;
-    every child is stopped on leaving, whatever happened (also on KeyboardInterrupt).
-
-    scenario_file: the resolved scenario as TOML (the field service's input).
-    external: connect, spawn_robots, spawn_fieldsvc of fleet_launched (deployments).
-    """
-    with fleet_launched(scn, scenario_file, out_dir, listen, log, **external) as fleet:
-        fleet.deadline = deadline
-        yield ProcessEngine(scn, field, fleet)
-
-
-@contextlib.contextmanager
-def fleet_launched(
-    scn: Scenario,
-    scenario_file: Path,
-    out_dir: Path,
-    listen: str | None = None,
-    log: Callable[[str], None] = print,
-    *,
-    mode: str = "lockstep",
-    time_scale: float = 1.0,
-    make_fleet: Callable[[zenoh.Session, str, Scenario, Callable[[], None]], Fleet] = Fleet,
-    connect: Sequence[str] = (),
-    spawn_robots: bool = True,
-    spawn_fieldsvc: bool = True,
-) -> Iterator[Fleet]:
-    """The router, the field service and the robot processes of a run, the robots admitted
-    in `mode` (with `time_scale` for "realtime"), as a Fleet made by make_fleet(session,
-    run, scn, check); on leaving the robots are told to stop and every child is stopped,
-    whatever happened (also on KeyboardInterrupt).
-
-    Deployments (docker/, orchestrator/deploy.py) start some of these elsewhere: with
-    `connect` the orchestrator is a client of the router(s) there instead of opening its
-    own; without spawn_robots it waits for scn.swarm.count robots to join (anonymous,
-    slots given on joining, as always), without spawn_fieldsvc for a field service to
-    answer. A robot it did not start is killed by a KILLED stop and is not restarted;
-    field outages need the field service and the robots started here."""
-    if not (spawn_fieldsvc and spawn_robots) and any(f.kind == "field_outage" for f in scn.faults):
-        raise ScenarioError(
-            "field_outage faults need the robots and field service started by the run"
-        )
-    endpoint = connect[0] if connect else listen or free_endpoint()
-    run = scn.name
-    children = Children(out_dir / "processes")
-    previous = signal.getsignal(signal.SIGTERM)
-    signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        conf = (
-            zenohconf.client_config(list(connect))
-            if connect
-            else zenohconf.router_config([endpoint])
-        )
-        with zenoh.open(conf) as session:
-            log(f"processes: {'client of' if connect else 'router on'} {endpoint}, run {run}")
-            fleet = make_fleet(session, run, scn, children.check)
-            argv_connect = ["--connect", endpoint]
-            # Faults act on the processes (None: on robots it does not own, see above).
-            fleet.children = children if spawn_robots else None
-            fleet._agent_argv = ["agent", *argv_connect, "--run", run]
-            t0 = time.perf_counter()  # from the first spawn: starting N interpreters is most of it
-            if spawn_fieldsvc:
-                children.start(
-                    FIELDSVC,
-                    # No polling after a query: with N robots on 2 cores it steals their CPU.
-                    ["fieldsvc", str(scenario_file), *argv_connect, "--run", run, "--spin-us", "0"],
-                    stops_itself=False,
-                )
-            for i in range(fleet.n if spawn_robots else 0):
-                children.start(f"agent-{i:04d}", ["agent", *argv_connect, "--run", run])
-            fleet.wait_field()
-            fleet.admit(mode=mode, time_scale=time_scale)
-            children.tolerated.update(n for n in children.procs if n != FIELDSVC)
-            log(
-                f"processes: field service and {fleet.n} robots up in "
-                f"{time.perf_counter() - t0:.1f} s"
-            )
-            try:
-                yield fleet
-            finally:
-                fleet.stop("run over")
-                children.stop()
-    finally:
-        children.stop(grace=0.0)
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _child_env() -> dict[str, str]:
-    """This process's environment without its zenoh credentials: a child never acts
-    with the orchestrator's role (docs/security.md)."""
-    secret = (zenohconf.USER_ENV, zenohconf.PASSWORD_ENV)
-    return {k: v for k, v in os.environ.items() if k not in secret}
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: Linux sends it SIGKILL when the orchestrator dies
-    (PR_SET_PDEATHSIG), so even a SIGKILLed orchestrator leaves no child behind."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-
-
-PR_SET_PDEATHSIG = 1
-
-
-def _interrupt(_signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def live_children(pid: int | None = None) -> list[int]:
-    """Pids of the live processes whose parent is `pid` (default this one; from /proc)."""
-    pid = os.getpid() if pid is None else pid
-    out = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == pid and fields[0] != "Z":
-            out.append(int(entry.name))
-    return out

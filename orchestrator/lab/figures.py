@@ -16,13 +16,13 @@ from matplotlib.animation import PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from common.geometry import band_polygon, free_space
-from fieldsvc.plot import draw_world
-from orchestrator.metrics import CONVERGED_FRACTION, in_band, in_band_series
-from orchestrator.record import ANIMATION_GIF, CONVERGENCE_PNG, SNAPSHOTS_PNG
+from fluidswarm.common.geometry import band_polygon, free_space
+from fluidswarm.fieldsvc.plot import draw_world
+from fluidswarm.orchestrator.lab.metrics import CONVERGED_FRACTION, in_band, in_band_series
+from fluidswarm.orchestrator.lab.record import ANIMATION_GIF, CONVERGENCE_PNG, SNAPSHOTS_PNG
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 PANEL_INCHES = 4.2  # width of one snapshot panel
 ARROWS_ACROSS = 28  # field arrows along the longer side of the domain
@@ -48,7 +48,7 @@ def render_figures(
 ) -> list[Path]:
     """Write snapshots.png, convergence.png and (gif=True) animation.gif into out_dir.
 
-    `metrics` supplies split_frame and t95 (orchestrator.metrics); `field` (with
+    `metrics` supplies split_frame and t95 (orchestrator.lab.metrics); `field` (with
     direction(xy (n, 2)) -> unit vectors (n, 2)) draws the faint background arrows and
     may be None.
     """

@@ -3,12 +3,12 @@
 One tick k (docs/architecture.md, "A lock-step tick"):
 1. each robot's radio releases the beacons due at k (sent at k-1 or earlier);
 2. each robot senses its state (the true state plus `[sensing]` noise,
-   orchestrator.sensing), gets the field direction at its sensed position and
+   orchestrator.sim.sensing), gets the field direction at its sensed position and
    computes its control and beacon_k
    (agent.controller, all robots as one batch);
 3. the channel hands beacon_k to the radios of the robots in range at k (true
    distance), which draw loss and latency (agent.radio);
-4. the world integrates to k + 1 (orchestrator.physics).
+4. the world integrates to k + 1 (orchestrator.sim.physics).
 The controller, the field sampler and the radio are elementwise or keyed per link, so
 this batch of all robots computes the same bits as one process per robot would, and a
 scenario with its seed always gives the same trajectory.
@@ -23,15 +23,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from agent.controller import ControllerParams, ControlOutput, RobotState, control
-from agent.radio import Radio, RadioModel, squared_distance
-from common.faults import ChannelState, Schedule
-from common.geometry import start_positions
-from common.scenario import Scenario
-from orchestrator.channel import Channel
-from orchestrator.physics import World
-from orchestrator.proximity import PairList, Pairs
-from orchestrator.sensing import sense
+from fluidswarm.agent.controller import ControllerParams, ControlOutput, RobotState, control
+from fluidswarm.agent.radio import Radio, RadioModel, squared_distance
+from fluidswarm.common.faults import ChannelState, Schedule
+from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.scenario import Scenario
+from fluidswarm.orchestrator.sim.channel import Channel
+from fluidswarm.orchestrator.sim.physics import World
+from fluidswarm.orchestrator.sim.proximity import PairList, Pairs
+from fluidswarm.orchestrator.sim.sensing import sense
 
 SKIN_H = 0.5
 """Verlet skin of the pair list, in h: larger means fewer rebuilds but more candidates."""
@@ -235,7 +235,7 @@ class Engine:
         self._outbox = None
 
     def sensed(self) -> tuple[np.ndarray, np.ndarray]:
-        """What the robots sense of their own state now (orchestrator.sensing)."""
+        """What the robots sense of their own state now (orchestrator.sim.sensing)."""
         return sense(self.scn.sensing, self.scn.seed, self.tick, self.world.x, self.world.v)
 
     def _directions(self, x: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ Layout of a record directory:
     log.txt           one line per event, flushed as written
     frames/chunk_NNNNN.npz   recorded frames while running (removed on completion)
     trajectory.npz    tick (T,), t (T,) s, x (T, N, 2) m, v (T, N, 2) m/s, rho (T, N) kg/m^2
-    metrics.json      orchestrator.metrics (docs/metrics.md)
+    metrics.json      orchestrator.lab.metrics (docs/metrics.md)
     ledger.json       what happened to the messages, per link and per robot
 
 Crash safety: every file is written to a temporary name in the same directory and
@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 FRAMES_DIR = "frames"
 CHUNK_GLOB = "chunk_*.npz"

@@ -1,4 +1,4 @@
-"""The summary and report of a sweep directory (orchestrator.sweep, docs/sweeps.md).
+"""The summary and report of a sweep directory (orchestrator.lab.sweep, docs/sweeps.md).
 
     summary.csv   one row per complete run, in grid order: the swept keys, seed, then
                   every scalar metric of its metrics.json (nested tables flattened to
@@ -10,7 +10,7 @@
 summary.csv is a function of the runs' metrics.json files only: floats are written as
 Python's shortest round-trip repr, None as an empty field, booleans as true/false, so
 the same runs give the same bytes. Figures are drawn on bare matplotlib Figures (Agg,
-no pyplot), like orchestrator.figures.
+no pyplot), like orchestrator.lab.figures.
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from scipy import stats
 
-from orchestrator.metrics import CONVERGED_FRACTION
-from orchestrator.record import read_status
-from orchestrator.sweep import CELL_JSON, CELL_OUTPUT, SWEEP_JSON, safe_label
+from fluidswarm.orchestrator.lab.metrics import CONVERGED_FRACTION
+from fluidswarm.orchestrator.lab.record import read_status
+from fluidswarm.orchestrator.lab.sweep import CELL_JSON, CELL_OUTPUT, SWEEP_JSON, safe_label
 
 SUMMARY_CSV, TIMING_CSV, REPORT_MD = "summary.csv", "timing.csv", "report.md"
 FIGURES_DIR = "figures"

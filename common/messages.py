@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from common import wire
-from common.faults import ChannelState, Zone
+from fluidswarm.common import wire
+from fluidswarm.common.faults import ChannelState, Zone
 
 BEACON_WIDTH = 6
 """Numbers in a beacon: x, y, vx, vy, rho, P (agent.controller.BEACON_WIDTH; tested equal)."""

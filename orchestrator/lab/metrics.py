@@ -23,10 +23,10 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Polygon
 
-from common.geometry import curve_geometry, pattern_curve
+from fluidswarm.common.geometry import curve_geometry, pattern_curve
 
 if TYPE_CHECKING:
-    from common.scenario import Scenario
+    from fluidswarm.common.scenario import Scenario
 
 IN_BAND_SLACK_H = 0.25  # "in band": distance to the curve <= band + 0.25 h
 CONVERGED_FRACTION = 0.95  # t95: first time this share of the robots is in band

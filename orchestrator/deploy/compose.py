@@ -41,10 +41,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from common.scenario import ScenarioError
-from orchestrator.overrides import add_scenario_options, resolve
+from fluidswarm.common.scenario import ScenarioError
+from fluidswarm.orchestrator.commands.options import add_scenario_options, resolve
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 DOCKER_DIR = ROOT / "docker"
 COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
 TWO_ROUTERS_FILE = DOCKER_DIR / "compose.two-routers.yaml"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from common.scenario import Scenario, load_scenario, parse_override
+from fluidswarm.common.scenario import Scenario, load_scenario, parse_override
 
 
 def add_scenario_options(parser: argparse.ArgumentParser, example: str) -> None:

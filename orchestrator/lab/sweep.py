@@ -9,7 +9,7 @@ only, so `{a=1, b=2}` and `[1, 2]` are one value each); a `--set` with one value
 fixed override. The grid is the Cartesian product of the axes (first axis slowest)
 times the seeds (seed-base + 0 .. seeds-1, innermost). Every cell is a normal run
 record `DIR/<cell name>/` written by a `fluidswarm run` subprocess; DIR/sweep.json
-describes the grid and orchestrator.report writes DIR/summary.csv and DIR/report.md.
+describes the grid and orchestrator.lab.report writes DIR/summary.csv and DIR/report.md.
 
 A cell counts as done when its child exited 0 (DIR/<cell>/sweep_cell.json, written
 by the sweep), its status.json says "complete", its metrics.json reads, and its
@@ -41,8 +41,8 @@ from typing import Any
 
 from tqdm import tqdm
 
-from common.scenario import ScenarioError, load_scenario, parse_override
-from orchestrator.record import read_status, write_json
+from fluidswarm.common.scenario import ScenarioError, load_scenario, parse_override
+from fluidswarm.orchestrator.lab.record import read_status, write_json
 
 ENGINES = ("inproc", "processes")
 SWEEP_JSON = "sweep.json"
@@ -259,7 +259,7 @@ def cell_argv(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespa
     return [
         sys.executable,
         "-m",
-        "orchestrator.cli",
+        "fluidswarm.orchestrator.cli",
         "run",
         str(scenario),
         "--out",
@@ -423,7 +423,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from orchestrator import report  # matplotlib and scipy.stats: only when reporting
+    from fluidswarm.orchestrator import report  # matplotlib and scipy.stats: only when reporting
 
     out: Path = args.out
     if args.report_only:
@@ -519,7 +519,7 @@ def sweep_description(
     cells: list[Cell],
     jobs: int,
 ) -> dict[str, Any]:
-    """DIR/sweep.json: what orchestrator.report needs to read the cells back."""
+    """DIR/sweep.json: what orchestrator.lab.report needs to read the cells back."""
 
     def axis(a: Axis) -> dict[str, Any]:
         return {

@@ -4,7 +4,7 @@
     fluidswarm run SCENARIO --out DIR --seed 7 --set network.loss=0.2 --set time.duration=40
 
 The record directory gets the resolved scenario, the trajectory, metrics, ledger, log
-and figures (orchestrator.record, orchestrator.figures). `--set` overrides any scenario
+and figures (orchestrator.lab.record, orchestrator.lab.figures). `--set` overrides any scenario
 key (dotted, TOML value); the record shows the resolved values.
 """
 
@@ -19,14 +19,15 @@ from typing import Any
 
 from tqdm import tqdm
 
-from common.scenario import Scenario
-from fieldsvc.field import Field
-from orchestrator import emulation, realtime
-from orchestrator.engine import Engine, RunSummary
-from orchestrator.figures import render_figures
-from orchestrator.metrics import compute_metrics
-from orchestrator.overrides import add_scenario_options, resolve
-from orchestrator.record import RunRecorder
+from fluidswarm.common.scenario import Scenario
+from fluidswarm.fieldsvc.field import Field
+from fluidswarm.orchestrator.commands.options import add_scenario_options, resolve
+from fluidswarm.orchestrator.emulation import fleet, realtime
+from fluidswarm.orchestrator.emulation.launch import launched
+from fluidswarm.orchestrator.lab.figures import render_figures
+from fluidswarm.orchestrator.lab.metrics import compute_metrics
+from fluidswarm.orchestrator.lab.record import RunRecorder
+from fluidswarm.orchestrator.sim.engine import Engine, RunSummary
 
 ENGINES = ("inproc", "processes")
 """How the robots run: all in this process, or one process each in lock-step
@@ -105,10 +106,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--deadline",
         type=float,
-        default=emulation.TICK_DEADLINE_S,
+        default=fleet.TICK_DEADLINE_S,
         metavar="S",
         help="--lockstep: wall seconds a robot has for its control before it is held at "
-        f"zero acceleration for the tick and counted (default {emulation.TICK_DEADLINE_S:g})",
+        f"zero acceleration for the tick and counted (default {fleet.TICK_DEADLINE_S:g})",
     )
     add_scenario_options(parser, "network.loss=0.2")
     parser.add_argument(
@@ -151,7 +152,7 @@ def main(args: argparse.Namespace) -> int:
                     **external,
                 )
             else:
-                launch = emulation.launched(
+                launch = launched(
                     scn,
                     field,
                     scenario_file,

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.scenario import Scenario
+from fluidswarm.common.scenario import Scenario
 
 CLOSE_PAIR_FRACTION = 0.2
 """Two robots closer than this many h are a close pair (the acceptance threshold)."""

@@ -36,14 +36,21 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common import lockstep, wire
-from common.faults import ChannelState, Schedule
-from common.scenario import Scenario, ScenarioError
-from orchestrator.emulation import JOIN_TIMEOUT_S, Fleet, fleet_launched
-from orchestrator.engine import SKIN_H, DirectionField, FaultLog, FrameSink, RunSummary
-from orchestrator.physics import World
-from orchestrator.proximity import PairList
-from orchestrator.sensing import sense
+from fluidswarm.common import messages, wire
+from fluidswarm.common.faults import ChannelState, Schedule
+from fluidswarm.common.scenario import Scenario, ScenarioError
+from fluidswarm.orchestrator.emulation.fleet import JOIN_TIMEOUT_S, Fleet
+from fluidswarm.orchestrator.emulation.launch import fleet_launched
+from fluidswarm.orchestrator.sim.engine import (
+    SKIN_H,
+    DirectionField,
+    FaultLog,
+    FrameSink,
+    RunSummary,
+)
+from fluidswarm.orchestrator.sim.physics import World
+from fluidswarm.orchestrator.sim.proximity import PairList
+from fluidswarm.orchestrator.sim.sensing import sense
 
 DEFAULT_TIME_SCALE = 0.1
 """Simulated seconds per wall second. With dt = 0.01 s: a 100 ms loop, which 81 robot
@@ -107,7 +114,7 @@ class RealtimeFleet(Fleet):
         for i, pub in enumerate(self._newest):
             # heard_x (lock-step's position at tick - 1) is not read by a real-time robot.
             t = true_x[i]
-            pub.put(lockstep.encode_state(tick, x[i], v[i], t, heard_x=t, channel=self.channel))
+            pub.put(messages.encode_state(tick, x[i], v[i], t, heard_x=t, channel=self.channel))
 
     def poll(self) -> None:
         """EmulationError if a child that must live died (the field service); note the
@@ -115,13 +122,13 @@ class RealtimeFleet(Fleet):
         self.check()
         self._notice_departures()
 
-    def take(self) -> list[lockstep.RealtimeControl]:
+    def take(self) -> list[messages.RealtimeControl]:
         """Every well-formed control with its slot's secret that has arrived (malformed and
         refused ones are counted)."""
         out = []
         while (sample := self._ring.handler.try_recv()) is not None:
             try:
-                c = lockstep.decode_realtime_control(sample.payload.to_bytes())
+                c = messages.decode_realtime_control(sample.payload.to_bytes())
                 if c.slot >= self.n:
                     raise wire.MalformedMessage(f"slot {c.slot} out of range")
             except wire.MalformedMessage as err:
@@ -163,7 +170,7 @@ class RealtimeEngine:
         self.loop = np.full(n, -1, np.int64)  # robot loop of the held control
         self.state_tick = np.full(n, -1, np.int64)  # state tick it was computed from
         self.controls = np.zeros(n, np.int64)
-        self.counts = np.zeros((n, len(lockstep.REALTIME_COUNTS)), np.int64)
+        self.counts = np.zeros((n, len(messages.REALTIME_COUNTS)), np.int64)
         self.superseded = 0  # controls older than the one already held
         self.ages = np.zeros(AGE_BINS, np.int64)
         self.zero_held = 0  # robot-ticks integrated before the robot's first control
@@ -201,7 +208,7 @@ class RealtimeEngine:
         self.faults.log(tick, kind, robots)
 
     def sensed(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
-        """What the robots sense of their own state at `tick` (orchestrator.sensing: the
+        """What the robots sense of their own state at `tick` (orchestrator.sim.sensing: the
         true state plus the scenario's keyed localisation noise, as in the other engines)."""
         return sense(self.scn.sensing, self.scn.seed, tick, self.world.x, self.world.v)
 
@@ -218,7 +225,7 @@ class RealtimeEngine:
             self.state_tick[i] = c.state_tick
             self.u[i] = c.u
             self.rho[i] = c.rho
-            self.counts[i] = [c.counts[k] for k in lockstep.REALTIME_COUNTS]
+            self.counts[i] = [c.counts[k] for k in messages.REALTIME_COUNTS]
 
     def _account(self, tick: int) -> None:
         """Pairs for the collision log and the ages of the controls used at `tick`."""
@@ -281,7 +288,7 @@ class RealtimeEngine:
 
     def ledger(self, ticks: int, wall: float) -> dict[str, Any]:
         """The run's real-time ledger: schedule, control ages, the robots' counts."""
-        per_robot = dict(zip(lockstep.REALTIME_COUNTS, self.counts.T.tolist(), strict=True))
+        per_robot = dict(zip(messages.REALTIME_COUNTS, self.counts.T.tolist(), strict=True))
         totals = {k: int(sum(v)) for k, v in per_robot.items()}
         in_range = totals["received"] - totals["out_of_range"] - totals["reordered"]
         totals["loss_fraction"] = totals["lost"] / in_range if in_range else None

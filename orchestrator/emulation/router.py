@@ -31,7 +31,7 @@ from pathlib import Path
 
 import zenoh
 
-from common import security, zenohconf
+from fluidswarm.common import security, zenohconf
 
 STATUS_EVERY_S = 30.0
 RESOLVE_WAIT_S = 60.0

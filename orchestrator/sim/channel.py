@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from agent.radio import Radio, within_range
-from common.faults import ChannelState
-from orchestrator.proximity import Pairs
+from fluidswarm.agent.radio import Radio, within_range
+from fluidswarm.common.faults import ChannelState
+from fluidswarm.orchestrator.sim.proximity import Pairs
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common import streams
-from common.scenario import Sensing
+from fluidswarm.common import streams
+from fluidswarm.common.scenario import Sensing
 
 _AXES = np.arange(2)
 

@@ -1,0 +1,122 @@
+"""Starting an emulation: the run's router (or a client of deployed ones), the field
+service and the robot processes, their admission, and the guarantee that every child is
+stopped on leaving, whatever happened (also on Ctrl-C and SIGTERM)."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from fluidswarm.common import zenohconf
+from fluidswarm.common.scenario import Scenario, ScenarioError
+from fluidswarm.orchestrator.emulation.fleet import FIELDSVC, TICK_DEADLINE_S, Fleet
+from fluidswarm.orchestrator.emulation.lockstep import ProcessEngine
+from fluidswarm.orchestrator.sim.engine import DirectionField
+from fluidswarm.orchestrator.supervision import (
+    Children,
+    free_endpoint,
+    raise_interrupt,
+)
+
+
+@contextlib.contextmanager
+def launched(
+    scn: Scenario,
+    field: DirectionField,
+    scenario_file: Path,
+    out_dir: Path,
+    listen: str | None = None,
+    log: Callable[[str], None] = print,
+    deadline: float = TICK_DEADLINE_S,
+    **external: Any,
+) -> Iterator[ProcessEngine]:
+    """A ProcessEngine with its router, field service and robot processes running;
+    every child is stopped on leaving, whatever happened (also on KeyboardInterrupt).
+
+    scenario_file: the resolved scenario as TOML (the field service's input).
+    external: connect, spawn_robots, spawn_fieldsvc of fleet_launched (deployments).
+    """
+    with fleet_launched(scn, scenario_file, out_dir, listen, log, **external) as fleet:
+        fleet.deadline = deadline
+        yield ProcessEngine(scn, field, fleet)
+
+
+@contextlib.contextmanager
+def fleet_launched(
+    scn: Scenario,
+    scenario_file: Path,
+    out_dir: Path,
+    listen: str | None = None,
+    log: Callable[[str], None] = print,
+    *,
+    mode: str = "lockstep",
+    time_scale: float = 1.0,
+    make_fleet: Callable[[zenoh.Session, str, Scenario, Callable[[], None]], Fleet] = Fleet,
+    connect: Sequence[str] = (),
+    spawn_robots: bool = True,
+    spawn_fieldsvc: bool = True,
+) -> Iterator[Fleet]:
+    """The router, the field service and the robot processes of a run, the robots admitted
+    in `mode` (with `time_scale` for "realtime"), as a Fleet made by make_fleet(session,
+    run, scn, check); on leaving the robots are told to stop and every child is stopped,
+    whatever happened (also on KeyboardInterrupt).
+
+    Deployments (docker/, orchestrator/deploy.py) start some of these elsewhere: with
+    `connect` the orchestrator is a client of the router(s) there instead of opening its
+    own; without spawn_robots it waits for scn.swarm.count robots to join (anonymous,
+    slots given on joining, as always), without spawn_fieldsvc for a field service to
+    answer. A robot it did not start is killed by a KILLED stop and is not restarted;
+    field outages need the field service and the robots started here."""
+    if not (spawn_fieldsvc and spawn_robots) and any(f.kind == "field_outage" for f in scn.faults):
+        raise ScenarioError(
+            "field_outage faults need the robots and field service started by the run"
+        )
+    endpoint = connect[0] if connect else listen or free_endpoint()
+    run = scn.name
+    children = Children(out_dir / "processes")
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, raise_interrupt)
+    try:
+        conf = (
+            zenohconf.client_config(list(connect))
+            if connect
+            else zenohconf.router_config([endpoint])
+        )
+        with zenoh.open(conf) as session:
+            log(f"processes: {'client of' if connect else 'router on'} {endpoint}, run {run}")
+            fleet = make_fleet(session, run, scn, children.check)
+            argv_connect = ["--connect", endpoint]
+            # Faults act on the processes (None: on robots it does not own, see above).
+            fleet.children = children if spawn_robots else None
+            fleet._agent_argv = ["agent", *argv_connect, "--run", run]
+            t0 = time.perf_counter()  # from the first spawn: starting N interpreters is most of it
+            if spawn_fieldsvc:
+                children.start(
+                    FIELDSVC,
+                    # No polling after a query: with N robots on 2 cores it steals their CPU.
+                    ["fieldsvc", str(scenario_file), *argv_connect, "--run", run, "--spin-us", "0"],
+                    stops_itself=False,
+                )
+            for i in range(fleet.n if spawn_robots else 0):
+                children.start(f"agent-{i:04d}", ["agent", *argv_connect, "--run", run])
+            fleet.wait_field()
+            fleet.admit(mode=mode, time_scale=time_scale)
+            children.tolerated.update(n for n in children.procs if n != FIELDSVC)
+            log(
+                f"processes: field service and {fleet.n} robots up in "
+                f"{time.perf_counter() - t0:.1f} s"
+            )
+            try:
+                yield fleet
+            finally:
+                fleet.stop("run over")
+                children.stop()
+    finally:
+        children.stop(grace=0.0)
+        signal.signal(signal.SIGTERM, previous)

@@ -1,0 +1,173 @@
+"""Child processes and signals: how a run, a sweep and a deployment start their
+children, stop them (wait, then signal, then SIGKILL) and turn SIGTERM into the same
+clean stop as Ctrl-C. Nothing here knows what the children do."""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from fluidswarm.common import zenohconf
+
+STOP_GRACE_S = 5.0
+"""How long children get to exit after the stop message or SIGTERM before SIGKILL."""
+
+
+class EmulationError(RuntimeError):
+    """A robot or the field service failed or never answered: the run cannot go on."""
+
+
+def free_endpoint() -> str:
+    """tcp/127.0.0.1:<a port free right now> (loopback only)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class Children:
+    """The child processes of a run; `stop` ends each: wait, SIGTERM, then SIGKILL."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.argv: dict[str, list[str]] = {}
+        self.tolerated: set[str] = set()  # may exit during the run (robots once admitted)
+        self._services: list[str] = []
+        self._logs: list[Any] = []
+
+    def start(self, name: str, argv: list[str], *, stops_itself: bool = True) -> None:
+        """Start `fluidswarm ARGV...` (again, if `name` ran before: its log goes on); one
+        that does not stop by itself at the end of a run (a service) is sent SIGTERM as
+        soon as `stop` is called."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.log_dir / f"{name}.log", "ab")
+        self._logs.append(log)
+        self.argv[name] = argv
+        # Own session: a terminal's Ctrl-C reaches the orchestrator only, which stops
+        # the children in order.
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+            env=_child_env(),
+        )
+        if not stops_itself and name not in self._services:
+            self._services.append(name)
+
+    def by_pid(self, pid: int) -> str | None:
+        return next((n for n, p in self.procs.items() if p.pid == pid), None)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL a child and reap it: it dies at once, without any cleanup of its own."""
+        p = self.procs[name]
+        self.tolerated.add(name)
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+
+    def terminate(self, name: str) -> None:
+        """SIGTERM a child and wait for it (SIGKILL after STOP_GRACE_S)."""
+        p = self.procs[name]
+        self.tolerated.add(name)
+        self._terminate(p)
+        try:
+            p.wait(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+    def restart(self, name: str) -> None:
+        """Start a stopped child again with its argv."""
+        self.tolerated.discard(name)
+        self.start(name, self.argv[name], stops_itself=name not in self._services)
+
+    def check(self) -> None:
+        """EmulationError naming any child that has exited and was not allowed to."""
+        dead = {
+            n: p.returncode
+            for n, p in self.procs.items()
+            if p.poll() is not None and n not in self.tolerated
+        }
+        if dead:
+            first = sorted(dead)[0]
+            raise EmulationError(
+                f"{len(dead)} child process(es) exited during the run, e.g. {first} with "
+                f"code {dead[first]} (see {self.log_dir / (first + '.log')})"
+            )
+
+    def stop(self, grace: float = STOP_GRACE_S) -> None:
+        """Give every child `grace` s to exit (services get SIGTERM at once), then
+        SIGTERM, then SIGKILL after STOP_GRACE_S."""
+        for name in self._services:
+            self._terminate(self.procs[name])
+        escalate(list(self.procs.values()), [(None, grace), (signal.SIGTERM, STOP_GRACE_S)])
+        for log in self._logs:
+            log.close()
+
+    @staticmethod
+    def _terminate(p: subprocess.Popen) -> None:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+
+
+def _child_env() -> dict[str, str]:
+    """This process's environment without its zenoh credentials: a child never acts
+    with the orchestrator's role (docs/security.md)."""
+    secret = (zenohconf.USER_ENV, zenohconf.PASSWORD_ENV)
+    return {k: v for k, v in os.environ.items() if k not in secret}
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: Linux sends it SIGKILL when the orchestrator dies
+    (PR_SET_PDEATHSIG), so even a SIGKILLed orchestrator leaves no child behind."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+PR_SET_PDEATHSIG = 1
+
+
+def escalate(procs: Sequence[subprocess.Popen], steps: Sequence[tuple[int | None, float]]) -> None:
+    """Stop processes: for each (signal, grace) step send the signal (None: none) to every
+    one still running and wait up to `grace` s for all of them; then SIGKILL whatever is
+    left, and reap every one."""
+    for sig, grace in steps:
+        if sig is not None:
+            for p in procs:
+                if p.poll() is None:
+                    p.send_signal(sig)
+        deadline = time.monotonic() + grace
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+
+
+def raise_interrupt(_signum: int, _frame: Any) -> None:
+    """A signal handler that stops like Ctrl-C does."""
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """Inside the block SIGTERM raises KeyboardInterrupt, like Ctrl-C."""
+    previous = signal.signal(signal.SIGTERM, raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
