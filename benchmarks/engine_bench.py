@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from fluidswarm.common.scenario import Scenario, scenario_from_dict
 from fluidswarm.fieldsvc.field import Field
-from fluidswarm.orchestrator.sim.engine import Engine
+from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 SIZES = (81, 324, 1000, 10_000)
 TICKS = {81: 2000, 324: 1000, 1000: 300, 10_000: 60}
@@ -67,7 +67,7 @@ def measure(n: int, ticks: int, warmup: int, repeat: int) -> dict:
     t0 = time.perf_counter()
     field = Field.from_scenario(scn)
     field_seconds = time.perf_counter() - t0
-    engine = Engine(scn, field)
+    engine = inproc_engine(scn, field)
     engine.run(ticks=warmup)
     rates = sorted(engine.run(ticks=ticks).ticks_per_second for _ in range(repeat))
     return {

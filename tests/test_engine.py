@@ -15,7 +15,8 @@ from fluidswarm.agent.controller import RobotState, control
 from fluidswarm.agent.sph import kernel
 from fluidswarm.common.scenario import scenario_from_dict
 from fluidswarm.orchestrator.commands import run as run_command
-from fluidswarm.orchestrator.sim.engine import Engine, Frames
+from fluidswarm.orchestrator.sim.engine import Frames
+from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 BASE = {
     "name": "t",
@@ -49,7 +50,7 @@ def scenario(**changes: object):
 
 
 def run(scn, field=None, ticks: int | None = None) -> tuple[dict, object]:
-    eng = Engine(scn, field or Toward((20.0, 15.0)))
+    eng = inproc_engine(scn, field or Toward((20.0, 15.0)))
     frames = Frames(1)
     summary = eng.run(ticks=ticks, sink=frames)
     return frames.arrays(scn.time.dt), summary
@@ -88,13 +89,13 @@ def test_a_robot_out_of_range_leaves_the_others_bit_identical() -> None:
 
 def test_beacons_arrive_one_tick_after_they_are_sent() -> None:
     scn = scenario()
-    eng = Engine(scn, Toward((20.0, 15.0)))
+    eng = inproc_engine(scn, Toward((20.0, 15.0)))
     frames = Frames(1)
     eng.step(frames)  # tick 0: nobody has heard anything yet
     m = scn.sph.mass
     np.testing.assert_array_equal(frames.rho[0], np.full(16, m * kernel(np.zeros(1), 1.0)[0]))
     eng.deliver()  # what step 1 does first
-    nbrs = eng.radio.inbox(1)
+    nbrs = eng.robots.radio.inbox(1)
     assert nbrs.valid.sum(0).min() >= 3  # a corner of the 4 x 4 grid hears 3+ robots
     assert np.all(nbrs.age[nbrs.valid] == 1)
     eng.step(frames)
@@ -125,22 +126,22 @@ def test_ledger_accounts_for_every_beacon() -> None:
 @pytest.mark.parametrize("network", [{}, NOISY])
 def test_each_robot_alone_equals_the_batch_mid_run(network: dict) -> None:
     scn = scenario(network=network)
-    eng = Engine(scn, Toward((20.0, 15.0)))
+    eng = inproc_engine(scn, Toward((20.0, 15.0)))
     for _ in range(60):
         eng.step()
-    nbrs = eng.radio.inbox(eng.tick)
+    nbrs = eng.robots.radio.inbox(eng.tick)
     x, v = eng.world.x, eng.world.v
-    direction = eng.field.direction(x)
-    batch = control(eng.params, RobotState(x, v, eng.rho), nbrs, direction)
+    direction = eng.robots.field.direction(x)
+    batch = control(eng.robots.params, RobotState(x, v, eng.rho), nbrs, direction)
     assert nbrs.valid.sum(0).max() >= 5
     for i in range(eng.n):
         k = int(nbrs.valid[:, i].sum())
         assert np.array_equal(np.flatnonzero(nbrs.valid[:, i]), np.arange(k))
         one = control(
-            eng.params,
+            eng.robots.params,
             RobotState(x[i : i + 1], v[i : i + 1], eng.rho[i : i + 1]),
             nbrs.robot(i),
-            eng.field.direction(x[i : i + 1]),
+            eng.robots.field.direction(x[i : i + 1]),
         )
         assert one.u.tobytes() == batch.u[i : i + 1].tobytes()
         assert one.beacon.tobytes() == batch.beacon[i : i + 1].tobytes()
@@ -195,9 +196,9 @@ grid_spacing = 0.1
 
 def test_a_run_in_two_halves_equals_one_run() -> None:
     scn = scenario(network=NOISY, sph={"density": "continuity"})
-    whole = Engine(scn, Toward((20.0, 15.0)))
+    whole = inproc_engine(scn, Toward((20.0, 15.0)))
     whole.run(ticks=100)
-    halves = Engine(scn, Toward((20.0, 15.0)))
+    halves = inproc_engine(scn, Toward((20.0, 15.0)))
     halves.run(ticks=50)  # its final evaluation must not change the state
     halves.run(ticks=50)
     assert halves.world.x.tobytes() == whole.world.x.tobytes()

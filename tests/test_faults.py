@@ -10,6 +10,7 @@ import pytest
 from fluidswarm.common.faults import ChannelState, Schedule, Zone, crosses, pick, tick_at
 from fluidswarm.common.scenario import ScenarioError, scenario_from_dict
 from fluidswarm.orchestrator.sim.engine import Engine, Frames
+from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 BASE = {
     "name": "t",
@@ -41,7 +42,7 @@ def scenario(faults: list[dict], **changes: object):
 
 
 def run(scn) -> tuple[dict, Engine, dict]:
-    eng = Engine(scn, Toward((20.0, 15.0)))
+    eng = inproc_engine(scn, Toward((20.0, 15.0)))
     frames = Frames(1)
     summary = eng.run(sink=frames)
     return frames.arrays(scn.time.dt), eng, summary.ledger
@@ -141,7 +142,7 @@ def test_during_a_field_outage_robots_keep_their_last_direction() -> None:
             return super().direction(xy)
 
     scn = scenario([{"kind": "field_outage", "at": 0.4, "duration": 0.2}])
-    eng = Engine(scn, Counting((20.0, 15.0)))
+    eng = inproc_engine(scn, Counting((20.0, 15.0)))
     eng.run()
     assert Counting.calls == 100 - 20
     assert eng.faults.field_failures.tolist() == [20] * 16
@@ -157,7 +158,7 @@ def test_channel_zone_and_partition_decide_what_is_heard() -> None:
         {"kind": "partition", "at": 0.5, "duration": 0.2, "line": wall},
     ]
     scn = scenario(faults, time={"dt": 0.01, "duration": 0.8})
-    eng = Engine(scn, Toward((20.0, 15.0)))
+    eng = inproc_engine(scn, Toward((20.0, 15.0)))
     frames = Frames(1)
     heard_from: dict[int, np.ndarray] = {}
 
@@ -165,7 +166,7 @@ def test_channel_zone_and_partition_decide_what_is_heard() -> None:
         eng.step(frames)
         if k in (15, 60):
             eng.deliver()
-            nbrs = eng.radio.inbox(k + 1)
+            nbrs = eng.robots.radio.inbox(k + 1)
             # Beacon column 0 is the sender's x; fresh (age 1) beacons only.
             fresh = nbrs.valid & (nbrs.age == 1)
             heard_from[k] = np.where(fresh, nbrs.beacons[0], np.nan)

@@ -18,11 +18,13 @@ from fluidswarm.agent.radio import Radio, RadioModel
 from fluidswarm.agent.realtime import RealtimeRadio, RealtimeTiming
 from fluidswarm.common import messages, streams, wire
 from fluidswarm.common.geometry import start_positions
-from fluidswarm.common.scenario import load_scenario, parse_override
+from fluidswarm.common.scenario import Scenario, load_scenario, parse_override
 from fluidswarm.orchestrator import cli
-from fluidswarm.orchestrator.emulation.realtime import RealtimeEngine
+from fluidswarm.orchestrator.emulation.realtime import RealtimeRobots
 from fluidswarm.orchestrator.lab.metrics import curve_distance
 from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.sim.clock import WallClock
+from fluidswarm.orchestrator.sim.engine import Engine
 from fluidswarm.orchestrator.sim.physics import World
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -236,7 +238,7 @@ class FakeFleet:
         self.noise: list[float] = []  # largest |sensed x - true x| of each state (m)
         self._tick = -1
 
-    def publish(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
+    def publish_newest(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
         self.published.append(tick)
         self.noise.append(float(np.abs(x - true_x).max()))
         self._tick = tick
@@ -251,8 +253,15 @@ class FakeFleet:
     def take_rejoined(self) -> list[int]:
         return []
 
-    def take(self) -> list[messages.RealtimeControl]:
+    def take_newest(self) -> list[messages.RealtimeControl]:
         return self.script.pop(self._tick, [])
+
+
+def realtime_engine(scn: Scenario, fleet: FakeFleet, clock: FakeClock) -> Engine:
+    """The real-time engine around a fake fleet, on a fake clock."""
+    robots = RealtimeRobots(scn, fleet, clock=clock)  # type: ignore[arg-type]
+    wall = WallClock(scn.time.dt, fleet.time_scale, clock=clock, sleep=clock.sleep)
+    return Engine(scn, robots, fleet.x0, wall)
 
 
 def rt_control(slot: int, loop: int, state_tick: int, u: tuple) -> messages.RealtimeControl:
@@ -269,7 +278,7 @@ def test_physics_holds_the_latest_control_and_counts_overruns_and_ages() -> None
         6: [rt_control(0, 1, 5, (0.0, 2.0)), rt_control(0, 0, 1, (9.0, 9.0))],  # stale 2nd
     }
     fleet = FakeFleet(scn, clock, script)
-    engine = RealtimeEngine(scn, None, fleet, clock=clock, sleep=clock.sleep)
+    engine = realtime_engine(scn, fleet, clock)
     summary = engine.run(ticks=12)
     assert fleet.published == list(range(12))
     # The same physics with the held controls: zero, then (1, 0) from tick 2, (0, 2) from 6.
@@ -304,7 +313,7 @@ def test_states_carry_the_sensing_noise_and_the_true_position() -> None:
     )
     clock = FakeClock()
     fleet = FakeFleet(scn, clock, {})
-    RealtimeEngine(scn, None, fleet, clock=clock, sleep=clock.sleep).run(ticks=3)
+    realtime_engine(scn, fleet, clock).run(ticks=3)
     assert len(fleet.noise) == 3 and 0.0 < min(fleet.noise) and max(fleet.noise) < 0.5
 
 

@@ -11,7 +11,6 @@ key (dotted, TOML value); the record shows the resolved values.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 import time
 from pathlib import Path
@@ -22,16 +21,11 @@ from tqdm import tqdm
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.fieldsvc.field import Field
 from fluidswarm.orchestrator.commands.options import add_scenario_options, resolve
-from fluidswarm.orchestrator.emulation import fleet, realtime
-from fluidswarm.orchestrator.emulation.launch import launched
+from fluidswarm.orchestrator.engines import add_engine_options, open_engine, spec_from_args
 from fluidswarm.orchestrator.lab.figures import render_figures
 from fluidswarm.orchestrator.lab.metrics import compute_metrics
 from fluidswarm.orchestrator.lab.record import RunRecorder
-from fluidswarm.orchestrator.sim.engine import Engine, RunSummary
-
-ENGINES = ("inproc", "processes")
-"""How the robots run: all in this process, or one process each in lock-step
-(orchestrator.emulation); both give the same trajectory bits."""
+from fluidswarm.orchestrator.sim.engine import RunSummary
 
 SUMMARY_KEYS = (
     "in_band_fraction",
@@ -52,65 +46,7 @@ SUMMARY_KEYS = (
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument("--out", type=Path, required=True, help="run record directory")
-    parser.add_argument(
-        "--engine", choices=ENGINES, default="inproc", help="how the robots run (default inproc)"
-    )
-    parser.add_argument(
-        "--listen",
-        metavar="ENDPOINT",
-        help="--engine processes: the run's zenoh router endpoint "
-        "(default tcp/127.0.0.1:<a free port>)",
-    )
-    parser.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="--engine processes: be a client of the zenoh router at ENDPOINT (e.g. "
-        "`fluidswarm router` in a container) instead of opening one (repeatable)",
-    )
-    parser.add_argument(
-        "--external-robots",
-        action="store_true",
-        help="--engine processes: start no robot processes; wait for swarm.count robots "
-        "(`fluidswarm agent`, e.g. containers) to join",
-    )
-    parser.add_argument(
-        "--external-fieldsvc",
-        action="store_true",
-        help="--engine processes: start no field service; wait for one to answer",
-    )
-    timing = parser.add_mutually_exclusive_group()
-    timing.add_argument(
-        "--lockstep",
-        dest="realtime",
-        action="store_false",
-        default=False,
-        help="--engine processes: lock-step ticks, the in-process trajectory bits (default)",
-    )
-    timing.add_argument(
-        "--realtime",
-        dest="realtime",
-        action="store_true",
-        help="--engine processes: physics on the wall clock, zero-order hold on the "
-        "latest controls, robots on their own loops, latency in ms (not repeatable)",
-    )
-    parser.add_argument(
-        "--time-scale",
-        type=float,
-        default=realtime.DEFAULT_TIME_SCALE,
-        metavar="S",
-        help="--realtime: simulated seconds per wall second "
-        f"(default {realtime.DEFAULT_TIME_SCALE:g})",
-    )
-    parser.add_argument(
-        "--deadline",
-        type=float,
-        default=fleet.TICK_DEADLINE_S,
-        metavar="S",
-        help="--lockstep: wall seconds a robot has for its control before it is held at "
-        f"zero acceleration for the tick and counted (default {fleet.TICK_DEADLINE_S:g})",
-    )
+    add_engine_options(parser)
     add_scenario_options(parser, "network.loss=0.2")
     parser.add_argument(
         "--record-every", type=int, default=10, metavar="N", help="keep every N-th tick (10)"
@@ -120,15 +56,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.realtime and args.engine != "processes":
-        print("fluidswarm run: --realtime needs --engine processes", file=sys.stderr)
-        return 2
+    spec = spec_from_args(args)
     scn = resolve(args)
-    external = {
-        "connect": args.connect,
-        "spawn_robots": not args.external_robots,
-        "spawn_fieldsvc": not args.external_fieldsvc,
-    }
     t0 = time.perf_counter()
     field = Field.from_scenario(scn)
     field_note = f"field: {field.info.source} in {time.perf_counter() - t0:.2f} s"
@@ -138,34 +67,9 @@ def main(args: argparse.Namespace) -> int:
             recorder.write_log(f"warning: {warning}")
             print(f"fluidswarm run: warning: {warning}", file=sys.stderr)
         recorder.write_log(field_note)
-        if args.engine == "processes":
-            scenario_file = args.out / "scenario.toml"  # the recorder wrote the resolved one
-            if args.realtime:
-                launch = realtime.launched(
-                    scn,
-                    field,
-                    scenario_file,
-                    args.out,
-                    args.listen,
-                    recorder.write_log,
-                    time_scale=args.time_scale,
-                    **external,
-                )
-            else:
-                launch = launched(
-                    scn,
-                    field,
-                    scenario_file,
-                    args.out,
-                    args.listen,
-                    log=recorder.write_log,
-                    deadline=args.deadline,
-                    **external,
-                )
-        else:
-            launch = contextlib.nullcontext(Engine(scn, field))
+        scenario_file = args.out / "scenario.toml"  # the recorder wrote the resolved one
         with (
-            launch as engine,
+            open_engine(spec, scn, field, args.out, scenario_file, recorder.write_log) as engine,
             tqdm(
                 total=scn.ticks, unit="tick", disable=args.quiet, desc=scn.name, leave=False
             ) as bar,

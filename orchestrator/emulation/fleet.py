@@ -11,6 +11,7 @@ control never counts as the robot's for the tick (docs/security.md).
 from __future__ import annotations
 
 import hmac
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -30,9 +31,6 @@ from fluidswarm.orchestrator.supervision import (
 
 JOIN_TIMEOUT_S = 120.0
 """Starting Python, numpy and zenoh in N processes on 2 cores takes a while."""
-TICK_DEADLINE_S = 10.0
-"""Lock-step: a robot whose control has not come this long after its state is held at zero
-acceleration for the tick and counted (a deadline miss); the run goes on."""
 TOKEN_WAIT_S = 5.0
 """How long a kill or an outage waits for zenoh to see the process gone."""
 FIELDSVC = "fieldsvc"
@@ -49,6 +47,15 @@ it doubles while the queue stays empty, up to IDLE_MAX_S: the robots need the CP
 than the orchestrator needs to notice the last control of a tick at once."""
 IDLE_MAX_S = 0.001
 CONTROL_QUEUE = 1 << 16
+CONTROL_RING = 1 << 14
+"""Controls the real-time ring keeps between two ticks (at most one per robot and state
+are sent, so it only overflows, dropping the oldest, after a long stall)."""
+DROP = {
+    "congestion_control": zenoh.CongestionControl.DROP,
+    "reliability": zenoh.Reliability.RELIABLE,
+    "express": True,
+}
+"""Publisher options of the real-time states: drop rather than block, do not batch."""
 
 
 class Fleet:
@@ -56,8 +63,23 @@ class Fleet:
     controls in (refused unless they carry their slot's secret)."""
 
     def __init__(
-        self, session: zenoh.Session, run: str, scn: Scenario, check: Callable[[], None]
+        self,
+        session: zenoh.Session,
+        run: str,
+        scn: Scenario,
+        check: Callable[[], None],
+        mode: str = "lockstep",
+        time_scale: float = 1.0,
+        deadline: float = math.inf,
     ) -> None:
+        """mode: "lockstep" or "realtime" (with time_scale, simulated s per wall s): what
+        the robots are told in their assignments, and how states go out and controls
+        come in (`exchange` in lock-step; `publish_newest` and `take_newest` in real
+        time). deadline: lock-step wall seconds a robot has for a control before it is
+        held at zero acceleration for the tick and counted (a deadline miss)."""
+        if mode not in messages.MODES:
+            raise ValueError(f"mode must be one of {messages.MODES}, not {mode!r}")
+        self.mode, self.time_scale = mode, time_scale
         self.session = session
         self.run = run
         self.scn = scn
@@ -66,10 +88,9 @@ class Fleet:
         self.n = len(self.x0)
         self.counts = wire.MessageCounts()
         self.unexpected = 0  # well-formed controls for a tick not being waited for
-        self.deadline = TICK_DEADLINE_S
+        self.deadline = deadline
         self.children: Children | None = None  # set when the orchestrator owns the processes
         self._agent_argv: list[str] = []  # how to start one more robot process
-        self.mode, self.time_scale = "lockstep", 1.0  # set by admit
         self.zids: list[str] = []  # by slot
         self.pids = np.zeros(self.n, np.int64)
         self.robot_malformed = np.zeros(self.n, np.int64)
@@ -91,12 +112,16 @@ class Fleet:
         self._hellos = session.declare_subscriber(
             wire.hello_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
         )
-        # Controls wait in a FifoChannel that the main thread polls. Not a Python
-        # callback: this process is the router, and a callback would make zenoh's
-        # threads wait for the GIL whenever the main thread works.
-        self._controls = session.declare_subscriber(
-            wire.control_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
+        # Controls wait in a channel that the main thread polls. Not a Python callback:
+        # this process is the router, and a callback would make zenoh's threads wait for
+        # the GIL whenever the main thread works. In real time a ring: it never blocks
+        # the router, and after a long stall only the oldest controls are lost.
+        handler = (
+            zenoh.handlers.FifoChannel(CONTROL_QUEUE)
+            if mode == "lockstep"
+            else zenoh.handlers.RingChannel(CONTROL_RING)
         )
+        self._controls = session.declare_subscriber(wire.control_pattern(run), handler)
         # No Python callback here either: one that waits for the GIL inside zenoh while
         # the main thread waits inside zenoh deadlocked a 324-robot start-up.
         # Join tokens are tracked from this subscriber (with the tokens that exist
@@ -107,9 +132,23 @@ class Fleet:
         self._liveliness = session.liveliness().declare_subscriber(
             wire.join_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE), history=True
         )
+        # Lock-step states and every stop message: blocking, nothing may be dropped.
         self._states = [
             session.declare_publisher(wire.state_key(run, i), **BLOCK) for i in range(self.n)
         ]
+        # Real-time states: dropped rather than blocked (only the newest matters, and a
+        # blocked put would stall the physics clock, and possibly the router, zenoh issue
+        # #1876, for every robot because of one slow link); a dropped state is superseded
+        # one tick later.
+        self._newest = (
+            [session.declare_publisher(wire.state_key(run, i), **DROP) for i in range(self.n)]
+            if mode == "realtime"
+            else []
+        )
+        net = scn.network
+        # The channel every real-time state carries (lock-step's radio reads it; a
+        # real-time robot takes its channel from the scenario: no channel faults there).
+        self.channel = ChannelState(net.loss, net.latency, net.jitter)
 
     def _notice_hellos(self) -> None:
         """Take the hellos that arrived: the first secret of a zid is its secret."""
@@ -198,9 +237,7 @@ class Fleet:
             time.sleep(0.1)
         raise EmulationError(f"no field service answered on {wire.field_key(self.run)}")
 
-    def admit(
-        self, timeout: float = JOIN_TIMEOUT_S, mode: str = "lockstep", time_scale: float = 1.0
-    ) -> list[str]:
+    def admit(self, timeout: float = JOIN_TIMEOUT_S) -> list[str]:
         """Wait for n join tokens with a hello; slot i goes to the i-th zid in sorted order
         (the slot only routes messages and indexes records, the control law never reads
         it), starts at start position i and takes that zid's secret. Returns the zids by
@@ -222,12 +259,12 @@ class Fleet:
                 + (f" ({silent} more without a hello: an older robot program?)" if silent else "")
             )
         zids = zids[: self.n]
-        self.zids, self.mode, self.time_scale = zids, mode, time_scale
+        self.zids = zids
         # Every slot is bound before any assignment (which names its zid) is published.
         self.slot_secrets = [self.secrets[zid] for zid in zids]
         text = robot_scenario(self.scn)
         for slot, zid in enumerate(zids):
-            a = messages.Assignment(slot, self.n, text, self.x0[slot], mode, time_scale)
+            a = messages.Assignment(slot, self.n, text, self.x0[slot], self.mode, self.time_scale)
             self.session.put(
                 wire.assign_key(self.run, zid),
                 messages.encode_assignment(a),
@@ -313,6 +350,37 @@ class Fleet:
             self.late[c.slot] = c.late
             self.late_from[c.slot] = c.late_from
         return u, rho, got
+
+    def publish_newest(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
+        """Real time: state_tick of every robot, sensed x, v and true x, each (n, 2)."""
+        for i, pub in enumerate(self._newest):
+            # heard_x (lock-step's position at tick - 1) is not read by a real-time robot.
+            t = true_x[i]
+            pub.put(messages.encode_state(tick, x[i], v[i], t, heard_x=t, channel=self.channel))
+
+    def take_newest(self) -> list[messages.RealtimeControl]:
+        """Real time: every well-formed control with its slot's secret that has arrived
+        (malformed and refused ones are counted)."""
+        out = []
+        while (sample := self._controls.handler.try_recv()) is not None:
+            try:
+                c = messages.decode_realtime_control(sample.payload.to_bytes())
+                if c.slot >= self.n:
+                    raise wire.MalformedMessage(f"slot {c.slot} out of range")
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                continue
+            if not self.authentic(c.slot, c.secret):
+                continue  # not the slot's robot: never held, never counted as its control
+            self.counts.count_ok()
+            out.append(c)
+        return out
+
+    def poll(self) -> None:
+        """EmulationError if a child that must live died (the field service); note the
+        robots whose liveliness token vanished (in `gone`)."""
+        self.check()
+        self._notice_departures()
 
     def kill(self, slot: int) -> None:
         """The robot's process dies now: SIGKILL if it is our child, else a KILLED stop

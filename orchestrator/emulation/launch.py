@@ -5,46 +5,21 @@ stopped on leaving, whatever happened (also on Ctrl-C and SIGTERM)."""
 from __future__ import annotations
 
 import contextlib
-import signal
+import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
 from fluidswarm.common import zenohconf
 from fluidswarm.common.scenario import Scenario, ScenarioError
-from fluidswarm.orchestrator.emulation.fleet import FIELDSVC, TICK_DEADLINE_S, Fleet
-from fluidswarm.orchestrator.emulation.lockstep import ProcessEngine
-from fluidswarm.orchestrator.sim.engine import DirectionField
+from fluidswarm.orchestrator.emulation.fleet import FIELDSVC, Fleet
 from fluidswarm.orchestrator.supervision import (
     Children,
     free_endpoint,
-    raise_interrupt,
+    sigterm_interrupts,
 )
-
-
-@contextlib.contextmanager
-def launched(
-    scn: Scenario,
-    field: DirectionField,
-    scenario_file: Path,
-    out_dir: Path,
-    listen: str | None = None,
-    log: Callable[[str], None] = print,
-    deadline: float = TICK_DEADLINE_S,
-    **external: Any,
-) -> Iterator[ProcessEngine]:
-    """A ProcessEngine with its router, field service and robot processes running;
-    every child is stopped on leaving, whatever happened (also on KeyboardInterrupt).
-
-    scenario_file: the resolved scenario as TOML (the field service's input).
-    external: connect, spawn_robots, spawn_fieldsvc of fleet_launched (deployments).
-    """
-    with fleet_launched(scn, scenario_file, out_dir, listen, log, **external) as fleet:
-        fleet.deadline = deadline
-        yield ProcessEngine(scn, field, fleet)
 
 
 @contextlib.contextmanager
@@ -57,17 +32,17 @@ def fleet_launched(
     *,
     mode: str = "lockstep",
     time_scale: float = 1.0,
-    make_fleet: Callable[[zenoh.Session, str, Scenario, Callable[[], None]], Fleet] = Fleet,
+    deadline: float = math.inf,
     connect: Sequence[str] = (),
     spawn_robots: bool = True,
     spawn_fieldsvc: bool = True,
 ) -> Iterator[Fleet]:
     """The router, the field service and the robot processes of a run, the robots admitted
-    in `mode` (with `time_scale` for "realtime"), as a Fleet made by make_fleet(session,
-    run, scn, check); on leaving the robots are told to stop and every child is stopped,
-    whatever happened (also on KeyboardInterrupt).
+    in `mode` (with `time_scale` for "realtime"; `deadline` for lock-step), as a Fleet; on
+    leaving the robots are told to stop and every child is stopped, whatever happened
+    (also on Ctrl-C and SIGTERM).
 
-    Deployments (docker/, orchestrator/deploy.py) start some of these elsewhere: with
+    Deployments (docker/, orchestrator/deploy/compose.py) start some of these elsewhere: with
     `connect` the orchestrator is a client of the router(s) there instead of opening its
     own; without spawn_robots it waits for scn.swarm.count robots to join (anonymous,
     slots given on joining, as always), without spawn_fieldsvc for a field service to
@@ -80,9 +55,9 @@ def fleet_launched(
     endpoint = connect[0] if connect else listen or free_endpoint()
     run = scn.name
     children = Children(out_dir / "processes")
-    previous = signal.getsignal(signal.SIGTERM)
-    signal.signal(signal.SIGTERM, raise_interrupt)
-    try:
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(sigterm_interrupts())
+        stack.callback(children.stop, grace=0.0)
         conf = (
             zenohconf.client_config(list(connect))
             if connect
@@ -90,7 +65,7 @@ def fleet_launched(
         )
         with zenoh.open(conf) as session:
             log(f"processes: {'client of' if connect else 'router on'} {endpoint}, run {run}")
-            fleet = make_fleet(session, run, scn, children.check)
+            fleet = Fleet(session, run, scn, children.check, mode, time_scale, deadline)
             argv_connect = ["--connect", endpoint]
             # Faults act on the processes (None: on robots it does not own, see above).
             fleet.children = children if spawn_robots else None
@@ -106,7 +81,7 @@ def fleet_launched(
             for i in range(fleet.n if spawn_robots else 0):
                 children.start(f"agent-{i:04d}", ["agent", *argv_connect, "--run", run])
             fleet.wait_field()
-            fleet.admit(mode=mode, time_scale=time_scale)
+            fleet.admit()
             children.tolerated.update(n for n in children.procs if n != FIELDSVC)
             log(
                 f"processes: field service and {fleet.n} robots up in "
@@ -117,6 +92,3 @@ def fleet_launched(
             finally:
                 fleet.stop("run over")
                 children.stop()
-    finally:
-        children.stop(grace=0.0)
-        signal.signal(signal.SIGTERM, previous)

@@ -1,11 +1,11 @@
-"""The lock-step multi-process engine: every robot its own process, the field its own.
+"""Lock-step robot processes: the `Robots` of an emulation whose ticks wait for them.
 
-The orchestrator opens the run's zenoh router, starts `fluidswarm fieldsvc` and N
-`fluidswarm agent` processes as its clients, gives each joined robot a slot, then runs
-the in-process engine's tick (orchestrator.sim.engine) with one change: the robots' think
-step happens in their processes. Per tick k it publishes state_k to every robot, waits
-for every control_k, and integrates and records exactly as `Engine` does, so a scenario
-and seed give the same trajectory bits with either engine (tests/test_emulation.py).
+The orchestrator runs the engine's tick (orchestrator.sim.engine) with the robots'
+think step in their processes: per tick k it publishes state_k to every active robot
+(through the Fleet), waits for every control_k, and the engine integrates and records
+exactly as with in-process robots, so a scenario and seed give the same trajectory bits
+(tests/test_emulation.py). Faults act on real processes: a kill kills, a restart starts
+a new process, an outage stops the field service.
 
 The per-link ledger is accounted here by the same keyed radio model the robots' radio
 layers apply (orchestrator.sim.channel over agent.radio), with beacon contents left out:
@@ -14,106 +14,76 @@ the draws are keyed per link and tick, so it counts the decisions the robots mad
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from fluidswarm.agent.controller import BEACON_WIDTH, ControlOutput
 from fluidswarm.agent.node import MOVE_MARGIN
+from fluidswarm.agent.radio import Radio, RadioModel
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.emulation.fleet import Fleet
-from fluidswarm.orchestrator.sim.engine import DirectionField, Engine, RunSummary
+from fluidswarm.orchestrator.sim.engine import Thought, TickView
 
 
-class ProcessEngine(Engine):
-    """`Engine` whose think step runs in the robot processes of a `Fleet`, and whose
-    faults act on real processes: a kill kills, a restart starts a new process, an
-    outage stops the field service. The orchestrator's own `Radio` only keeps the
-    ledger: the same keyed decisions the robots' radio layers take, without contents."""
+class LockstepRobots:
+    """`Robots` whose think step is one exchange with the robot processes of a Fleet.
+    Its `radio` only keeps the ledger: the robots' keyed decisions, without contents."""
 
-    def __init__(self, scn: Scenario, field: DirectionField, fleet: Fleet) -> None:
-        super().__init__(scn, field)
+    def __init__(self, scn: Scenario, fleet: Fleet) -> None:
+        self.n = fleet.n
         self.fleet = fleet
+        self.radio = Radio(RadioModel.from_scenario(scn), np.arange(self.n), self.n)
         self.max_move = MOVE_MARGIN * scn.control.comm_range
         self.fast_ticks = 0  # ticks in which a robot moved farther than its cells allow
-        self._now_x = self.world.x.copy()  # true positions at this tick and the last
-        self._heard_x = self._now_x
+        self.restarts = np.zeros(self.n, np.int64)
 
-    def _apply_faults(self) -> None:
-        died = self.fleet.wait_rejoin(self.alive)
-        if back := self.fleet.take_rejoined():
-            self.faults.log(self.tick, "rejoined", back)
-        if died:
-            # Not scheduled: the process crashed or lost its link. Noticed, never waited for.
-            super()._kill(np.array(died, np.int64))
-            self.faults.events[-1]["kind"] = "died"
-        super()._apply_faults()
+    def notice(self, tick: int, alive: np.ndarray) -> tuple[list[int], list[int]]:
+        """Wait until every alive robot's token is back or it counts as dead."""
+        died = self.fleet.wait_rejoin(alive)
+        return died, self.fleet.take_rejoined()
 
-    def _kill(self, robots: np.ndarray) -> None:
-        for slot in robots[self.alive[robots]]:
+    def kill(self, slots: np.ndarray) -> None:
+        for slot in slots:
             self.fleet.kill(int(slot))
-        super()._kill(robots)
 
-    def _restart(self, robots: np.ndarray) -> None:
+    def restart(self, slots: np.ndarray, x: np.ndarray) -> np.ndarray:
         back = []
-        for slot in robots:
-            if self.alive[slot]:
-                self.fleet.kill(int(slot))
-            if self.fleet.restart(int(slot), self.world.x[slot], int(self.faults.restarts[slot])):
+        for slot, xy in zip(slots, x, strict=True):
+            if self.fleet.restart(int(slot), xy, int(self.restarts[slot])):
+                self.restarts[slot] += 1
                 back.append(slot)
-        if back:
-            super()._restart(np.array(back, np.int64))
+        self.radio.forget(np.array(back, np.int64))
+        return np.array(back, np.int64)
 
-    def _set_outage(self, down: bool) -> None:
-        if down and not self.outage:
+    def set_outage(self, down: bool) -> None:
+        if down:
             self.fleet.field_down()
-        elif self.outage and not down:
+        else:
             self.fleet.field_up()
-        super()._set_outage(down)
 
-    def _think(self) -> ControlOutput:
-        self.radio.inbox(self.tick)  # the ledger's radio releases (counts what was heard)
-        if self.outage:
-            self.faults.field_failures += self.active  # what the robots will report
-        heard_channel = self.schedule.channel_at(self.tick - 1)
-        x, v = self.sensed()
-        u, rho, got = self.fleet.exchange(
-            self.tick, x, v, self.world.x, self._heard_x, self.active, heard_channel
-        )
-        # A robot that missed the deadline is held at zero acceleration, its density kept.
-        self.active = self.active & got
-        beacon = np.zeros((self.n, BEACON_WIDTH))
-        beacon[:, 4] = rho
-        return ControlOutput(u, beacon, rho)
-
-    def _final_rho(self) -> np.ndarray:
-        self.radio.inbox(self.tick)
-        heard_channel = self.schedule.channel_at(self.tick - 1)
-        x, v = self.sensed()
-        _, rho, got = self.fleet.exchange(
-            self.tick, x, v, self.world.x, self._now_x, self.active, heard_channel
-        )
-        return np.where(self.active & got, rho, self.rho)
-
-    def step(self, sink: Any = None) -> None:
-        x0 = self.world.x
-        self._heard_x = self._now_x
-        self._now_x = x0.copy()
-        super().step(sink)
-        d = self.world.x - x0
-        if (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).max() > self.max_move * self.max_move:
+    def _exchange(self, view: TickView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self.radio.inbox(view.tick)  # the ledger's radio releases (counts what was heard)
+        d = view.true_x - view.heard_x
+        if view.tick > 0 and (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).max() > self.max_move**2:
             self.fast_ticks += 1
+        return self.fleet.exchange(
+            view.tick, view.x, view.v, view.true_x, view.heard_x, view.active, view.heard_channel
+        )
 
-    def run(self, *args: Any, **kwargs: Any) -> RunSummary:
-        summary = super().run(*args, **kwargs)
-        messages = self.fleet.messages() | {"fast_ticks": self.fast_ticks}
-        return replace(summary, ledger=summary.ledger | {"messages": messages})
+    def think(self, view: TickView) -> Thought:
+        u, rho, got = self._exchange(view)
+        field_failed = view.active if view.outage else np.zeros(self.n, bool)
+        return Thought(u, rho, got, field_failed)
 
-    def _late_beacons(self) -> dict[tuple[int, int], int]:
-        """What the robot processes last reported, per (sender, receiver)."""
-        return {
+    def final_rho(self, view: TickView) -> Thought:
+        u, rho, got = self._exchange(view)
+        return Thought(u, rho, got, np.zeros(self.n, bool))
+
+    def ledger(self) -> dict[str, Any]:
+        late = {
             (sender, receiver): count
             for receiver, pairs in enumerate(self.fleet.late_from)
             for sender, count in pairs
         }
+        messages = self.fleet.messages() | {"fast_ticks": self.fast_ticks}
+        return {"late_beacons": late, "messages": messages}

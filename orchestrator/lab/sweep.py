@@ -423,7 +423,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from fluidswarm.orchestrator import report  # matplotlib and scipy.stats: only when reporting
+    # matplotlib and scipy.stats: only when reporting
+    from fluidswarm.orchestrator.lab import report
 
     out: Path = args.out
     if args.report_only:

@@ -1,17 +1,27 @@
-"""The in-process engine: every robot's controller, the radio and the world in one process.
+"""The engine: one tick loop for every way of running the robots.
 
-One tick k (docs/architecture.md, "A lock-step tick"):
-1. each robot's radio releases the beacons due at k (sent at k-1 or earlier);
-2. each robot senses its state (the true state plus `[sensing]` noise,
-   orchestrator.sim.sensing), gets the field direction at its sensed position and
-   computes its control and beacon_k
-   (agent.controller, all robots as one batch);
-3. the channel hands beacon_k to the radios of the robots in range at k (true
-   distance), which draw loss and latency (agent.radio);
-4. the world integrates to k + 1 (orchestrator.sim.physics).
-The controller, the field sampler and the radio are elementwise or keyed per link, so
-this batch of all robots computes the same bits as one process per robot would, and a
-scenario with its seed always gives the same trajectory.
+Two parts are plugged in (docs/architecture.md, "Engines"):
+- `Robots`: where a tick's controls come from. In-process (orchestrator.sim.inproc:
+  every controller and radio of the swarm in this process, one batch), lock-step robot
+  processes (orchestrator.emulation.lockstep) or real-time robot processes
+  (orchestrator.emulation.realtime). Faults that act on robots (kill, restart, field
+  outage) go through it, so that in emulation they act on real processes.
+- `Clock`: what drives the ticks. `Unclocked` runs them back to back (lock-step: as
+  fast as the robots answer); orchestrator.sim.clock.WallClock runs them on the wall
+  clock at a time scale (real time).
+
+One tick k:
+1. the clock lets tick k begin; the fault schedule's changes of tick k act, and robots
+   the Robots noticed dead (crashed processes) die;
+2. the beacons sent at the previous tick reach the radios of the robots in range that
+   listen now (true distances; orchestrator.sim.channel over agent.radio);
+3. the Robots think: each active robot senses its state (orchestrator.sim.sensing),
+   hears what its radio released and computes its control u and beacon;
+4. the frame is recorded, the pairs are accounted (collisions), the beacons of tick k go
+   in the outbox, and the world integrates to k + 1 with the controls (orchestrator.sim.
+   physics; a robot that did not act is held at zero acceleration).
+A scenario with its seed gives the same trajectory bits with in-process and lock-step
+robots (tests/test_emulation.py): every draw is keyed, every batch operation elementwise.
 """
 
 from __future__ import annotations
@@ -23,10 +33,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from fluidswarm.agent.controller import ControllerParams, ControlOutput, RobotState, control
-from fluidswarm.agent.radio import Radio, RadioModel, squared_distance
+from fluidswarm.agent.controller import BEACON_WIDTH
+from fluidswarm.agent.radio import Radio, squared_distance
 from fluidswarm.common.faults import ChannelState, Schedule
-from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.sim.channel import Channel
 from fluidswarm.orchestrator.sim.physics import World
@@ -138,6 +147,111 @@ class RunSummary:
         return self.ticks / self.wall_seconds if self.wall_seconds > 0 else float("inf")
 
 
+@dataclass(frozen=True)
+class TickView:
+    """What the world gives the robots at tick k: for their controllers the sensed state
+    (true state plus `[sensing]` noise: x (n, 2) m, v (n, 2) m/s); for their radio
+    layers the true positions now and at the previous tick and the channel of the
+    previous tick (the beacons they hear now were sent then); who acts (alive and not
+    frozen) and whether the field service is down."""
+
+    tick: int
+    x: np.ndarray
+    v: np.ndarray
+    true_x: np.ndarray
+    heard_x: np.ndarray
+    heard_channel: ChannelState
+    active: np.ndarray
+    outage: bool
+
+
+@dataclass(frozen=True)
+class Thought:
+    """The robots' answer to a TickView: u (n, 2) m/s^2, their density rho (n,) for the
+    record, which robots answered (n,) bool (a robot that did not is held at zero
+    acceleration for the tick, its density kept), which of them got no field answer
+    (n,) bool, and the beacons (n, BEACON_WIDTH) they broadcast (None: contents not
+    known here, only that they were sent)."""
+
+    u: np.ndarray
+    rho: np.ndarray
+    answered: np.ndarray
+    field_failed: np.ndarray
+    beacon: np.ndarray | None = None
+
+
+class Robots(Protocol):
+    """Where a tick's controls come from, and what the faults on robots act on."""
+
+    n: int
+    radio: Radio | None
+    """The radio model the engine's channel feeds with each tick's beacons (true
+    distances): the robots' own radios in process, a ledger replay of the robot
+    processes' keyed decisions in lock-step, None where no per-link ledger can be kept
+    (real time)."""
+
+    def notice(self, tick: int, alive: np.ndarray) -> tuple[list[int], list[int]]:
+        """Robots that died on their own since the last tick, and robots that came back
+        (a lost link that reconnected), each sorted. Called first in every tick."""
+        ...
+
+    def kill(self, slots: np.ndarray) -> None:
+        """These alive robots die now (in emulation: their processes)."""
+        ...
+
+    def restart(self, slots: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Bring these robots back with empty state at true positions x (len(slots), 2);
+        the slots that are back."""
+        ...
+
+    def set_outage(self, down: bool) -> None:
+        """The field service goes down (True) or comes back (False)."""
+        ...
+
+    def think(self, view: TickView) -> Thought: ...
+
+    def final_rho(self, view: TickView) -> Thought:
+        """The densities of the last recorded frame: one more evaluation with what the
+        radios hold, nothing committed, nothing sent on."""
+        ...
+
+    def ledger(self) -> dict[str, Any]:
+        """What the Robots add to the run's ledger (e.g. the message layer's counts)."""
+        ...
+
+
+class Clock(Protocol):
+    """What drives the ticks."""
+
+    def start(self) -> None: ...
+
+    def wait(self, tick: int) -> None:
+        """Return when tick `tick` is due."""
+        ...
+
+    def done(self, tick: int) -> None:
+        """Tick `tick`'s work is finished."""
+        ...
+
+    def ledger(self) -> dict[str, Any]: ...
+
+
+class Unclocked:
+    """Ticks back to back: each starts as soon as the previous one is done (lock-step)."""
+
+    def start(self) -> None:
+        pass
+
+    def wait(self, tick: int) -> None:
+        pass
+
+    def done(self, tick: int) -> None:
+        pass
+
+    def ledger(self) -> dict[str, Any]:
+        return {}
+
+
 @dataclass
 class Outbox:
     """Beacons sent at one tick, delivered at the next once it is known who listens."""
@@ -152,76 +266,86 @@ class Outbox:
 
 
 class Engine:
-    """All robots of a scenario in one process, from tick 0, with its fault schedule."""
+    """The world, the fault schedule and the run loop around a Robots and a Clock."""
 
-    def __init__(self, scn: Scenario, field: DirectionField) -> None:
+    def __init__(
+        self, scn: Scenario, robots: Robots, x0: np.ndarray, clock: Clock | None = None
+    ) -> None:
         self.scn = scn
-        self.field = field
-        self.params = ControllerParams.from_scenario(scn)
-        x0 = start_positions(scn)
-        n = len(x0)
-        self.n = n
+        self.robots = robots
+        self.clock = clock or Unclocked()
+        n = self.n = len(x0)
         self.world = World(scn, x0)
-        self.radio = Radio(RadioModel.from_scenario(scn), np.arange(n), n)
-        self.channel = Channel(self.radio, n)
         self.schedule = Schedule.from_scenario(scn)
-        comm = scn.control.comm_range
-        self.pairs = PairList(comm, SKIN_H * scn.sph.h)
-        self.rho = np.full(n, scn.sph.rho0)  # the continuity form's rho(0) (A1)
+        self.channel = None if robots.radio is None else Channel(robots.radio, n)
+        self.pairs = PairList(scn.control.comm_range, SKIN_H * scn.sph.h)
+        self.rho = np.full(n, scn.sph.rho0)  # the record's densities (A1: rho(0) = rho0)
         self.alive = np.ones(n, bool)
         self.active = np.ones(n, bool)  # alive and not frozen at this tick
         self.fresh = np.zeros(n, bool)  # restarted at this tick: heard nothing yet
-        self.last_direction = np.zeros((n, 2))  # what each robot last got from the field
         self.outage = False
         self.faults = FaultLog(n)
         self.tick = 0
         self._outbox: Outbox | None = None
+        self._heard_x = self.world.x.copy()  # true positions at the previous tick
+
+    # -- faults ----------------------------------------------------------------------
 
     def _apply_faults(self) -> None:
-        """The schedule's changes at this tick (before anything of the tick happens)."""
+        """What happened to the robots before tick k: deaths the Robots noticed, then the
+        schedule's changes at this tick."""
+        died, back = self.robots.notice(self.tick, self.alive)
+        if back:
+            self.faults.log(self.tick, "rejoined", back)
+        if died:
+            # Not scheduled: a process crashed or lost its link. Noticed, never waited for.
+            self._die(np.array(died, np.int64), "died")
         if self.schedule.empty:
             self.active = self.alive.copy()  # e.g. after a deadline miss, or a crash
             return
         for event in self.schedule.events_at(self.tick):
             robots = np.array(event.robots, np.int64)
             if event.kind == "kill":
-                self._kill(robots)
+                robots = robots[self.alive[robots]]
+                self.robots.kill(robots)
+                self._die(robots, "kill")
             else:
-                self._restart(robots)
+                self.robots.kill(robots[self.alive[robots]])
+                self._restart(self.robots.restart(robots, self.world.x[robots]))
         frozen = self.schedule.frozen_at(self.tick, self.n)
         self.faults.frozen_ticks += frozen & self.alive
         self.active = self.alive & ~frozen
-        self._set_outage(self.schedule.outage_at(self.tick))
-
-    def _kill(self, robots: np.ndarray) -> None:
-        robots = robots[self.alive[robots]]
-        self.alive[robots] = False
-        self.world.v[robots] = 0.0  # its motors stop: it stays where it died
-        self.faults.deaths[robots] += 1
-        self.faults.log(self.tick, "kill", robots)
-
-    def _restart(self, robots: np.ndarray) -> None:
-        """Back with empty state: density rho0, no beacons, no field answer yet."""
-        self.alive[robots] = True
-        self.fresh[robots] = True
-        self.rho[robots] = self.scn.sph.rho0
-        self.last_direction[robots] = 0.0
-        self.radio.forget(robots)
-        self.faults.restarts[robots] += 1
-        self.faults.log(self.tick, "restart", robots)
-
-    def _set_outage(self, down: bool) -> None:
+        down = self.schedule.outage_at(self.tick)
         if down != self.outage:
+            self.robots.set_outage(down)
             self.faults.log(self.tick, "field_outage" if down else "field_back", [])
         self.outage = down
 
-    def deliver(self) -> None:
-        """Step 3 of the previous tick: its beacons reach the robots that listen now
-        (done by `step`; a no-op once done)."""
-        box = self._outbox
-        if box is None:
+    def _die(self, robots: np.ndarray, kind: str) -> None:
+        """These robots are dead from now on: their motors stop where they are."""
+        self.alive[robots] = False
+        self.world.v[robots] = 0.0
+        self.faults.deaths[robots] += 1
+        self.faults.log(self.tick, kind, robots)
+
+    def _restart(self, robots: np.ndarray) -> None:
+        """Back with empty state: density rho0, no beacons, no field answer yet."""
+        if not len(robots):
             return
-        listening = self.active & ~self.fresh
+        self.alive[robots] = True
+        self.fresh[robots] = True
+        self.rho[robots] = self.scn.sph.rho0
+        self.faults.restarts[robots] += 1
+        self.faults.log(self.tick, "restart", robots)
+
+    # -- one tick --------------------------------------------------------------------
+
+    def deliver(self) -> None:
+        """Step 2: the previous tick's beacons reach the radios of the robots that listen
+        now (done by `step`; a no-op once done, or without a channel)."""
+        box, self._outbox = self._outbox, None
+        if box is None or self.channel is None:
+            return
         self.channel.broadcast(
             box.tick,
             box.pairs,
@@ -229,33 +353,23 @@ class Engine:
             box.beacon,
             x=box.x,
             sending=box.sending,
-            listening=listening,
+            listening=self.active & ~self.fresh,
             channel=box.channel,
         )
-        self._outbox = None
 
-    def sensed(self) -> tuple[np.ndarray, np.ndarray]:
-        """What the robots sense of their own state now (orchestrator.sim.sensing)."""
-        return sense(self.scn.sensing, self.scn.seed, self.tick, self.world.x, self.world.v)
-
-    def _directions(self, x: np.ndarray) -> np.ndarray:
-        """The field answer each robot uses at its sensed position x: its last one during
-        an outage."""
-        if not self.outage:
-            d = self.field.direction(x)
-            if self.active.all():
-                self.last_direction = d
-            else:
-                self.last_direction = np.where(self.active[:, None], d, self.last_direction)
-        else:
-            self.faults.field_failures += self.active
-        return self.last_direction
-
-    def _think(self) -> ControlOutput:
-        """Steps 1-2 of tick k: every robot's control and beacon from its local view."""
-        nbrs = self.radio.inbox(self.tick)
-        x, v = self.sensed()
-        return control(self.params, RobotState(x, v, self.rho), nbrs, self._directions(x))
+    def view(self) -> TickView:
+        """What the robots are given at this tick (orchestrator.sim.sensing)."""
+        x, v = sense(self.scn.sensing, self.scn.seed, self.tick, self.world.x, self.world.v)
+        return TickView(
+            self.tick,
+            x,
+            v,
+            self.world.x,
+            self._heard_x,
+            self.schedule.channel_at(self.tick - 1),
+            self.active,
+            self.outage,
+        )
 
     def _pairs(self) -> tuple[Pairs, np.ndarray]:
         """Candidate pairs at this tick and their squared true distances (m^2)."""
@@ -265,26 +379,35 @@ class Engine:
 
     def _record(self, sink: FrameSink | None, rho: np.ndarray) -> None:
         if sink is not None:
-            t = self.tick * self.scn.time.dt
-            sink.append(self.tick, t, self.world.x, self.world.v, rho)
+            sink.append(self.tick, self.tick * self.scn.time.dt, self.world.x, self.world.v, rho)
 
     def step(self, sink: FrameSink | None = None) -> None:
-        """One tick: faults, hear, think, broadcast, integrate; the state goes to sink."""
+        """One tick: faults, hear, think, record, broadcast, integrate."""
+        self.clock.wait(self.tick)
         self._apply_faults()
         self.deliver()
         self.fresh[:] = False
-        out = self._think()
-        acting = self.active
-        self.rho = out.rho if acting.all() else np.where(acting, out.rho, self.rho)
+        thought = self.robots.think(self.view())
+        self.faults.field_failures += thought.field_failed
+        # A robot that did not answer (deadline) is held at zero acceleration, its
+        # density kept.
+        acting = self.active = self.active & thought.answered
+        self.rho = thought.rho if acting.all() else np.where(acting, thought.rho, self.rho)
         self._record(sink, self.rho)
         pairs, d2 = self._pairs()
         self.world.account_pairs(d2)
-        channel = self.schedule.channel_at(self.tick)
-        # Positions are only read for the channel's zones and cuts.
-        x = self.world.x if channel.plain else self.world.x.copy()
-        self._outbox = Outbox(self.tick, pairs, d2, out.beacon, x, acting.copy(), channel)
-        u = out.u if acting.all() else np.where(acting[:, None], out.u, 0.0)
+        self._heard_x = self.world.x.copy()
+        if self.channel is not None:
+            channel = self.schedule.channel_at(self.tick)
+            beacon = thought.beacon
+            if beacon is None:
+                beacon = np.zeros((self.n, BEACON_WIDTH))
+            # Positions are only read for the channel's zones and cuts.
+            x = self.world.x if channel.plain else self._heard_x
+            self._outbox = Outbox(self.tick, pairs, d2, beacon, x, acting.copy(), channel)
+        u = thought.u if acting.all() else np.where(acting[:, None], thought.u, 0.0)
         self.world.step(u)
+        self.clock.done(self.tick)
         self.tick += 1
 
     def run(
@@ -301,6 +424,7 @@ class Engine:
         ticks = self.scn.ticks if ticks is None else ticks
         every = max(1, ticks // 200)
         start = time.perf_counter()
+        self.clock.start()
         for k in range(ticks):
             self.step(sink)
             if progress is not None and (k + 1) % every == 0:
@@ -309,7 +433,8 @@ class Engine:
         # the ledger accounts for them) with the last tick's listeners: a later run()
         # would use the same, unless a fault falls exactly on the tick it goes on from.
         self.deliver()
-        self._record(sink, self._final_rho())
+        final = self.robots.final_rho(self.view())
+        self._record(sink, np.where(self.active & final.answered, final.rho, self.rho))
         self.world.account_pairs(self._pairs()[1])
         wall = time.perf_counter() - start
         if progress is not None and ticks % every:
@@ -317,21 +442,12 @@ class Engine:
         events = self.world.log.as_events()
         if not np.isfinite(events["min_pair_distance"]):
             events["min_pair_distance"] = None
-        ledger = self.channel.ledger_dict(self._late_beacons()) | {
-            "faults": self.faults.as_dict(self.alive)
-        }
-        return RunSummary(events, ledger, ticks, wall)
+        return RunSummary(events, self.ledger(), ticks, wall)
 
-    def _late_beacons(self) -> dict[tuple[int, int], int]:
-        """Beacons per (sender, receiver) that came after their tick was heard: none in
-        one process (robot processes report theirs, orchestrator.emulation)."""
-        return {}
-
-    def _final_rho(self) -> np.ndarray:
-        """The densities of the last recorded frame: each active robot's from one more
-        evaluation with what its radio holds (nothing is committed), the others'
-        unchanged."""
-        nbrs = self.radio.inbox(self.tick)
-        x, v = self.sensed()
-        out = control(self.params, RobotState(x, v, self.rho), nbrs, self.last_direction)
-        return np.where(self.active, out.rho, self.rho)
+    def ledger(self) -> dict[str, Any]:
+        """The run's ledger: per-link radio counts (where kept), faults, and what the
+        Robots and the Clock add."""
+        own = self.robots.ledger()
+        late = own.pop("late_beacons", None)
+        links = {} if self.channel is None else self.channel.ledger_dict(late)
+        return links | own | self.clock.ledger() | {"faults": self.faults.as_dict(self.alive)}

@@ -1,0 +1,205 @@
+"""The engine factory: how `fluidswarm run`, `sweep` and `deploy` choose and build the
+engine of a run (orchestrator.sim.engine with its Robots and Clock plugged in).
+
+- engine "inproc": every robot in this process (orchestrator.sim.inproc), ticks back to
+  back;
+- engine "processes", timing "lockstep": one OS process per robot and one field
+  service over zenoh (orchestrator.emulation.lockstep), the in-process trajectory bits;
+- engine "processes", timing "realtime": the same processes on their own loops, the
+  physics on the wall clock (orchestrator.emulation.realtime, orchestrator.sim.clock).
+
+This module imports the emulation only when one is opened, so that what only needs the
+names (a sweep passing --engine on) never loads zenoh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from fluidswarm.common.scenario import Scenario, ScenarioError
+from fluidswarm.orchestrator.sim.engine import DirectionField, Engine
+from fluidswarm.orchestrator.sim.inproc import inproc_engine
+
+ENGINES = ("inproc", "processes")
+"""How the robots run: all in this process, or one process each."""
+TIMINGS = ("lockstep", "realtime")
+"""What drives an emulation's ticks: the robots' answers, or the wall clock."""
+DEFAULT_TIME_SCALE = 0.1
+"""Real time: simulated seconds per wall second. With dt = 0.01 s a 100 ms loop, which 81
+robot processes on 2 cores keep (a robot iteration costs ~2 ms of CPU, most of it zenoh
+and the kernel); at 0.15 they saturate the machine (docs/architecture.md, "Real-time
+mode")."""
+DEFAULT_DEADLINE_S = 10.0
+"""Lock-step: a robot whose control has not come this long after its state is held at
+zero acceleration for the tick and counted (a deadline miss); the run goes on."""
+
+
+@dataclass(frozen=True)
+class EngineSpec:
+    """Which engine a run uses and how its processes are found (deployments start some
+    elsewhere: connect to their routers, spawn no robots or no field service)."""
+
+    engine: str = "inproc"
+    timing: str = "lockstep"
+    time_scale: float = DEFAULT_TIME_SCALE
+    deadline: float = DEFAULT_DEADLINE_S
+    listen: str | None = None
+    connect: tuple[str, ...] = ()
+    spawn_robots: bool = True
+    spawn_fieldsvc: bool = True
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise ScenarioError(
+                f"--engine must be one of {', '.join(ENGINES)}, not {self.engine!r}"
+            )
+        if self.timing not in TIMINGS:
+            raise ScenarioError(f"timing must be one of {', '.join(TIMINGS)}, not {self.timing!r}")
+        if self.timing == "realtime" and self.engine != "processes":
+            raise ScenarioError("--realtime needs --engine processes")
+
+    def argv(self) -> list[str]:
+        """The `fluidswarm run` options that choose this engine (sweep cells, the
+        orchestrator container of a deployment)."""
+        out = ["--engine", self.engine]
+        if self.engine == "processes":
+            out += ["--realtime", "--time-scale", repr(self.time_scale)] if self.realtime else []
+            out += (
+                [] if self.deadline == DEFAULT_DEADLINE_S else ["--deadline", repr(self.deadline)]
+            )
+            out += ["--listen", self.listen] if self.listen else []
+            out += [a for e in self.connect for a in ("--connect", e)]
+            out += [] if self.spawn_robots else ["--external-robots"]
+            out += [] if self.spawn_fieldsvc else ["--external-fieldsvc"]
+        return out
+
+    @property
+    def realtime(self) -> bool:
+        return self.timing == "realtime"
+
+
+def add_engine_options(parser: argparse.ArgumentParser) -> None:
+    """The options of EngineSpec (`spec_from_args` reads them back)."""
+    parser.add_argument(
+        "--engine", choices=ENGINES, default="inproc", help="how the robots run (default inproc)"
+    )
+    parser.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        help="--engine processes: the run's zenoh router endpoint "
+        "(default tcp/127.0.0.1:<a free port>)",
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="--engine processes: be a client of the zenoh router at ENDPOINT (e.g. "
+        "`fluidswarm router` in a container) instead of opening one (repeatable)",
+    )
+    parser.add_argument(
+        "--external-robots",
+        action="store_true",
+        help="--engine processes: start no robot processes; wait for swarm.count robots "
+        "(`fluidswarm agent`, e.g. containers) to join",
+    )
+    parser.add_argument(
+        "--external-fieldsvc",
+        action="store_true",
+        help="--engine processes: start no field service; wait for one to answer",
+    )
+    timing = parser.add_mutually_exclusive_group()
+    timing.add_argument(
+        "--lockstep",
+        dest="realtime",
+        action="store_false",
+        default=False,
+        help="--engine processes: lock-step ticks, the in-process trajectory bits (default)",
+    )
+    timing.add_argument(
+        "--realtime",
+        dest="realtime",
+        action="store_true",
+        help="--engine processes: physics on the wall clock, zero-order hold on the "
+        "latest controls, robots on their own loops, latency in ms (not repeatable)",
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        default=DEFAULT_TIME_SCALE,
+        metavar="S",
+        help=f"--realtime: simulated seconds per wall second (default {DEFAULT_TIME_SCALE:g})",
+    )
+    parser.add_argument(
+        "--deadline",
+        type=float,
+        default=DEFAULT_DEADLINE_S,
+        metavar="S",
+        help="--lockstep: wall seconds a robot has for its control before it is held at "
+        f"zero acceleration for the tick and counted (default {DEFAULT_DEADLINE_S:g})",
+    )
+
+
+def spec_from_args(args: argparse.Namespace) -> EngineSpec:
+    return EngineSpec(
+        engine=args.engine,
+        timing="realtime" if args.realtime else "lockstep",
+        time_scale=args.time_scale,
+        deadline=args.deadline,
+        listen=args.listen,
+        connect=tuple(args.connect),
+        spawn_robots=not args.external_robots,
+        spawn_fieldsvc=not args.external_fieldsvc,
+    )
+
+
+@contextlib.contextmanager
+def open_engine(
+    spec: EngineSpec,
+    scn: Scenario,
+    field: DirectionField,
+    out_dir: Path,
+    scenario_file: Path,
+    log: Callable[[str], None] = print,
+) -> Iterator[Engine]:
+    """The engine of `spec`, with every process it needs running; every child is stopped
+    on leaving, whatever happened (also on Ctrl-C and SIGTERM).
+
+    scenario_file: the resolved scenario as TOML (the field service's input)."""
+    if spec.engine == "inproc":
+        yield inproc_engine(scn, field)
+        return
+    # Emulation: zenoh and the process machinery, only now.
+    from fluidswarm.orchestrator.emulation.launch import fleet_launched
+    from fluidswarm.orchestrator.emulation.lockstep import LockstepRobots
+    from fluidswarm.orchestrator.emulation.realtime import RealtimeRobots, check_faults
+    from fluidswarm.orchestrator.sim.clock import WallClock
+
+    if spec.realtime:
+        check_faults(scn, spec.time_scale)
+    with fleet_launched(
+        scn,
+        scenario_file,
+        out_dir,
+        spec.listen,
+        log,
+        mode=spec.timing,
+        time_scale=spec.time_scale if spec.realtime else 1.0,
+        deadline=spec.deadline,
+        connect=spec.connect,
+        spawn_robots=spec.spawn_robots,
+        spawn_fieldsvc=spec.spawn_fieldsvc,
+    ) as fleet:
+        if spec.realtime:
+            clock = WallClock(scn.time.dt, spec.time_scale)
+            log(
+                f"realtime: time scale {spec.time_scale:g}, physics and robot period "
+                f"{clock.period * 1e3:.1f} ms"
+            )
+            yield Engine(scn, RealtimeRobots(scn, fleet), fleet.x0, clock)
+        else:
+            yield Engine(scn, LockstepRobots(scn, fleet), fleet.x0)
