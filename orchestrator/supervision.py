@@ -1,6 +1,7 @@
 """Child processes and signals: how a run, a sweep and a deployment start their
-children, stop them (wait, then signal, then SIGKILL) and turn SIGTERM into the same
-clean stop as Ctrl-C. Nothing here knows what the children do."""
+children, stop them (wait, then signal, then SIGKILL), turn SIGTERM into the same
+clean stop as Ctrl-C, or take Ctrl-C and SIGTERM as a request (or not at all) while
+they stop. Nothing here knows what the children do."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +56,7 @@ class Children:
         # Own session: a terminal's Ctrl-C reaches the orchestrator only, which stops
         # the children in order.
         self.procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
+            fluidswarm_command(*argv),
             stdin=subprocess.DEVNULL,
             stdout=log,
             stderr=subprocess.STDOUT,
@@ -122,6 +123,12 @@ class Children:
             p.send_signal(signal.SIGTERM)
 
 
+def fluidswarm_command(*argv: str) -> list[str]:
+    """The command line of `fluidswarm ARGV...` run by this interpreter (so a child runs
+    the same installation as its parent, whatever is on PATH)."""
+    return [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv]
+
+
 def _child_env() -> dict[str, str]:
     """This process's environment without its zenoh credentials: a child never acts
     with the orchestrator's role (docs/security.md)."""
@@ -163,11 +170,41 @@ def raise_interrupt(_signum: int, _frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+Handler = Callable[[int, Any], Any] | int
+
+
 @contextlib.contextmanager
-def sigterm_interrupts() -> Iterator[None]:
-    """Inside the block SIGTERM raises KeyboardInterrupt, like Ctrl-C."""
-    previous = signal.signal(signal.SIGTERM, raise_interrupt)
+def handling(signals: Sequence[int], handler: Handler) -> Iterator[None]:
+    """Inside the block `handler` handles each of `signals`; the previous handlers are
+    put back after it, however it ends."""
+    previous = {s: signal.signal(s, handler) for s in signals}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def sigterm_interrupts() -> contextlib.AbstractContextManager[None]:
+    """Inside the block SIGTERM raises KeyboardInterrupt, like Ctrl-C."""
+    return handling((signal.SIGTERM,), raise_interrupt)
+
+
+def ignoring_signals() -> contextlib.AbstractContextManager[None]:
+    """Inside the block Ctrl-C and SIGTERM are ignored: for a cleanup that must finish
+    (a second Ctrl-C during it would leave children or containers behind)."""
+    return handling((signal.SIGINT, signal.SIGTERM), signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def stop_requests() -> Iterator[Callable[[], bool]]:
+    """While inside, Ctrl-C (SIGINT) and SIGTERM only set a flag, which the yielded
+    function reads. No exception is raised at an arbitrary point, so a child is never
+    started without being tracked, and a second Ctrl-C cannot cut the cleanup short."""
+    got: list[int] = []
+
+    def note(signum: int, _frame: Any) -> None:
+        got.append(signum)
+
+    with handling((signal.SIGINT, signal.SIGTERM), note):
+        yield lambda: bool(got)

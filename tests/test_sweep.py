@@ -22,8 +22,8 @@ import pytest
 from PIL import Image
 
 from fluidswarm.orchestrator import cli
-from fluidswarm.orchestrator.lab import sweep
-from fluidswarm.orchestrator.lab.report import TIMING_KEYS, flatten, mean_ci
+from fluidswarm.orchestrator.lab import layout, sweep
+from fluidswarm.orchestrator.lab.report import TIMING_KEYS, flatten, load_runs, mean_ci
 from fluidswarm.orchestrator.lab.sweep import expand, parse_axes, seed_list, split_top_level
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -75,20 +75,16 @@ def mtimes(out: Path, names: list[str]) -> dict[str, int]:
     return {n: (out / n / "metrics.json").stat().st_mtime_ns for n in names}
 
 
+def sweep_grid(out: Path) -> Path:
+    """The GRID sweep of tiny runs into `out`."""
+    done = fluidswarm(*sweep_args(out, *GRID, "--jobs", "2"))
+    assert done.returncode == 0, done.stderr
+    return out
+
+
 @pytest.fixture(scope="module")
 def grid_a(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("sweep") / "a"
-    done = fluidswarm(*sweep_args(out, *GRID, "--jobs", "2"))
-    assert done.returncode == 0, done.stderr
-    return out
-
-
-@pytest.fixture(scope="module")
-def grid_b(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("sweep") / "b"
-    done = fluidswarm(*sweep_args(out, *GRID, "--jobs", "2"))
-    assert done.returncode == 0, done.stderr
-    return out
+    return sweep_grid(tmp_path_factory.mktemp("sweep") / "a")
 
 
 # ------------------------------------------------------------------------------ the grid
@@ -210,8 +206,9 @@ def test_summary_rows_equal_each_runs_metrics(grid_a: Path) -> None:
     assert [float(t["wall_seconds"]) > 0 for t in timing] == [True] * len(GRID_CELLS)
 
 
-def test_the_same_command_twice_gives_an_identical_summary(grid_a: Path, grid_b: Path) -> None:
-    assert (grid_a / "summary.csv").read_bytes() == (grid_b / "summary.csv").read_bytes()
+def test_the_same_command_twice_gives_an_identical_summary(grid_a: Path, tmp_path: Path) -> None:
+    again = sweep_grid(tmp_path / "b")
+    assert (grid_a / "summary.csv").read_bytes() == (again / "summary.csv").read_bytes()
     # and the runs differ between cells, so the equality is not trivial
     with open(grid_a / "summary.csv", newline="") as f:
         distances = {r["mean_curve_distance"] for r in csv.DictReader(f)}
@@ -277,13 +274,33 @@ def test_a_cell_is_done_only_if_its_record_is_this_cells(grid_a: Path, tmp_path:
     cell = tmp_path / "cell"
     shutil.copytree(grid_a / GRID_CELLS[0], cell)
     toml = (cell / "scenario.toml").read_text()
-    assert sweep.cell_done(cell, toml, record_every=10)
-    assert not sweep.cell_done(cell, toml, record_every=5)  # another recording
-    assert not sweep.cell_done(cell, toml + "# edited\n", record_every=10)  # stale scenario
-    (cell / sweep.CELL_JSON).write_text('{"exit_status": 130}')  # stopped while drawing
-    assert not sweep.cell_done(cell, toml, record_every=10)
-    (cell / sweep.CELL_JSON).unlink()
-    assert not sweep.cell_done(cell, toml, record_every=10)
+    assert layout.cell_done(cell, toml, record_every=10)
+    assert not layout.cell_done(cell, toml, record_every=5)  # another recording
+    assert not layout.cell_done(cell, toml + "# edited\n", record_every=10)  # stale scenario
+    (cell / layout.CELL_JSON).write_text('{"exit_status": 130}')  # stopped while drawing
+    assert not layout.cell_done(cell, toml, record_every=10)
+    (cell / layout.CELL_JSON).unlink()
+    assert not layout.cell_done(cell, toml, record_every=10)
+
+
+def test_the_report_reads_cells_by_the_same_rule(grid_a: Path, tmp_path: Path) -> None:
+    out = tmp_path / "states"
+    shutil.copytree(grid_a, out)
+    shutil.rmtree(out / GRID_CELLS[0])
+    (out / GRID_CELLS[1] / layout.CELL_JSON).unlink()  # the child never exited
+    (out / GRID_CELLS[2] / layout.CELL_JSON).write_text('{"exit_status": 130}')
+    runs = load_runs(out, layout.load_sweep(out))
+    assert [r.state for r in runs] == [
+        "not run",
+        "stopped (record complete)",
+        "failed (exit 130, record complete)",
+        "complete",
+    ]
+    assert (
+        [r.complete for r in runs]
+        == [layout.read_cell(out / n).complete for n in GRID_CELLS]
+        == [False, False, False, True]
+    )
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
@@ -309,7 +326,7 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
             and time.monotonic() < deadline
         ):
             time.sleep(0.02)
-        assert (short / sweep.CELL_JSON).exists()
+        assert (short / layout.CELL_JSON).exists()
         proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=WAIT_S)
     finally:
@@ -321,7 +338,7 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
     assert processes_mentioning(str(out)) == []  # the running child was stopped
     # ... by the sweep's SIGINT: its record says so and its output keeps the note
     assert json.loads((long / "status.json").read_text())["state"] == "interrupted"
-    assert "fluidswarm sweep: stopped (exit status 130)" in (long / sweep.CELL_OUTPUT).read_text()
+    assert "fluidswarm sweep: stopped (exit status 130)" in (long / layout.CELL_OUTPUT).read_text()
     assert not (out / "summary.csv").exists()
     assert json.loads((short / "status.json").read_text())["state"] == "complete"
     before = mtimes(out, [short.name])
@@ -353,7 +370,7 @@ def test_a_failed_cell_is_reported_and_the_others_run(
     out = tmp_path / "fail"
     assert cli.main(sweep_args(out, "--seeds", "2")) == 1
     assert "run seed=2 failed (exit status 3)" in capsys.readouterr().err
-    assert "boom" in (out / "seed=2" / sweep.CELL_OUTPUT).read_text()
+    assert "boom" in (out / "seed=2" / layout.CELL_OUTPUT).read_text()
     with open(out / "summary.csv", newline="") as f:
         assert [r["seed"] for r in csv.DictReader(f)] == ["1"]
     failed = (out / "report.md").read_text().split("## Cells that failed to run")[1]

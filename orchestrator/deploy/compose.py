@@ -32,17 +32,16 @@ import json
 import os
 import secrets
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from fluidswarm.common.scenario import ScenarioError
 from fluidswarm.orchestrator.commands.options import add_scenario_options, resolve
+from fluidswarm.orchestrator.supervision import ignoring_signals, sigterm_interrupts
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCKER_DIR = ROOT / "docker"
@@ -177,7 +176,7 @@ def deploy(args: argparse.Namespace) -> int:
             files.append(IMPAIR_FILE)
             env["FS_IMPAIR_LOSS"] = f"{args.impair_loss:g}"
         stack = Stack(compose, project, env, files)
-        with interruptible():
+        with sigterm_interrupts():
             try:
                 print(
                     f"deploy: project {project}: {args.robots} robots, image {image}, "
@@ -438,28 +437,3 @@ def summary_text(out: Path) -> str:
         status = (out / "status.json").read_text() if (out / "status.json").exists() else "?"
         return f"  no metrics (status {status.strip()})"
     return "\n".join(f"  {k:22s} {metrics.get(k)}" for k in SUMMARY)
-
-
-@contextlib.contextmanager
-def interruptible() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt like Ctrl-C, inside the block."""
-    previous = signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-@contextlib.contextmanager
-def ignoring_signals() -> Iterator[None]:
-    """Cleanup must finish: a second Ctrl-C during it would leave containers behind."""
-    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-
-
-def _interrupt(_signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt

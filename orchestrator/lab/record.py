@@ -37,17 +37,19 @@ import numpy as np
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
 
+SCENARIO_TOML, STATUS_JSON, LOG_TXT = "scenario.toml", "status.json", "log.txt"
+TRAJECTORY_NPZ, METRICS_JSON, LEDGER_JSON = "trajectory.npz", "metrics.json", "ledger.json"
 FRAMES_DIR = "frames"
 CHUNK_GLOB = "chunk_*.npz"
 ARRAYS = ("tick", "t", "x", "v", "rho")
 SNAPSHOTS_PNG, CONVERGENCE_PNG, ANIMATION_GIF = "snapshots.png", "convergence.png", "animation.gif"
 Frame = tuple[int, float, np.ndarray, np.ndarray, np.ndarray]  # tick, t, x, v, rho
 _OWNED = (
-    "trajectory.npz",
-    "metrics.json",
-    "ledger.json",
-    "status.json",
-    "log.txt",
+    TRAJECTORY_NPZ,
+    METRICS_JSON,
+    LEDGER_JSON,
+    STATUS_JSON,
+    LOG_TXT,
     SNAPSHOTS_PNG,
     CONVERGENCE_PNG,
     ANIMATION_GIF,
@@ -131,7 +133,7 @@ class RunRecorder:
             (self.out_dir / name).unlink(missing_ok=True)
         self.frames_dir = self.out_dir / FRAMES_DIR
         self.frames_dir.mkdir()
-        _atomic_write_bytes(self.out_dir / "scenario.toml", scn.to_toml().encode())
+        _atomic_write_bytes(self.out_dir / SCENARIO_TOML, scn.to_toml().encode())
         self._buffer: list[Frame] = []
         self._last: Frame | None = None
         self._last_kept_tick: int | None = None
@@ -140,7 +142,7 @@ class RunRecorder:
         self._frames_closed = False
         self._state = "running"
         self._trajectory: dict[str, np.ndarray] | None = None
-        self._log = open(self.out_dir / "log.txt", "a", encoding="utf-8")
+        self._log = open(self.out_dir / LOG_TXT, "a", encoding="utf-8")
         self._write_status()
 
     def __enter__(self) -> RunRecorder:
@@ -220,9 +222,9 @@ class RunRecorder:
         if self._state != "running":
             raise RuntimeError(f"finish() on a record that is already {self._state}")
         traj = self.close_trajectory()
-        _write_npz(self.out_dir / "trajectory.npz", {k: traj[k] for k in ARRAYS})
-        write_json(self.out_dir / "metrics.json", metrics)
-        write_json(self.out_dir / "ledger.json", ledger)
+        _write_npz(self.out_dir / TRAJECTORY_NPZ, {k: traj[k] for k in ARRAYS})
+        write_json(self.out_dir / METRICS_JSON, metrics)
+        write_json(self.out_dir / LEDGER_JSON, ledger)
         self._state = "complete"
         self._write_status(frames=len(traj["t"]))
         shutil.rmtree(self.frames_dir, ignore_errors=True)
@@ -247,15 +249,21 @@ class RunRecorder:
             "record_every": self.record_every,
             **extra,
         }
-        write_json(self.out_dir / "status.json", status)
+        write_json(self.out_dir / STATUS_JSON, status)
+
+
+def read_json(path: Path) -> Any:
+    """The JSON in `path`, or None if it is absent or not JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def read_status(out_dir: Path) -> dict[str, Any]:
     """status.json of a record ({} if absent or unreadable)."""
-    try:
-        return json.loads((Path(out_dir) / "status.json").read_text())
-    except (OSError, ValueError):
-        return {}
+    status = read_json(Path(out_dir) / STATUS_JSON)
+    return {} if status is None else status
 
 
 def load_trajectory(out_dir: Path) -> dict[str, Any]:
@@ -265,7 +273,7 @@ def load_trajectory(out_dir: Path) -> dict[str, Any]:
     out_dir = Path(out_dir)
     status = read_status(out_dir)
     if status.get("state") == "complete":
-        with np.load(out_dir / "trajectory.npz") as z:
+        with np.load(out_dir / TRAJECTORY_NPZ) as z:
             return {k: z[k] for k in ARRAYS} | {"complete": True}
     n = status.get("n_robots")
     if n is None:
@@ -275,7 +283,7 @@ def load_trajectory(out_dir: Path) -> dict[str, Any]:
 
 def _scenario_count(out_dir: Path) -> int:
     try:
-        return int(tomllib.loads((out_dir / "scenario.toml").read_text())["swarm"]["count"])
+        return int(tomllib.loads((out_dir / SCENARIO_TOML).read_text())["swarm"]["count"])
     except (OSError, ValueError, KeyError):
         return 0
 

@@ -1,4 +1,5 @@
-"""The summary and report of a sweep directory (orchestrator.lab.sweep, docs/sweeps.md).
+"""The summary and report of a sweep directory (docs/sweeps.md), as laid out by
+orchestrator.lab.layout; nothing here depends on how the sweep ran the cells.
 
     summary.csv   one row per complete run, in grid order: the swept keys, seed, then
                   every scalar metric of its metrics.json (nested tables flattened to
@@ -18,7 +19,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import json
 import math
 import textwrap
 from dataclasses import dataclass
@@ -30,12 +30,20 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from scipy import stats
 
+from fluidswarm.orchestrator.lab.layout import (
+    CELL_OUTPUT,
+    FIGURES_DIR,
+    REPORT_MD,
+    SUMMARY_CSV,
+    TIMING_CSV,
+    heatmap_name,
+    last_output_line,
+    load_sweep,
+    metric_figure_name,
+    read_cell,
+)
 from fluidswarm.orchestrator.lab.metrics import CONVERGED_FRACTION
-from fluidswarm.orchestrator.lab.record import read_status
-from fluidswarm.orchestrator.lab.sweep import CELL_JSON, CELL_OUTPUT, SWEEP_JSON, safe_label
 
-SUMMARY_CSV, TIMING_CSV, REPORT_MD = "summary.csv", "timing.csv", "report.md"
-FIGURES_DIR = "figures"
 TIMING_KEYS = ("wall_seconds", "ticks_per_second")  # wall clock: differ between equal runs
 PLOTTED = (
     "in_band_fraction",
@@ -68,39 +76,33 @@ class Run:
         return self.metrics is not None
 
 
-def load_sweep(out: Path) -> dict[str, Any]:
-    return json.loads((Path(out) / SWEEP_JSON).read_text())
-
-
 def load_runs(out: Path, sweep: dict[str, Any]) -> list[Run]:
     """Every cell of sweep.json, in grid order, with its metrics if it completed."""
     runs = []
     for c in sweep["cells"]:
-        cell_dir = Path(out) / c["name"]
-        marker = _read_json(cell_dir / CELL_JSON)
-        metrics = _read_json(cell_dir / "metrics.json")
-        state = read_status(cell_dir).get("state")
-        exit_status = None if marker is None else marker.get("exit_status")
-        if exit_status == 0 and state == "complete" and metrics is not None:
+        cell = read_cell(Path(out) / c["name"])
+        record = cell.state or "absent"
+        if cell.complete:
             what = "complete"
-        elif not cell_dir.exists():
-            what, metrics = "not run", None
-        elif marker is None:
-            what, metrics = f"stopped (record {state or 'absent'})", None
+        elif not cell.exists:
+            what = "not run"
+        elif cell.marker is None:
+            what = f"stopped (record {record})"
         else:
-            what, metrics = f"failed (exit {exit_status}, record {state or 'absent'})", None
-        seconds = None if marker is None else marker.get("seconds")
+            what = f"failed (exit {cell.exit_status}, record {record})"
+        metrics = cell.metrics if cell.complete else None
         runs.append(
-            Run(c["name"], dict(c["params"]), tuple(c["index"]), c["seed"], metrics, what, seconds)
+            Run(
+                c["name"],
+                dict(c["params"]),
+                tuple(c["index"]),
+                c["seed"],
+                metrics,
+                what,
+                cell.seconds,
+            )
         )
     return runs
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
 
 
 # ---------------------------------------------------------------------- summary.csv
@@ -470,7 +472,7 @@ def report_text(
     if broken:
         lines += _table(
             ["run", "state", "last output line"],
-            [[f"`{r.name}`", r.state, _last_line(out / r.name / CELL_OUTPUT)] for r in broken],
+            [[f"`{r.name}`", r.state, _last_line(out / r.name)] for r in broken],
         )
         lines += ["", f"Each cell's output is in its `{CELL_OUTPUT}`."]
     else:
@@ -478,15 +480,10 @@ def report_text(
     return "\n".join(lines) + "\n"
 
 
-def _last_line(path: Path) -> str:
-    """The last line of a child's output that is not the sweep's own note."""
-    try:
-        text = path.read_text(errors="replace")
-    except OSError:
-        return "-"
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    lines = [ln for ln in lines if not ln.startswith("fluidswarm sweep:")] or lines
-    return f"`{lines[-1][:120]}`" if lines else "-"
+def _last_line(cell_dir: Path) -> str:
+    """The last line of a cell's output (the sweep's own notes passed over), cut short."""
+    line = last_output_line(cell_dir)
+    return "-" if line is None else f"`{line[:120]}`"
 
 
 def build(out: Path) -> dict[str, Path]:
@@ -506,10 +503,10 @@ def build(out: Path) -> dict[str, Path]:
     figures, heatmaps = [], []
     if any(r.complete for r in runs):
         for k, a in enumerate(axes):
-            path, pooled = metric_figure(fig_dir / f"vs_{safe_label(a['key'])}.png", sweep, runs, k)
+            path, pooled = metric_figure(fig_dir / metric_figure_name(a["key"]), sweep, runs, k)
             figures.append((a["key"], path, pooled))
         for i, j in itertools.combinations(range(len(axes)), 2):
-            name = f"heatmap_{safe_label(axes[i]['key'])}__{safe_label(axes[j]['key'])}.png"
+            name = heatmap_name(axes[i]["key"], axes[j]["key"])
             title = f"{axes[j]['key']} against {axes[i]['key']}"
             heatmaps.append((title, heatmap_figure(fig_dir / name, sweep, runs, i, j)))
     (out / REPORT_MD).write_text(

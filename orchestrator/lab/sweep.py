@@ -10,18 +10,13 @@ fixed override. The grid is the Cartesian product of the axes (first axis slowes
 times the seeds (seed-base + 0 .. seeds-1, innermost). Every cell is a normal run
 record `DIR/<cell name>/` written by a `fluidswarm run` subprocess; DIR/sweep.json
 describes the grid and orchestrator.lab.report writes DIR/summary.csv and DIR/report.md.
-
-A cell counts as done when its child exited 0 (DIR/<cell>/sweep_cell.json, written
-by the sweep), its status.json says "complete", its metrics.json reads, and its
-scenario.toml is the resolved scenario this command asks for (so an edited scenario
-file or a changed fixed override redoes the cell instead of reusing a stale one).
-Anything else found in a cell directory is removed and the cell is run again.
+orchestrator.lab.layout names the files and says when a cell is done (layout.cell_done);
+anything else found in a cell directory is removed and the cell is run again.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import itertools
 import json
 import os
@@ -33,8 +28,7 @@ import subprocess
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager, suppress
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,18 +36,25 @@ from typing import Any
 from tqdm import tqdm
 
 from fluidswarm.common.scenario import ScenarioError, load_scenario, parse_override
-from fluidswarm.orchestrator.lab.record import read_status, write_json
+from fluidswarm.orchestrator.lab.layout import (
+    CELL_OUTPUT,
+    SWEEP_JSON,
+    cell_done,
+    cell_name,
+    note,
+    write_marker,
+)
+from fluidswarm.orchestrator.lab.record import write_json
+from fluidswarm.orchestrator.supervision import (
+    STOP_GRACE_S,
+    escalate,
+    fluidswarm_command,
+    stop_requests,
+)
 
 ENGINES = ("inproc", "processes")
-SWEEP_JSON = "sweep.json"
-CELL_JSON = "sweep_cell.json"  # written by the sweep when a cell's child has exited
-CELL_OUTPUT = "run_output.txt"  # the child's stdout and stderr
 POLL_S = 0.05  # how often running children are polled
 INTERRUPT_GRACE_S = 15.0  # after SIGINT: a processes-engine run stops its robots (<= 10 s)
-TERM_GRACE_S = 5.0  # after SIGTERM, before SIGKILL
-MAX_LABEL = 40  # characters of a value kept in a cell name before it is shortened
-MAX_NAME = 200  # bytes of a cell name (file systems allow 255)
-_UNSAFE = re.compile(r"[^A-Za-z0-9._+-]+")
 _BARE = re.compile(r"^[A-Za-z0-9_.+-]+$")
 
 
@@ -180,28 +181,6 @@ def parse_axes(texts: list[str]) -> list[Axis]:
     return axes
 
 
-def safe_label(text: str) -> str:
-    """`text` as a piece of a directory name: runs of characters outside
-    [A-Za-z0-9._+-] become "_"; a changed or long text is cut to MAX_LABEL characters
-    and gets "~" and 8 hex digits of its SHA-1, so distinct values keep distinct names."""
-    s = _UNSAFE.sub("_", text).strip("_")
-    if s != text or len(s) > MAX_LABEL:
-        s = f"{s[:MAX_LABEL]}~{_digest(text)}"
-    return s
-
-
-def _digest(text: str) -> str:
-    return hashlib.sha1(text.encode()).hexdigest()[:8]
-
-
-def cell_name(params: tuple[tuple[str, str], ...], seed: int) -> str:
-    """`network.loss=0.1,network.latency=2,seed=3` (keys and labels made safe)."""
-    name = ",".join([*(f"{safe_label(k)}={safe_label(v)}" for k, v in params), f"seed={seed}"])
-    if len(name.encode()) > MAX_NAME:
-        name = f"{name[: MAX_NAME - 20]}~{_digest(name)},seed={seed}"
-    return name
-
-
 def seed_list(seed_base: int, seeds: int) -> list[int]:
     return [seed_base + i for i in range(seeds)]
 
@@ -233,33 +212,13 @@ def resolved_toml(scenario: Path, cell: Cell) -> str:
         raise ScenarioError(f"cell {cell.name}: {err}") from None
 
 
-# ------------------------------------------------------------------------ cell records
-
-
-def cell_done(cell_dir: Path, expected_toml: str, record_every: int) -> bool:
-    """Whether cell_dir holds this cell's finished record (see the module docstring)."""
-    try:
-        marker = json.loads((cell_dir / CELL_JSON).read_text())
-        json.loads((cell_dir / "metrics.json").read_text())
-        toml = (cell_dir / "scenario.toml").read_text()
-    except (OSError, ValueError):
-        return False
-    status = read_status(cell_dir)
-    return (
-        marker.get("exit_status") == 0
-        and status.get("state") == "complete"
-        and status.get("record_every") == record_every
-        and toml == expected_toml
-    )
+# -------------------------------------------------------------------------- the runs
 
 
 def cell_argv(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespace) -> list[str]:
     """The child's command line: one `fluidswarm run` of the cell."""
     sets = [x for o in cell.overrides for x in ("--set", o)]
-    return [
-        sys.executable,
-        "-m",
-        "fluidswarm.orchestrator.cli",
+    return fluidswarm_command(
         "run",
         str(scenario),
         "--out",
@@ -272,7 +231,7 @@ def cell_argv(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespa
         str(args.record_every),
         "--quiet",
         *sets,
-    ]
+    )
 
 
 @dataclass
@@ -303,40 +262,15 @@ def _start(argv: list[str], cell: Cell, cell_dir: Path) -> Running:
 
 
 def _stop(running: list[Running]) -> None:
-    """SIGINT every child, then SIGTERM, then SIGKILL, each after a grace period."""
-    for sig, grace in ((signal.SIGINT, INTERRUPT_GRACE_S), (signal.SIGTERM, TERM_GRACE_S)):
-        for r in running:
-            if r.proc.poll() is None:
-                r.proc.send_signal(sig)
-        deadline = time.monotonic() + grace
-        for r in running:
-            with suppress(subprocess.TimeoutExpired):
-                r.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+    """SIGINT every child (so it marks its record interrupted), then SIGTERM, then
+    SIGKILL, each after a grace period; note in each one's output how it ended."""
+    escalate(
+        [r.proc for r in running],
+        [(signal.SIGINT, INTERRUPT_GRACE_S), (signal.SIGTERM, STOP_GRACE_S)],
+    )
     for r in running:
-        if r.proc.poll() is None:
-            r.proc.kill()
-        r.proc.wait()
-        r.output.write(f"\nfluidswarm sweep: stopped (exit status {r.proc.returncode})\n".encode())
+        r.output.write(note(f"stopped (exit status {r.proc.returncode})"))
         r.output.close()
-
-
-@contextmanager
-def stop_requests() -> Iterator[Callable[[], bool]]:
-    """While inside, Ctrl-C (SIGINT) and SIGTERM only set a flag, which the yielded
-    function reads. No exception is raised at an arbitrary point, so a child is never
-    started without being tracked, and a second Ctrl-C cannot cut the cleanup short
-    (it is bounded by the grace periods)."""
-    got: list[int] = []
-
-    def handler(signum: int, _frame: Any) -> None:
-        got.append(signum)
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield lambda: bool(got)
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 def run_cells(
@@ -350,7 +284,8 @@ def run_cells(
 ) -> None:
     """Run `todo` at most `jobs` at a time; on_done(cell, exit status) after each.
     When stopped() turns true, stop the running children and raise SweepInterrupted
-    (the children are stopped on any exception too)."""
+    (the children are stopped on any exception too). A second Ctrl-C while they stop
+    is only noted: stopping is bounded by the grace periods anyway."""
     pending = deque(todo)
     running: list[Running] = []
     try:
@@ -362,10 +297,7 @@ def run_cells(
                 running.remove(r)
                 r.output.close()
                 rc = r.proc.returncode
-                write_json(
-                    out / r.cell.name / CELL_JSON,
-                    {"exit_status": rc, "seconds": round(time.monotonic() - r.t0, 3)},
-                )
+                write_marker(out / r.cell.name, rc, time.monotonic() - r.t0)
                 on_done(r.cell, rc)
                 bar.update(1)
             time.sleep(POLL_S)
@@ -423,7 +355,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from fluidswarm.orchestrator import report  # matplotlib and scipy.stats: only when reporting
+    # Lazily, and only this way round (report imports nothing of the sweep): matplotlib
+    # and scipy.stats load only when there is something to report.
+    from fluidswarm.orchestrator.lab import report
 
     out: Path = args.out
     if args.report_only:
@@ -471,11 +405,11 @@ def main(args: argparse.Namespace) -> int:
         if rc == 0 and cell_done(out / cell.name, expected[cell.name], args.record_every):
             return
         failed.append(cell.name)
-        note = f"exit status {rc}" if rc != 0 else "exit status 0 but no complete record"
+        why = f"exit status {rc}" if rc != 0 else "exit status 0 but no complete record"
         log = out / cell.name / CELL_OUTPUT
-        with open(log, "a", encoding="utf-8") as f:
-            f.write(f"\nfluidswarm sweep: {note}\n")
-        tqdm.write(f"run {cell.name} failed ({note}): see {log}", file=sys.stderr)
+        with open(log, "ab") as f:
+            f.write(note(why))
+        tqdm.write(f"run {cell.name} failed ({why}): see {log}", file=sys.stderr)
 
     def argv(cell: Cell) -> list[str]:
         return cell_argv(scenario, cell, out / cell.name, args)
