@@ -20,66 +20,20 @@ than max_beacon_age ticks old.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fluidswarm.agent.controller import BEACON_WIDTH, Neighbours
+from fluidswarm.agent.sph import int_power
 from fluidswarm.common import streams
 from fluidswarm.common.faults import ChannelState
+from fluidswarm.common.robotconfig import Burst, RadioModel
 
-if TYPE_CHECKING:
-    from fluidswarm.common.scenario import Scenario
+__all__ = ["Burst", "RadioModel"]
 
 MAX_SLOTS = 65_535
 """Slots a radio can address: (receiver, sender) keys and send ticks share one int64."""
 _TICK_BITS = 31
-
-
-@dataclass(frozen=True)
-class Burst:
-    """Gilbert-Elliott chain of a link: per-tick transition probabilities, bad-state loss."""
-
-    p_good_to_bad: float
-    p_bad_to_good: float
-    loss_bad: float
-
-    @property
-    def p_bad_stationary(self) -> float:
-        """Stationary probability of the bad state (good if the chain never moves)."""
-        total = self.p_good_to_bad + self.p_bad_to_good
-        return self.p_good_to_bad / total if total > 0 else 0.0
-
-    @property
-    def decay(self) -> float:
-        """lambda = 1 - p_gb - p_bg, the second eigenvalue of the transition matrix."""
-        return 1.0 - self.p_good_to_bad - self.p_bad_to_good
-
-
-@dataclass(frozen=True)
-class RadioModel:
-    """The [network] table plus the run seed and the communication range (metres)."""
-
-    seed: int
-    comm_range: float
-    loss: float
-    burst: Burst | None
-    latency: int
-    jitter: int
-    max_age: int
-
-    @classmethod
-    def from_scenario(cls, scn: Scenario) -> RadioModel:
-        n = scn.network
-        burst = None if n.burst is None else Burst(**n.burst.model_dump())
-        return cls(
-            scn.seed, scn.control.comm_range, n.loss, burst, n.latency, n.jitter, n.max_beacon_age
-        )
-
-    @property
-    def channel(self) -> ChannelState:
-        """The channel of the [network] table alone (no fault active)."""
-        return ChannelState(self.loss, self.latency, self.jitter)
 
 
 _PERFECT = ChannelState(0.0, 0, 0)
@@ -102,20 +56,6 @@ def in_range(sender_xy: np.ndarray, receiver_xy: np.ndarray, comm_range: float) 
     return within_range(squared_distance(sender_xy, receiver_xy), comm_range)
 
 
-def scalar_power(base: float, n: np.ndarray) -> np.ndarray:
-    """base**n for whole n >= 0 (array) by binary exponentiation, elementwise.
-
-    Each element sees the same product sequence whatever the other elements are.
-    """
-    result = np.ones(n.shape)
-    square = base
-    n = np.asarray(n, dtype=np.int64)
-    for bit in range(int(n.max(initial=0)).bit_length()):
-        result = np.where((n >> bit) & 1 == 1, result * square, result)
-        square = square * square
-    return result
-
-
 def burst_bad_probability(
     burst: Burst, seen: np.ndarray, last_bad: np.ndarray, ticks_since: np.ndarray
 ) -> np.ndarray:
@@ -128,7 +68,7 @@ def burst_bad_probability(
     """
     pi = burst.p_bad_stationary
     s0 = np.where(last_bad, 1.0, 0.0)
-    decayed = pi + (s0 - pi) * scalar_power(burst.decay, np.where(seen, ticks_since, 0))
+    decayed = pi + (s0 - pi) * int_power(burst.decay, np.where(seen, ticks_since, 0))
     return np.where(seen, decayed, pi)
 
 
@@ -368,3 +308,100 @@ class Radio:
         source = np.full(k * n, len(key))
         source[flat] = np.arange(len(key))
         return _Layout(key, source, (source < len(key)).reshape(k, n))
+
+
+class RobotRadio:
+    """The receiving radio of one robot (slot `slot`) in plain Python: what a lock-step
+    robot process runs. The same decisions as `Radio` serving that robot as one row of a
+    batch (the same keyed draws, release rule and beacon store; tests/test_radio.py
+    compares them), without numpy's per-call cost on a handful of beacons.
+
+    hear() takes the beacons of one send tick from senders already cut by range; inbox()
+    releases what is due and gives the held beacons, one per sender (its latest by send
+    tick), in ascending sender slot.
+    """
+
+    def __init__(self, model: RadioModel, slot: int) -> None:
+        self.model = model
+        self.slot = slot
+        self.heard = 0  # beacons released so far
+        self._pending: list[tuple[int, int, int, tuple[float, ...]]] = []  # release, sent, sender
+        self._held: dict[int, tuple[int, tuple[float, ...]]] = {}  # sender -> sent, beacon
+        self._burst: dict[int, tuple[int, bool]] = {}  # sender -> tick last seen, bad then
+
+    def hear(
+        self,
+        tick: int,
+        senders: list[int],
+        beacons: list[tuple[float, ...]],
+        channel: ChannelState,
+        sender_x: list[tuple[float, float]],
+        receiver_x: tuple[float, float],
+    ) -> list[bool]:
+        """Receive the beacons sent at `tick` by `senders` (ascending, each once, all in
+        range): which were delivered. channel: the channel of `tick`; sender_x and
+        receiver_x the true positions at `tick` (m), read for its zones and cuts."""
+        m, me = self.model, self.slot
+        if m.burst is None and channel == _PERFECT:
+            for s, b in zip(senders, beacons, strict=True):
+                self._pending.append((tick + 1, tick, s, b))
+            return [True] * len(senders)
+        k = len(senders)
+        if channel.plain:
+            loss, latency, jitters = [channel.loss] * k, [channel.latency] * k, [channel.jitter] * k
+            cut = None
+        else:
+            arrays = channel.link_values(
+                np.array(sender_x, float).reshape(k, 2), np.tile(np.array(receiver_x), (k, 1))
+            )
+            loss, latency, jitters, cut = (a.tolist() for a in arrays)
+        delivered = []
+        for i, (s, b) in enumerate(zip(senders, beacons, strict=True)):
+            p_loss = loss[i]
+            if m.burst is not None:
+                p_loss = m.burst.loss_bad if self._burst_state(tick, s) else p_loss
+            ok = streams.uniform_one(m.seed, "radio/loss", tick, s, me) >= p_loss
+            if cut is not None and cut[i]:
+                ok = False
+            delivered.append(ok)
+            if not ok:
+                continue
+            delay, j = latency[i], jitters[i]
+            if j:
+                z = streams.hash64_one(m.seed, "radio/jitter", tick, s, me)
+                delay = max(delay + z % (2 * j + 1) - j, 0)
+            self._pending.append((tick + 1 + delay, tick, s, b))
+        return delivered
+
+    def _burst_state(self, tick: int, sender: int) -> bool:
+        """The Gilbert-Elliott state of the link from `sender` at `tick` (remembered)."""
+        burst = self.model.burst
+        assert burst is not None
+        pi = burst.p_bad_stationary
+        last = self._burst.get(sender)
+        if last is None:
+            p_bad = pi
+        else:
+            s0 = 1.0 if last[1] else 0.0
+            p_bad = pi + (s0 - pi) * int_power(burst.decay, tick - last[0])
+        bad = streams.uniform_one(self.model.seed, "radio/burst", tick, sender, self.slot) < p_bad
+        self._burst[sender] = (tick, bad)
+        return bad
+
+    def inbox(self, tick: int) -> list[tuple[float, ...]]:
+        """Release the beacons due at `tick`, forget stale ones (sent more than max_age
+        ticks ago), give the held ones in ascending sender slot."""
+        if self._pending:
+            due = [e for e in self._pending if e[0] <= tick]
+            if due:
+                self._pending = [e for e in self._pending if e[0] > tick]
+                self.heard += len(due)
+                held = self._held
+                for _, sent, s, b in due:
+                    old = held.get(s)
+                    if old is None or sent >= old[0]:
+                        held[s] = (sent, b)
+        oldest = tick - self.model.max_age
+        if any(sent < oldest for sent, _ in self._held.values()):
+            self._held = {s: e for s, e in self._held.items() if e[0] >= oldest}
+        return [self._held[s][1] for s in sorted(self._held)]

@@ -1,6 +1,6 @@
 """SPH of one robot's neighbourhood: kernel (3), equation of state (6)-(8), viscosity (4)-(5).
 
-Equation numbers are those of docs/equations.md (../shared/design/equations.md). Units:
+Equation numbers are those of docs/model.md. Units:
 lengths in metres, times in seconds, densities in kg/m^2 (2-D), pressures in kg/s^2.
 
 Every function is elementwise over numpy arrays of any shape, so a robot evaluated in a
@@ -15,79 +15,56 @@ association depends on the array length.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from fluidswarm.common.scenario import Scenario
+from fluidswarm.common.robotconfig import SphParams
+
+__all__ = ["SphParams"]
 
 KERNEL_NORM_2D = 10.0 / (7.0 * math.pi)
 """s h^2 of the 2-D cubic spline (3): the kernel integrates to 1 over the plane."""
 
 
-@dataclass(frozen=True)
-class SphParams:
-    """The SPH constants of a scenario, resolved (eqs. (2)-(8), choices A1-A3).
-
-    b is the Tait stiffness B = 200 rho0 g H / gamma (6); c0 = sqrt(200 g H) (7).
+def int_power(x: Any, n: Any) -> Any:
+    """x**n for whole n >= 0 by binary exponentiation: the product of x^1, x^2, x^4, ...
+    over the set bits of n, low bit first. Elementwise over arrays x and n, and for plain
+    floats; every element sees the same product sequence whatever the others are (a
+    first factor 1.0 * x is exact), so a batch of one and of all give the same bits.
     """
-
-    h: float
-    mass: float
-    rho0: float
-    gamma: int
-    b: float
-    c0: float
-    alpha: float
-    beta: float
-    eta: float
-    summation_density: bool  # A1
-    per_robot_sound_speed: bool  # A2
-    clip_negative_pressure: bool  # A3
-
-    @classmethod
-    def from_scenario(cls, scn: Scenario) -> SphParams:
-        s = scn.sph
-        if s.gamma != int(s.gamma):
-            # (rho/rho0)^gamma and ^((gamma-1)/2) must be products and square roots to be
-            # bit-identical in every batch; a fractional gamma would need pow().
-            raise ValueError(f"sph.gamma must be a whole number, not {s.gamma}")
-        depth = 200.0 * s.g * s.max_depth
-        return cls(
-            h=s.h,
-            mass=s.mass,
-            rho0=s.rho0,
-            gamma=int(s.gamma),
-            b=s.rho0 * depth / s.gamma,
-            c0=math.sqrt(depth),
-            alpha=s.alpha,
-            beta=s.beta,
-            eta=s.eta,
-            summation_density=s.density == "summation",
-            per_robot_sound_speed=s.sound_speed == "per_robot",
-            clip_negative_pressure=s.clip_negative_pressure,
-        )
-
-
-def int_power(x: np.ndarray, n: int) -> np.ndarray:
-    """x**n for a whole n >= 1 by repeated squaring (a fixed product sequence for each n)."""
-    result: np.ndarray | None = None
-    base = x
-    while True:
-        if n & 1:
-            result = base if result is None else result * base
-        n >>= 1
-        if not n:
-            return result
-        base = base * base
+    if np.ndim(n) == 0:
+        n = int(n)
+        result = None
+        base = x
+        while n:
+            if n & 1:
+                result = base if result is None else result * base
+            n >>= 1
+            if n:
+                base = base * base
+        if result is None:  # n == 0
+            return np.ones_like(x) if isinstance(x, np.ndarray) else 1.0
+        return result
+    n = np.asarray(n, dtype=np.int64)
+    result = np.ones(np.broadcast(x, n).shape)
+    square = x
+    for bit in range(int(n.max(initial=0)).bit_length()):
+        result = np.where((n >> bit) & 1 == 1, result * square, result)
+        square = square * square
+    return result
 
 
 def half_power(x: np.ndarray, e2: int) -> np.ndarray:
     """x**(e2/2) for a whole e2 >= 0: a product times sqrt(x) when e2 is odd."""
-    whole = int_power(x, e2 // 2) if e2 >= 2 else np.ones_like(x)
+    whole = int_power(x, e2 // 2)
     return whole * np.sqrt(x) if e2 & 1 else whole
+
+
+def half_power_one(x: float, e2: int) -> float:
+    """`half_power` of one float (math.sqrt and numpy's sqrt are both correctly rounded)."""
+    whole = int_power(x, e2 // 2)
+    return whole * math.sqrt(x) if e2 & 1 else whole
 
 
 def kernel(r: np.ndarray, h: float) -> np.ndarray:
@@ -115,7 +92,8 @@ KERNEL_W_SCALE = 0.25 * KERNEL_NORM_2D
 """W = KERNEL_W_SCALE / h^2 * w for kernel_shape's w."""
 KERNEL_F_SCALE = 0.75 * KERNEL_NORM_2D
 """F = KERNEL_F_SCALE / h^4 * f for kernel_shape's f."""
-_Q_FLOOR = 1e-300
+Q_FLOOR = 1e-300
+"""Where kernel_shape's f divides by q, q is at least this (f is 0 at q = 0 anyway)."""
 
 
 def kernel_shape(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,7 +116,7 @@ def kernel_shape(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     w -= 4.0 * (ss * s)
     f = 4.0 * ss
     f -= tt
-    f /= np.maximum(q, _Q_FLOOR)
+    f /= np.maximum(q, Q_FLOOR)
     return w, f
 
 

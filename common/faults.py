@@ -75,23 +75,6 @@ class ChannelState:
         """No zone and no cut: every link sees the base values."""
         return not self.zones and not self.cuts
 
-    def to_wire(self) -> dict[str, Any]:
-        return {
-            "loss": self.loss,
-            "latency": self.latency,
-            "jitter": self.jitter,
-            "zones": [
-                {
-                    "rect": None if z.rect is None else [list(z.rect[0]), list(z.rect[1])],
-                    "loss": z.loss,
-                    "latency": z.latency,
-                    "jitter": z.jitter,
-                }
-                for z in self.zones
-            ],
-            "cuts": [[list(a), list(b)] for a, b in self.cuts],
-        }
-
     def link_values(
         self, sender_x: np.ndarray, receiver_x: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -116,22 +99,6 @@ class ChannelState:
         for segment in self.cuts:
             cut |= crosses(sender_x, receiver_x, segment)
         return loss, latency, jitter, cut
-
-
-def channel_from_wire(m: dict[str, Any]) -> ChannelState:
-    """Inverse of ChannelState.to_wire; raises ValueError/KeyError/TypeError on bad input
-    (common.messages turns them into MalformedMessage)."""
-    zones = tuple(
-        Zone(
-            None if z["rect"] is None else (tuple(z["rect"][0]), tuple(z["rect"][1])),
-            z["loss"],
-            z["latency"],
-            z["jitter"],
-        )
-        for z in m["zones"]
-    )
-    cuts = tuple((tuple(a), tuple(b)) for a, b in m["cuts"])
-    return ChannelState(m["loss"], m["latency"], m["jitter"], zones, cuts)  # type: ignore[arg-type]
 
 
 def in_rect(xy: np.ndarray, rect: Rect) -> np.ndarray:

@@ -1,31 +1,39 @@
-"""Payloads of the robot keys (hello, assign, state, beacon, control), strict both ways.
+"""The robot messages, strict both ways (docs/protocol.md has the byte layouts).
 
-The keys are common/wire.py's; the encoding rules are docs/protocol.md's (one msgpack map,
-exact key set, finite float64 numbers, a bool is never a number). Every decoder raises
-wire.MalformedMessage on anything else, so a receiver can count and drop it.
+Per tick, hot: state (orchestrator -> robot), beacon (robot -> robots), control (robot
+-> orchestrator), real-time control. These are fixed-layout little-endian binaries
+(`struct`): one robot with ~18 neighbours decodes ~20 of them per control step, and a
+fixed layout costs a fraction of a msgpack map's decode and checks. Every payload starts
+with a one-byte kind; its length must be exactly what its kind and counts say; every
+float must be finite, every count within its cap. Anything else raises
+`wire.MalformedMessage` naming the problem: receivers drop and count it.
+
+Once per robot, cold: hello (robot -> orchestrator: its slot secret, or its refusal of
+an assignment) and assignment (orchestrator -> robot: slot, start, time mode, and its
+`RobotConfig` with a format version) are msgpack maps (common.wire).
 
 Units: metres and seconds in the scenario's world frame; rho in kg/m^2; u in m/s^2.
+Vectors are (x, y) tuples of floats: a robot's hot path has no numpy in it.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import struct
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from fluidswarm.common import wire
 from fluidswarm.common.faults import ChannelState, Zone
+from fluidswarm.common.robotconfig import CONFIG_FORMAT, RobotConfig
+
+Vec = tuple[float, float]
 
 BEACON_WIDTH = 6
 """Numbers in a beacon: x, y, vx, vy, rho, P (agent.controller.BEACON_WIDTH; tested equal)."""
-
-MAX_ASSIGN_BYTES = 1024 * 1024
-"""An assignment carries the resolved scenario TOML (polygons included)."""
-MAX_TICK_BYTES = 64 * 1024
-"""A beacon or control payload is ~100 bytes, a state ~150 plus its channel's zones."""
+MAX_ASSIGN_BYTES = 64 * 1024
+MAX_HELLO_BYTES = 1024
 MODES = ("lockstep", "realtime")
 KILLED = "killed"
 """The stop reason that makes a robot process die at once (a kill fault where the
@@ -34,93 +42,13 @@ READY_TICK = -1
 """The tick of the control a robot sends once it is subscribed and ready for tick 0."""
 MAX_LATE_SENDERS = 1024
 """Senders a control may name in late_from (a robot hears a few dozen; keeps it small)."""
+MAX_ZONES = 64
+"""Channel zones or cuts one state may carry (a fault schedule rarely has more than a few)."""
+MAX_STOP_BYTES = 256
 SECRET_BYTES = 16
 """A robot's slot secret: 128 random bits, drawn by the robot process when it starts."""
 NO_SECRET = bytes(SECRET_BYTES)
 """The all-zero secret: well-formed, never accepted (no hello may announce it)."""
-MAX_HELLO_BYTES = 64
-
-
-@dataclass(frozen=True)
-class Hello:
-    """Robot process -> orchestrator on hello/<zid>, before its join token: the secret
-    (SECRET_BYTES) that every control of the slot this process is given must carry. Robots
-    cannot subscribe to hello or control keys (common/security.py), so only this process
-    and the orchestrator know it (docs/security.md)."""
-
-    secret: bytes
-
-
-@dataclass(frozen=True)
-class Assignment:
-    """Orchestrator -> robot process: its slot among n, the resolved scenario TOML text
-    (without its [[faults]]: a robot does not know the schedule), its true start position
-    (m), so it can subscribe to its beacon cells before its first tick, the time mode
-    ("lockstep" or "realtime") and, for "realtime", the time scale: simulated seconds per
-    wall second (a robot loops every dt / time_scale wall seconds; lock-step ignores it)."""
-
-    slot: int
-    n: int
-    scenario: str
-    x0: np.ndarray
-    mode: str = "lockstep"
-    time_scale: float = 1.0
-
-
-@dataclass(frozen=True)
-class State:
-    """Orchestrator -> robot at tick k: sensed x, v (2,) for the controller; for the radio
-    layer only, the true x (2,) now and at tick k-1, and the channel of tick k-1: the
-    radio layer hears the beacons of tick k-1 where the robot truly was then, through
-    that channel (the orchestrator owns the channel and its faults)."""
-
-    tick: int
-    x: np.ndarray
-    v: np.ndarray
-    true_x: np.ndarray
-    heard_x: np.ndarray
-    channel: ChannelState
-
-
-@dataclass(frozen=True)
-class Stop:
-    """Orchestrator -> robot, on the state key: the run is over."""
-
-    reason: str
-
-
-@dataclass(frozen=True)
-class Beacon:
-    """Robot -> robots: the beacon (BEACON_WIDTH,) of `sender` at `tick`, and the true
-    position (2,) its radio layer attached (only the receiving radio layer reads it)."""
-
-    tick: int
-    sender: int
-    beacon: np.ndarray
-    true_x: np.ndarray
-
-
-@dataclass(frozen=True)
-class Control:
-    """Robot -> orchestrator: u (2,) of `tick` (READY_TICK: ready, u unused), the robot's
-    density rho for the record, and its process's counters so far: its pid (so the
-    orchestrator can kill it for real), payloads dropped as malformed, field queries that
-    got no answer, beacons that came too late for their tick (in all, and per sender
-    slot in late_from: (sender, count) pairs, ascending sender, counts > 0); and the
-    secret of its hello, which proves the slot is its own (a control whose secret is not
-    the slot's is refused)."""
-
-    tick: int
-    slot: int
-    u: np.ndarray
-    rho: float
-    malformed: int
-    pid: int = 0
-    field_failures: int = 0
-    late: int = 0
-    secret: bytes = NO_SECRET
-    late_from: tuple[tuple[int, int], ...] = ()
-
 
 REALTIME_COUNTS = (
     "malformed",
@@ -137,30 +65,152 @@ REALTIME_COUNTS = (
 )
 """What a real-time robot counts since it started (agent/realtime.py defines each)."""
 
+# Kinds (first byte) of the binary messages.
+STATE, STOP, BEACON, CONTROL, REALTIME_CONTROL = b"S", b"X", b"B", b"C", b"R"
+
+_STATE = struct.Struct("<cqq8dd2iHH")
+"""kind, tick, heard tick, x, y, vx, vy, true x, y, heard x, y, channel loss, latency,
+jitter, zones, cuts; then the zones, then the cuts."""
+_ZONE = struct.Struct("<B4dd2i")
+"""flags (1 rect, 2 loss, 4 latency, 8 jitter: which are set), rect x0 y0 x1 y1, loss,
+latency, jitter (unset ones are 0)."""
+_CUT = struct.Struct("<4d")
+_BEACON = struct.Struct("<cqI8d")
+"""kind, tick, sender slot, x, y, vx, vy, rho, P, true x, y."""
+_CONTROL = struct.Struct("<cqII3d3I16sH")
+"""kind, tick, slot, pid, ux, uy, rho, malformed, field_failures, late, secret, then the
+count of (sender, count) pairs that follow."""
+_LATE = struct.Struct("<II")
+_REALTIME = struct.Struct(f"<cqqI3d{len(REALTIME_COUNTS)}I16s")
+"""kind, loop, state_tick, slot, ux, uy, rho, the counts, secret."""
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Robot process -> orchestrator on hello/<zid>, before its join token: the secret
+    (SECRET_BYTES) that every control of the slot this process is given must carry. Robots
+    cannot subscribe to hello or control keys (common/security.py), so only this process
+    and the orchestrator know it (docs/security.md)."""
+
+    secret: bytes
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """Robot process -> orchestrator on hello/<zid>: why it cannot take its assignment
+    (e.g. a format version it does not know); it exits after sending it."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """Orchestrator -> robot process: its slot among n, its true start position x0 (m),
+    so it can subscribe to its beacon cells before its first tick, the time mode
+    ("lockstep" or "realtime"), for "realtime" the time scale (simulated seconds per wall
+    second), the control period in ticks (it computes at ticks 0, period, 2 period, ...),
+    and its RobotConfig. The robot gets no fault schedule: it learns of a channel change
+    when it takes effect."""
+
+    slot: int
+    n: int
+    x0: Vec
+    config: RobotConfig
+    mode: str = "lockstep"
+    time_scale: float = 1.0
+    period: int = 1
+
+
+@dataclass(frozen=True)
+class State:
+    """Orchestrator -> robot at tick k: sensed x, v for the controller; for the radio
+    layer only, the true x now, the tick of the previous control step (heard_tick), the
+    true x then and the channel of that step: the radio layer hears the beacons sent at
+    heard_tick where the robot truly was then, through that channel (the orchestrator
+    owns the channel and its faults)."""
+
+    tick: int
+    heard_tick: int
+    x: Vec
+    v: Vec
+    true_x: Vec
+    heard_x: Vec
+    channel: ChannelState
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Orchestrator -> robot, on the state key: the run is over."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class Beacon:
+    """Robot -> robots: the beacon (x, y, vx, vy, rho, P) of `sender` at `tick`, and the
+    true position its radio layer attached (only the receiving radio layer reads it)."""
+
+    tick: int
+    sender: int
+    beacon: tuple[float, ...]
+    true_x: Vec
+
+
+@dataclass(frozen=True)
+class Control:
+    """Robot -> orchestrator: u of `tick` (READY_TICK: ready, u unused), the robot's
+    density rho for the record, and its process's counters so far: its pid (so the
+    orchestrator can kill it for real), payloads dropped as malformed, field queries that
+    got no answer, beacons that came too late for their tick (in all, and per sender
+    slot in late_from: (sender, count) pairs, ascending sender, counts > 0); and the
+    secret of its hello, which proves the slot is its own (a control whose secret is not
+    the slot's is refused)."""
+
+    tick: int
+    slot: int
+    u: Vec
+    rho: float
+    malformed: int
+    pid: int = 0
+    field_failures: int = 0
+    late: int = 0
+    secret: bytes = NO_SECRET
+    late_from: tuple[tuple[int, int], ...] = ()
+
 
 @dataclass(frozen=True)
 class RealtimeControl:
-    """Robot -> orchestrator in real-time mode: u (2,) m/s^2 from the robot's loop
-    iteration `loop` (also the sequence number of the beacon sent with it), computed from
-    the newest state it had, of tick `state_tick`; its density rho for the record; and its
-    cumulative counts (REALTIME_COUNTS, each an integer >= 0); the secret as in Control."""
+    """Robot -> orchestrator in real-time mode: u from the robot's loop iteration `loop`
+    (also the sequence number of the beacon sent with it), computed from the newest state
+    it had, of tick `state_tick`; its density rho for the record; its cumulative counts
+    (REALTIME_COUNTS, each an integer >= 0); the secret as in Control."""
 
     loop: int
     state_tick: int
     slot: int
-    u: np.ndarray
+    u: Vec
     rho: float
     counts: dict[str, int]
     secret: bytes = NO_SECRET
 
 
-def encode_hello(h: Hello) -> bytes:
+# ---------------------------------------------------------------- hello, assignment
+
+
+def encode_hello(h: Hello | Refusal) -> bytes:
+    if isinstance(h, Refusal):
+        return wire.encode({"refused": h.reason})
     return wire.encode({"secret": _secret(h.secret)})
 
 
-def decode_hello(payload: bytes | None) -> Hello:
-    """A hello; the all-zero secret is malformed (it would be guessable)."""
+def decode_hello(payload: bytes | None) -> Hello | Refusal:
+    """A hello or a refusal; the all-zero secret is malformed (it would be guessable)."""
     m = wire.decode_map(payload, MAX_HELLO_BYTES)
+    if "refused" in m:
+        wire.require_keys(m, {"refused"})
+        if type(m["refused"]) is not str:
+            raise wire.MalformedMessage("refused must be a string")
+        return Refusal(m["refused"])
     wire.require_keys(m, {"secret"})
     secret = _secret(m["secret"])
     if secret == NO_SECRET:
@@ -171,257 +221,286 @@ def decode_hello(payload: bytes | None) -> Hello:
 def encode_assignment(a: Assignment) -> bytes:
     return wire.encode(
         {
+            "format": CONFIG_FORMAT,
             "slot": a.slot,
             "n": a.n,
-            "scenario": a.scenario,
-            "x0": _floats(a.x0, 2),
+            "x0": [float(a.x0[0]), float(a.x0[1])],
             "mode": a.mode,
             "time_scale": float(a.time_scale),
+            "period": a.period,
+            "config": a.config.to_wire(),
         }
     )
 
 
+class UnknownFormat(wire.MalformedMessage):
+    """An assignment of a format version this program does not know."""
+
+
 def decode_assignment(payload: bytes | None) -> Assignment:
+    """An assignment; UnknownFormat (a MalformedMessage) if its format is not ours."""
     m = wire.decode_map(payload, MAX_ASSIGN_BYTES)
-    wire.require_keys(m, {"slot", "n", "scenario", "x0", "mode", "time_scale"})
-    n = _integer(m["n"], "n", 1)
-    slot = _integer(m["slot"], "slot", 0)
+    if m.get("format") != CONFIG_FORMAT:
+        raise UnknownFormat(
+            f"assignment format {m.get('format')!r}, this robot knows format {CONFIG_FORMAT}"
+        )
+    wire.require_keys(m, {"format", "slot", "n", "x0", "mode", "time_scale", "period", "config"})
+    n = wire.integer(m["n"], "n", 1)
+    slot = wire.integer(m["slot"], "slot", 0)
     if slot >= n:
         raise wire.MalformedMessage(f"slot {slot} out of range for n = {n}")
-    if type(m["scenario"]) is not str:
-        raise wire.MalformedMessage("scenario must be a string (TOML text)")
     if m["mode"] not in MODES:
         raise wire.MalformedMessage(f"mode must be one of {MODES}, got {m['mode']!r}")
-    time_scale = wire.finite_float(m["time_scale"], "time_scale")
-    if time_scale <= 0.0:
-        raise wire.MalformedMessage(f"time_scale must be > 0, got {time_scale}")
-    x0 = _vector(m["x0"], "x0", 2)
-    return Assignment(slot, n, m["scenario"], x0, m["mode"], time_scale)
+    time_scale = wire.at_least(m["time_scale"], "time_scale", 0.0, strict=True)
+    x0 = m["x0"]
+    if type(x0) is not list or len(x0) != 2:
+        raise wire.MalformedMessage("x0 must be an array of 2 numbers")
+    return Assignment(
+        slot,
+        n,
+        (wire.finite_float(x0[0], "x0[0]"), wire.finite_float(x0[1], "x0[1]")),
+        RobotConfig.from_wire(m["config"]),
+        m["mode"],
+        time_scale,
+        wire.integer(m["period"], "period", 1),
+    )
+
+
+# ---------------------------------------------------------------- state, stop
 
 
 def encode_state(
     tick: int,
-    x: np.ndarray,
-    v: np.ndarray,
-    true_x: np.ndarray,
-    heard_x: np.ndarray,
+    heard_tick: int,
+    x: Vec,
+    v: Vec,
+    true_x: Vec,
+    heard_x: Vec,
     channel: ChannelState,
 ) -> bytes:
-    return wire.encode(
-        {
-            "tick": tick,
-            "x": _floats(x, 2),
-            "v": _floats(v, 2),
-            "true_x": _floats(true_x, 2),
-            "heard_x": _floats(heard_x, 2),
-            "channel": channel.to_wire(),
-        }
+    """The state of one robot at `tick` (each vector two floats, m or m/s)."""
+    head = _STATE.pack(
+        STATE,
+        tick,
+        heard_tick,
+        x[0],
+        x[1],
+        v[0],
+        v[1],
+        true_x[0],
+        true_x[1],
+        heard_x[0],
+        heard_x[1],
+        channel.loss,
+        channel.latency,
+        channel.jitter,
+        len(channel.zones),
+        len(channel.cuts),
     )
+    if channel.plain:
+        return head
+    parts = [head]
+    for z in channel.zones:
+        flags = (
+            (z.rect is not None)
+            | (z.loss is not None) << 1
+            | (z.latency is not None) << 2
+            | (z.jitter is not None) << 3
+        )
+        (x0, y0), (x1, y1) = z.rect if z.rect is not None else ((0.0, 0.0), (0.0, 0.0))
+        parts.append(
+            _ZONE.pack(flags, x0, y0, x1, y1, z.loss or 0.0, z.latency or 0, z.jitter or 0)
+        )
+    parts += [_CUT.pack(a[0], a[1], b[0], b[1]) for a, b in channel.cuts]
+    return b"".join(parts)
 
 
 def encode_stop(reason: str) -> bytes:
-    return wire.encode({"stop": reason})
+    return STOP + reason.encode()[:MAX_STOP_BYTES]
 
 
 def decode_state(payload: bytes | None) -> State | Stop:
-    m = wire.decode_map(payload, MAX_TICK_BYTES)
-    if "stop" in m:
-        wire.require_keys(m, {"stop"})
-        if type(m["stop"]) is not str:
-            raise wire.MalformedMessage("stop must be a string")
-        return Stop(m["stop"])
-    wire.require_keys(m, {"tick", "x", "v", "true_x", "heard_x", "channel"})
-    return State(
-        _integer(m["tick"], "tick", 0),
-        _vector(m["x"], "x", 2),
-        _vector(m["v"], "v", 2),
-        _vector(m["true_x"], "true_x", 2),
-        _vector(m["heard_x"], "heard_x", 2),
-        decode_channel(m["channel"]),
+    """A state or a stop (both come on the state key)."""
+    if not payload:
+        raise wire.MalformedMessage("empty payload: expected a state or a stop")
+    kind = payload[:1]
+    if kind == STOP:
+        if len(payload) > 1 + MAX_STOP_BYTES:
+            raise wire.MalformedMessage(f"stop reason over {MAX_STOP_BYTES} bytes")
+        try:
+            return Stop(payload[1:].decode())
+        except UnicodeDecodeError:
+            raise wire.MalformedMessage("stop reason is not UTF-8") from None
+    if kind != STATE:
+        raise wire.MalformedMessage(f"expected a state (S) or stop (X), got kind {kind!r}")
+    if len(payload) < _STATE.size:
+        raise wire.MalformedMessage(f"state of {len(payload)} bytes, at least {_STATE.size}")
+    f = _STATE.unpack_from(payload)
+    tick, heard_tick, zones, cuts = f[1], f[2], f[14], f[15]
+    if zones > MAX_ZONES or cuts > MAX_ZONES:
+        raise wire.MalformedMessage(f"a state carries at most {MAX_ZONES} zones and cuts")
+    size = _STATE.size + zones * _ZONE.size + cuts * _CUT.size
+    if len(payload) != size:
+        raise wire.MalformedMessage(f"state of {len(payload)} bytes, expected {size}")
+    _finite(f[3:12], "state")
+    if tick < 0 or heard_tick >= tick:
+        raise wire.MalformedMessage(
+            f"tick must be >= 0 and heard_tick < tick, got tick {tick}, heard_tick {heard_tick}"
+        )
+    channel = ChannelState(
+        _probability(f[11], "channel loss"),
+        _natural(f[12], "channel latency"),
+        _natural(f[13], "channel jitter"),
+        _zones(payload, _STATE.size, zones),
+        _cuts(payload, _STATE.size + zones * _ZONE.size, cuts),
     )
+    return State(tick, heard_tick, (f[3], f[4]), (f[5], f[6]), (f[7], f[8]), (f[9], f[10]), channel)
 
 
-def decode_channel(m: Any) -> ChannelState:
-    """A ChannelState map (common.faults.ChannelState.to_wire), every value checked."""
-    if type(m) is not dict:
-        raise wire.MalformedMessage("channel must be a map")
-    wire.require_keys(m, {"loss", "latency", "jitter", "zones", "cuts"})
-    if type(m["zones"]) is not list or type(m["cuts"]) is not list:
-        raise wire.MalformedMessage("channel zones and cuts must be arrays")
-    zones = []
-    for i, z in enumerate(m["zones"]):
-        if type(z) is not dict:
-            raise wire.MalformedMessage(f"channel zone {i} must be a map")
-        wire.require_keys(z, {"rect", "loss", "latency", "jitter"})
-        rect = None
-        if z["rect"] is not None:
-            if type(z["rect"]) is not list or len(z["rect"]) != 2:
-                raise wire.MalformedMessage(f"channel zone {i} rect must be two points")
-            a, b = (_vector(c, f"zones[{i}].rect", 2) for c in z["rect"])
-            rect = ((float(a[0]), float(a[1])), (float(b[0]), float(b[1])))
-        zones.append(
+def _zones(payload: bytes, at: int, count: int) -> tuple[Zone, ...]:
+    out = []
+    for i in range(count):
+        flags, x0, y0, x1, y1, loss, latency, jitter = _ZONE.unpack_from(payload, at)
+        at += _ZONE.size
+        if flags > 15:
+            raise wire.MalformedMessage(f"zone {i}: unknown flags {flags}")
+        _finite((x0, y0, x1, y1, loss), f"zone {i}")
+        out.append(
             Zone(
-                rect,
-                None if z["loss"] is None else _probability(z["loss"], f"zones[{i}].loss"),
-                None if z["latency"] is None else _integer(z["latency"], "latency", 0),
-                None if z["jitter"] is None else _integer(z["jitter"], "jitter", 0),
+                ((x0, y0), (x1, y1)) if flags & 1 else None,
+                _probability(loss, f"zone {i} loss") if flags & 2 else None,
+                _natural(latency, f"zone {i} latency") if flags & 4 else None,
+                _natural(jitter, f"zone {i} jitter") if flags & 8 else None,
             )
         )
-    cuts = []
-    for i, c in enumerate(m["cuts"]):
-        if type(c) is not list or len(c) != 2:
-            raise wire.MalformedMessage(f"channel cut {i} must be two points")
-        a, b = (_vector(p, f"cuts[{i}]", 2) for p in c)
-        cuts.append(((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))))
-    return ChannelState(
-        _probability(m["loss"], "loss"),
-        _integer(m["latency"], "latency", 0),
-        _integer(m["jitter"], "jitter", 0),
-        tuple(zones),
-        tuple(cuts),
-    )
+    return tuple(out)
 
 
-def _probability(value: Any, name: str) -> float:
-    p = wire.finite_float(value, name)
-    if not 0.0 <= p <= 1.0:
-        raise wire.MalformedMessage(f"{name} must be in [0, 1], got {p}")
-    return p
+def _cuts(payload: bytes, at: int, count: int) -> tuple[tuple[Vec, Vec], ...]:
+    out = []
+    for i in range(count):
+        x0, y0, x1, y1 = _CUT.unpack_from(payload, at + i * _CUT.size)
+        _finite((x0, y0, x1, y1), f"cut {i}")
+        out.append(((x0, y0), (x1, y1)))
+    return tuple(out)
 
 
-def encode_beacon(tick: int, sender: int, beacon: np.ndarray, true_x: np.ndarray) -> bytes:
-    return wire.encode(
-        {
-            "tick": tick,
-            "sender": sender,
-            "beacon": _floats(beacon, BEACON_WIDTH),
-            "true_x": _floats(true_x, 2),
-        }
-    )
+# ---------------------------------------------------------------- beacon
+
+
+def encode_beacon(tick: int, sender: int, beacon: tuple[float, ...], true_x: Vec) -> bytes:
+    return _BEACON.pack(BEACON, tick, sender, *beacon, true_x[0], true_x[1])
 
 
 def decode_beacon(payload: bytes | None) -> Beacon:
-    m = wire.decode_map(payload, MAX_TICK_BYTES)
-    wire.require_keys(m, {"tick", "sender", "beacon", "true_x"})
-    return Beacon(
-        _integer(m["tick"], "tick", 0),
-        _integer(m["sender"], "sender", 0),
-        _vector(m["beacon"], "beacon", BEACON_WIDTH),
-        _vector(m["true_x"], "true_x", 2),
-    )
+    if not payload or len(payload) != _BEACON.size or payload[:1] != BEACON:
+        raise wire.MalformedMessage(
+            f"expected a beacon of {_BEACON.size} bytes starting with B, got "
+            f"{len(payload or b'')} bytes"
+        )
+    f = _BEACON.unpack(payload)
+    _finite(f[3:], "beacon")
+    if f[1] < 0:
+        raise wire.MalformedMessage(f"tick must be >= 0, got {f[1]}")
+    return Beacon(f[1], f[2], f[3:9], (f[9], f[10]))
+
+
+# ---------------------------------------------------------------- controls
 
 
 def encode_control(c: Control) -> bytes:
-    return wire.encode(
-        {
-            "tick": c.tick,
-            "slot": c.slot,
-            "u": _floats(c.u, 2),
-            "rho": float(c.rho),
-            "malformed": c.malformed,
-            "pid": c.pid,
-            "field_failures": c.field_failures,
-            "late": c.late,
-            "secret": _secret(c.secret),
-            "late_from": [[int(s), int(n)] for s, n in c.late_from],
-        }
+    head = _CONTROL.pack(
+        CONTROL,
+        c.tick,
+        c.slot,
+        c.pid,
+        c.u[0],
+        c.u[1],
+        c.rho,
+        c.malformed,
+        c.field_failures,
+        c.late,
+        _secret(c.secret),
+        len(c.late_from),
     )
+    return head + b"".join(_LATE.pack(s, n) for s, n in c.late_from)
 
 
 def decode_control(payload: bytes | None) -> Control:
-    m = wire.decode_map(payload, MAX_TICK_BYTES)
-    keys = {"tick", "slot", "u", "rho", "malformed", "pid", "field_failures", "late", "secret"}
-    wire.require_keys(m, keys | {"late_from"})
-    return Control(
-        _integer(m["tick"], "tick", READY_TICK),
-        _integer(m["slot"], "slot", 0),
-        _vector(m["u"], "u", 2),
-        wire.finite_float(m["rho"], "rho"),
-        _integer(m["malformed"], "malformed", 0),
-        _integer(m["pid"], "pid", 0),
-        _integer(m["field_failures"], "field_failures", 0),
-        _integer(m["late"], "late", 0),
-        _secret(m["secret"]),
-        _late_from(m["late_from"]),
-    )
-
-
-def _late_from(value: object) -> tuple[tuple[int, int], ...]:
-    """(sender, count) pairs: at most MAX_SLOTS, senders ascending, counts >= 1."""
-    if not isinstance(value, list) or len(value) > MAX_LATE_SENDERS:
-        raise wire.MalformedMessage(f"late_from: expected a list of at most {MAX_LATE_SENDERS}")
-    pairs = []
-    for item in value:
-        if not isinstance(item, list) or len(item) != 2:
-            raise wire.MalformedMessage("late_from: expected [sender, count] pairs")
-        sender = _integer(item[0], "late_from sender", 0)
-        pairs.append((sender, _integer(item[1], "late_from count", 1)))
-    if any(a[0] >= b[0] for a, b in itertools.pairwise(pairs)):
-        raise wire.MalformedMessage("late_from: senders must be ascending and distinct")
-    return tuple(pairs)
+    if not payload or payload[:1] != CONTROL or len(payload) < _CONTROL.size:
+        raise wire.MalformedMessage(
+            f"expected a control of at least {_CONTROL.size} bytes starting with C"
+        )
+    f = _CONTROL.unpack_from(payload)
+    late = f[11]
+    if late > MAX_LATE_SENDERS:
+        raise wire.MalformedMessage(f"late_from: at most {MAX_LATE_SENDERS} senders, got {late}")
+    size = _CONTROL.size + late * _LATE.size
+    if len(payload) != size:
+        raise wire.MalformedMessage(f"control of {len(payload)} bytes, expected {size}")
+    _finite(f[4:7], "control")
+    if f[1] < READY_TICK:
+        raise wire.MalformedMessage(f"tick must be >= {READY_TICK}, got {f[1]}")
+    pairs = tuple(_LATE.iter_unpack(payload[_CONTROL.size :]))
+    if any(n < 1 for _, n in pairs) or any(a[0] >= b[0] for a, b in itertools.pairwise(pairs)):
+        raise wire.MalformedMessage("late_from: senders ascending and distinct, counts >= 1")
+    return Control(f[1], f[2], (f[4], f[5]), f[6], f[7], f[3], f[8], f[9], f[10], pairs)
 
 
 def encode_realtime_control(c: RealtimeControl) -> bytes:
-    return wire.encode(
-        {
-            "loop": c.loop,
-            "state_tick": c.state_tick,
-            "slot": c.slot,
-            "u": _floats(c.u, 2),
-            "rho": float(c.rho),
-            "counts": {k: int(c.counts[k]) for k in REALTIME_COUNTS},
-            "secret": _secret(c.secret),
-        }
+    return _REALTIME.pack(
+        REALTIME_CONTROL,
+        c.loop,
+        c.state_tick,
+        c.slot,
+        c.u[0],
+        c.u[1],
+        c.rho,
+        *(c.counts[k] for k in REALTIME_COUNTS),
+        _secret(c.secret),
     )
 
 
 def decode_realtime_control(payload: bytes | None) -> RealtimeControl:
-    m = wire.decode_map(payload, MAX_TICK_BYTES)
-    wire.require_keys(m, {"loop", "state_tick", "slot", "u", "rho", "counts", "secret"})
-    counts = m["counts"]
-    if type(counts) is not dict or set(map(type, counts)) - {str}:
-        raise wire.MalformedMessage("counts must be a map with string keys")
-    wire.require_keys(counts, set(REALTIME_COUNTS))
-    return RealtimeControl(
-        _integer(m["loop"], "loop", 0),
-        _integer(m["state_tick"], "state_tick", 0),
-        _integer(m["slot"], "slot", 0),
-        _vector(m["u"], "u", 2),
-        wire.finite_float(m["rho"], "rho"),
-        {k: _integer(counts[k], f"counts.{k}", 0) for k in REALTIME_COUNTS},
-        _secret(m["secret"]),
-    )
+    if not payload or len(payload) != _REALTIME.size or payload[:1] != REALTIME_CONTROL:
+        raise wire.MalformedMessage(
+            f"expected a real-time control of {_REALTIME.size} bytes starting with R"
+        )
+    f = _REALTIME.unpack(payload)
+    _finite(f[4:7], "real-time control")
+    if f[1] < 0 or f[2] < 0:
+        raise wire.MalformedMessage("loop and state_tick must be >= 0")
+    counts = dict(zip(REALTIME_COUNTS, f[7:-1], strict=True))
+    return RealtimeControl(f[1], f[2], f[3], (f[4], f[5]), f[6], counts, f[-1])
+
+
+# ---------------------------------------------------------------- checks
+
+
+def _finite(values: tuple[float, ...], what: str) -> None:
+    # One sum covers the common case; a sum that overflows is re-checked one by one.
+    if math.isfinite(sum(values)):
+        return
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise wire.MalformedMessage(f"{what}: number {i} is not finite ({v})")
+
+
+def _probability(value: float, name: str) -> float:
+    if not 0.0 <= value <= 1.0:
+        raise wire.MalformedMessage(f"{name} must be in [0, 1], got {value}")
+    return value
+
+
+def _natural(value: int, name: str) -> int:
+    if value < 0:
+        raise wire.MalformedMessage(f"{name} must be >= 0, got {value}")
+    return value
 
 
 def _secret(value: Any) -> bytes:
-    """A slot secret: exactly SECRET_BYTES as a msgpack bin (a str is not one)."""
+    """A slot secret: exactly SECRET_BYTES of binary."""
     if type(value) is not bytes or len(value) != SECRET_BYTES:
-        got = f"{len(value)} bytes" if type(value) is bytes else wire._kind(value)
+        got = f"{len(value)} bytes" if type(value) is bytes else wire.kind_of(value)
         raise wire.MalformedMessage(f"secret must be a binary of {SECRET_BYTES} bytes, got {got}")
     return value
-
-
-def _floats(a: np.ndarray, n: int) -> list[float]:
-    return np.asarray(a, dtype=np.float64).reshape(n).tolist()
-
-
-def _integer(value: Any, name: str, low: int) -> int:
-    if type(value) is not int:
-        raise wire.MalformedMessage(f"{name} must be an integer, got {wire._kind(value)}")
-    if value < low:
-        raise wire.MalformedMessage(f"{name} must be >= {low}, got {value}")
-    return value
-
-
-def _vector(value: Any, name: str, n: int) -> np.ndarray:
-    """n finite numbers as float64 (n,). Beacons arrive by the dozen per tick: the happy
-    path is set-of-types and map checks at C speed; the slow path names the culprit."""
-    if type(value) is not list or len(value) != n:
-        raise wire.MalformedMessage(f"{name} must be an array of {n} numbers")
-    if set(map(type, value)) - _NUMBER or not all(map(math.isfinite, value)):
-        for i, c in enumerate(value):
-            wire.finite_float(c, f"{name}[{i}]")
-    return np.array(value, dtype=np.float64)
-
-
-_NUMBER = frozenset({int, float})

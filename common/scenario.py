@@ -147,6 +147,7 @@ class Control(_Model):
     comm_range: PositiveFloat | None = None  # default 2 h
     max_speed: PositiveFloat | None = None  # optional actuator limits (physics)
     max_accel: PositiveFloat | None = None
+    period: PositiveFloat | None = None  # s, a multiple of time.dt; default time.dt
 
 
 class Time(_Model):
@@ -158,6 +159,7 @@ class FieldSettings(_Model):
     mesh_size: PositiveFloat | None = None  # default h / 2 (target edge length)
     order: Literal[1, 2] = 2
     grid_spacing: PositiveFloat | None = None  # sampler grid; default h / 20
+    query: Literal["tile", "point"] = "tile"  # how robots ask the field service
 
 
 class Burst(_Model):
@@ -332,9 +334,24 @@ class Scenario(_Model):
                 "eta": sph.eta if sph.eta is not None else 0.1 * h,
             }
         )
+        dt = self.time.dt
         ctl = ctl.model_copy(
-            update={"comm_range": ctl.comm_range if ctl.comm_range is not None else 2.0 * h}
+            update={
+                "comm_range": ctl.comm_range if ctl.comm_range is not None else 2.0 * h,
+                "period": ctl.period if ctl.period is not None else dt,
+            }
         )
+        steps = round(ctl.period / dt)
+        if steps < 1 or abs(steps * dt - ctl.period) > 1e-9 * ctl.period:
+            raise ValueError(
+                f"control.period ({ctl.period} s) must be a positive multiple of time.dt ({dt} s)"
+            )
+        if self.network.max_beacon_age < steps:
+            raise ValueError(
+                f"network.max_beacon_age ({self.network.max_beacon_age} ticks) is shorter than "
+                f"control.period ({steps} ticks): every beacon would be forgotten before the "
+                "next control step"
+            )
         fld = fld.model_copy(
             update={
                 "mesh_size": fld.mesh_size if fld.mesh_size is not None else 0.5 * h,
@@ -365,6 +382,12 @@ class Scenario(_Model):
     @property
     def ticks(self) -> int:
         return math.ceil(self.time.duration / self.time.dt - 1e-9)
+
+    @property
+    def period_ticks(self) -> int:
+        """The control period in ticks: robots compute at ticks 0, P, 2P, ..."""
+        assert self.control.period is not None  # resolved by the validator
+        return round(self.control.period / self.time.dt)
 
     @property
     def sound_speed0(self) -> float:

@@ -16,6 +16,7 @@ hash. Vectorised in numpy uint64 arithmetic (wrapping multiplication).
 
 from __future__ import annotations
 
+import functools
 import zlib
 
 import numpy as np
@@ -27,6 +28,7 @@ _S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)
 _TWO53 = float(2**53)
 
 
+@functools.cache
 def purpose_id(name: str) -> int:
     """A stable 32-bit identifier for a named stream ("loss", "burst", "latency", ...)."""
     return zlib.crc32(name.encode())
@@ -67,3 +69,28 @@ def integers(seed: int, purpose: str, low: int, high: int, *words: np.ndarray | 
     span = high - low + 1
     z = hash64(seed, purpose, *words)
     return low + (z % np.uint64(span)).astype(np.int64)
+
+
+# One draw in plain Python integers: the same function bit for bit (tests/test_streams.py),
+# ~20x cheaper than numpy's per-call overhead for the one robot of a robot process.
+_MASK = 0xFFFFFFFFFFFFFFFF
+_GOLDEN_INT, _M1_INT, _M2_INT = int(_GOLDEN), int(_M1), int(_M2)
+
+
+def _mix_one(z: int) -> int:
+    z = ((z ^ (z >> 30)) * _M1_INT) & _MASK
+    z = ((z ^ (z >> 27)) * _M2_INT) & _MASK
+    return z ^ (z >> 31)
+
+
+def hash64_one(seed: int, purpose: str, *words: int) -> int:
+    """`hash64` of one key, as a Python int in [0, 2^64)."""
+    z = _mix_one((seed & _MASK) + _GOLDEN_INT * (purpose_id(purpose) + 1) & _MASK)
+    for w in words:
+        z = _mix_one((z + _GOLDEN_INT + (int(w) & _MASK)) & _MASK)
+    return z
+
+
+def uniform_one(seed: int, purpose: str, *words: int) -> float:
+    """`uniform` of one key."""
+    return (hash64_one(seed, purpose, *words) >> 11) / _TWO53

@@ -173,10 +173,10 @@ def decode_map(payload: bytes | None, max_bytes: int) -> dict[str, Any]:
         detail = f": {err}" if str(err) else ""
         raise MalformedMessage(f"not valid msgpack ({type(err).__name__}{detail})") from None
     if not isinstance(message, dict):
-        raise MalformedMessage(f"expected a msgpack map, got {_kind(message)}")
+        raise MalformedMessage(f"expected a msgpack map, got {kind_of(message)}")
     bad = [k for k in message if not isinstance(k, str)]
     if bad:
-        raise MalformedMessage(f"map keys must be strings, got {_kind(bad[0])}")
+        raise MalformedMessage(f"map keys must be strings, got {kind_of(bad[0])}")
     return message
 
 
@@ -192,18 +192,49 @@ def require_keys(message: dict[str, Any], keys: set[str]) -> None:
 
 def finite_float(value: Any, name: str) -> float:
     """`value` as a float if it is a finite msgpack int or float (never a bool)."""
-    if type(value) not in _NUMBER:
-        raise MalformedMessage(f"{name} must be a number, got {_kind(value)}")
+    if type(value) not in NUMBER:
+        raise MalformedMessage(f"{name} must be a number, got {kind_of(value)}")
     number = float(value)
     if not math.isfinite(number):
         raise MalformedMessage(f"{name} must be finite, got {number}")
     return number
 
 
-_NUMBER = frozenset({int, float})
+def integer(value: Any, name: str, low: int) -> int:
+    """`value` if it is an integer >= low (never a bool)."""
+    if type(value) is not int:
+        raise MalformedMessage(f"{name} must be an integer, got {kind_of(value)}")
+    if value < low:
+        raise MalformedMessage(f"{name} must be >= {low}, got {value}")
+    return value
 
 
-def _kind(value: Any) -> str:
+def boolean(value: Any, name: str) -> bool:
+    if type(value) is not bool:
+        raise MalformedMessage(f"{name} must be true or false, got {kind_of(value)}")
+    return value
+
+
+def at_least(value: Any, name: str, low: float, strict: bool = False) -> float:
+    """A finite number >= low (> low if strict)."""
+    v = finite_float(value, name)
+    if v < low or (strict and v == low):
+        raise MalformedMessage(f"{name} must be {'>' if strict else '>='} {low}, got {v}")
+    return v
+
+
+def probability(value: Any, name: str) -> float:
+    v = finite_float(value, name)
+    if not 0.0 <= v <= 1.0:
+        raise MalformedMessage(f"{name} must be in [0, 1], got {v}")
+    return v
+
+
+NUMBER = frozenset({int, float})
+"""The Python types of a msgpack number (bool is not one)."""
+
+
+def kind_of(value: Any) -> str:
     names = {dict: "map", list: "array", str: "string", bytes: "binary", type(None): "nil"}
     return names.get(type(value), type(value).__name__)
 
@@ -239,7 +270,11 @@ def encode_field_request(xy: np.ndarray | tuple[float, float], batch: bool) -> b
 
 def decode_field_request(payload: bytes | None) -> FieldRequest:
     """Parse `{"x", "y"}` or `{"points": [[x, y], ...]}` strictly (docs/protocol.md)."""
-    message = decode_map(payload, MAX_REQUEST_BYTES)
+    return field_request(decode_map(payload, MAX_REQUEST_BYTES))
+
+
+def field_request(message: dict[str, Any]) -> FieldRequest:
+    """The point request in a decoded request map."""
     if "points" in message:
         require_keys(message, {"points"})
         points = message["points"]
@@ -292,15 +327,16 @@ _REGIONS = frozenset({REGION_FREE, REGION_BAND, REGION_OBSTACLE, REGION_OUTSIDE}
 def _pairs(rows: Any, name: str) -> np.ndarray:
     """An array of [a, b] number pairs as a finite (n, 2) float64 array."""
     if type(rows) is not list:
-        raise MalformedMessage(f"{name} must be an array, got {_kind(rows)}")
+        raise MalformedMessage(f"{name} must be an array, got {kind_of(rows)}")
     # Set-of-types checks run at C speed; the scans only run to name a bad element.
     if set(map(type, rows)) - {list} or set(map(len, rows)) - {2}:
         i = next(i for i, p in enumerate(rows) if type(p) is not list or len(p) != 2)
-        raise MalformedMessage(f"{name}[{i}] must be an array of 2 numbers, got {_kind(rows[i])}")
+        raise MalformedMessage(f"{name}[{i}] must be an array of 2 numbers, got {kind_of(rows[i])}")
     flat = list(chain.from_iterable(rows))
-    if set(map(type, flat)) - _NUMBER:
-        k = next(k for k, c in enumerate(flat) if type(c) not in _NUMBER)
-        raise MalformedMessage(f"{name}[{k // 2}][{k % 2}] must be a number, got {_kind(flat[k])}")
+    if set(map(type, flat)) - NUMBER:
+        k = next(k for k, c in enumerate(flat) if type(c) not in NUMBER)
+        got = kind_of(flat[k])
+        raise MalformedMessage(f"{name}[{k // 2}][{k % 2}] must be a number, got {got}")
     out = np.array(flat, dtype=np.float64).reshape(-1, 2)
     bad = np.flatnonzero(~np.isfinite(out).all(axis=1))
     if bad.size:
@@ -311,9 +347,9 @@ def _pairs(rows: Any, name: str) -> np.ndarray:
 
 def _numbers(values: list[Any], name: str) -> np.ndarray:
     """A flat array of finite numbers as float64."""
-    if set(map(type, values)) - _NUMBER:
-        i = next(i for i, c in enumerate(values) if type(c) not in _NUMBER)
-        raise MalformedMessage(f"{name}[{i}] must be a number, got {_kind(values[i])}")
+    if set(map(type, values)) - NUMBER:
+        i = next(i for i, c in enumerate(values) if type(c) not in NUMBER)
+        raise MalformedMessage(f"{name}[{i}] must be a number, got {kind_of(values[i])}")
     out = np.array(values, dtype=np.float64)
     bad = np.flatnonzero(~np.isfinite(out))
     if bad.size:

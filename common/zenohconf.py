@@ -35,6 +35,12 @@ PASSWORD_ENV = "FLUIDSWARM_PASSWORD"
 """Environment variables a client reads its credentials from when none are passed."""
 RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 """Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
+BLOCK = {
+    "congestion_control": zenoh.CongestionControl.BLOCK,
+    "reliability": zenoh.Reliability.RELIABLE,
+}
+"""Publisher options of the lock-step keys: nothing may be silently dropped (zenoh's
+default, DROP, loses samples under load without a word)."""
 
 
 def router_config(

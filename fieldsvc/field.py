@@ -23,12 +23,14 @@ import json
 import math
 import time
 import warnings
+from array import array
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from shapely.geometry import Polygon
 
+from fluidswarm.common import fieldtile
 from fluidswarm.common.scenario import Scenario, load_scenario
 from fluidswarm.fieldsvc import cache
 from fluidswarm.fieldsvc.regionmap import RegionMap
@@ -174,6 +176,32 @@ class Field:
         """Region codes (n,) and interpolated (V, Ex, Ey) (n, 3) at points a (n, 2)."""
         cell, t = locate(self.grid, a)
         return self._region_map().classify(self._regions, cell, a), interpolate(self.grid, cell, t)
+
+    def tile_at(self, x: float, y: float) -> fieldtile.Tile:
+        """The field tile (common/fieldtile.py) holding the cell of (x, y): the grid's
+        nodes and region codes there, for a robot to interpolate itself."""
+        frame = self.grid.geometry
+        tx, ty = frame.tile_of(*frame.cell_of(x, y))
+        i0, j0, ci, cj = frame.tile_cells(tx, ty)
+        values = np.ascontiguousarray(self.grid.values[j0 : j0 + cj + 1, i0 : i0 + ci + 1])
+        codes = self.region_codes().reshape(frame.ny, frame.nx)[j0 : j0 + cj, i0 : i0 + ci]
+        return fieldtile.Tile(
+            frame,
+            tx,
+            ty,
+            i0,
+            j0,
+            ci,
+            cj,
+            array("d", values.astype("<f8").tobytes()),
+            array("b", np.ascontiguousarray(codes).tobytes()),
+            self.threshold,
+        )
+
+    def region_codes(self) -> np.ndarray:
+        """The region map (fieldsvc/regionmap.py): the code of every point of grid cell
+        (i, j) at index j nx + i, UNSURE (-1) where the exact predicates must decide."""
+        return self._region_map().codes
 
     def _region_map(self) -> RegionMap:
         """Built on the first batch query: a robot's one-point queries never need it."""

@@ -27,10 +27,11 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
+from fluidswarm.common import fieldtile
 from fluidswarm.fieldsvc.regions import Regions
 from fluidswarm.fieldsvc.sampler import Grid
 
-UNSURE = -1
+UNSURE = fieldtile.UNSURE
 _SAMPLE = 0.25  # boundary sample spacing, in cells
 _REACH = 0.3  # cells marked around each sample, in cells
 

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fluidswarm.common import fieldtile
+
 GRID_MARGIN_CELLS = 2
 
 
@@ -46,6 +48,12 @@ class Grid:
         lo = np.array([self.x0, self.y0])
         hi = np.array([self.x0 + (nx - 1) * self.spacing, self.y0 + (ny - 1) * self.spacing])
         return lo, hi, np.array([nx - 2.0, ny - 2.0]), np.array([1.0, nx])
+
+    @functools.cached_property
+    def geometry(self) -> fieldtile.GridFrame:
+        """The grid's nodes as a common.fieldtile.GridFrame (what a robot is told)."""
+        ny, nx = self.shape
+        return fieldtile.GridFrame(self.x0, self.y0, self.spacing, nx, ny)
 
     def axes(self) -> tuple[np.ndarray, np.ndarray]:
         """Node x coordinates (nx,) and y coordinates (ny,)."""
@@ -105,22 +113,9 @@ def interpolate_one(grid: Grid, x: float, y: float) -> tuple[float, float, float
 
     The same IEEE double operations in the same order as the array version (clip as
     min/max, two products then a sum per corner pair), so the bits are the same; the
-    sampler tests compare the two on every region.
+    sampler tests compare the two on every region. It is common.fieldtile's, the one a
+    robot runs on its field tile.
     """
-    ny, nx = grid.shape
-    s = grid.spacing
-    fx = (min(max(x, grid.x0), grid.x0 + (nx - 1) * s) - grid.x0) / s
-    fy = (min(max(y, grid.y0), grid.y0 + (ny - 1) * s) - grid.y0) / s
-    ix = float(min(math.floor(fx), nx - 2))
-    iy = float(min(math.floor(fy), ny - 2))
-    tx, ty = fx - ix, fy - iy
     flat = grid.values.reshape(-1, 3)
-    i00 = int(iy) * nx + int(ix)
-    c00, c10 = flat[i00].tolist(), flat[i00 + 1].tolist()
-    c01, c11 = flat[i00 + nx].tolist(), flat[i00 + nx + 1].tolist()
-    out = []
-    for k in range(3):
-        lower = c00[k] * (1.0 - tx) + c10[k] * tx
-        upper = c01[k] * (1.0 - tx) + c11[k] * tx
-        out.append(lower * (1.0 - ty) + upper * ty)
-    return out[0], out[1], out[2]
+    nx = grid.shape[1]
+    return fieldtile.interpolate_one(grid.geometry, lambda i, j: flat[j * nx + i].tolist(), x, y)

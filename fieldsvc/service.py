@@ -25,7 +25,7 @@ import time
 
 import zenoh
 
-from fluidswarm.common import wire, zenohconf
+from fluidswarm.common import fieldtile, wire, zenohconf
 from fluidswarm.common.scenario import load_scenario, parse_override
 from fluidswarm.fieldsvc import Field
 
@@ -43,17 +43,26 @@ class FieldService:
         self.key = key
         self.counts = wire.MessageCounts()
         self.failed = 0  # well-formed requests the field could not answer (a bug if > 0)
+        self.tiles = 0  # of the answers, tiles (common/fieldtile.py)
 
     def answer(self, payload: bytes | None) -> tuple[bool, bytes]:
         """(True, msgpack reply) or (False, UTF-8 error message) for one request payload."""
         try:
-            request = wire.decode_field_request(payload)
+            message = wire.decode_map(payload, wire.MAX_REQUEST_BYTES)
+            if "tile_at" in message:
+                at, request = fieldtile.decode_tile_request(message), None
+            else:
+                at, request = None, wire.field_request(message)
         except wire.MalformedMessage as err:
             self.counts.count_malformed(err)
             return False, f"malformed request: {err}".encode()
         try:
-            V, E, region = self.field.sample(request.xy)
-            reply = wire.encode_field_reply(wire.FieldAnswer(V, E, region), request.batch)
+            if request is None:
+                reply = fieldtile.encode_tile(self.field.tile_at(*at))
+                self.tiles += 1
+            else:
+                V, E, region = self.field.sample(request.xy)
+                reply = wire.encode_field_reply(wire.FieldAnswer(V, E, region), request.batch)
         # Whatever goes wrong inside, the client gets an answer and the service lives on.
         except Exception as err:
             self.failed += 1
@@ -92,7 +101,10 @@ class FieldService:
             last = time.perf_counter()
 
     def summary(self) -> str:
-        return f"served {self.counts.ok}, malformed {self.counts.malformed}, failed {self.failed}"
+        return (
+            f"served {self.counts.ok} ({self.tiles} tiles), malformed {self.counts.malformed}, "
+            f"failed {self.failed}"
+        )
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

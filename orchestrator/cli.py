@@ -33,7 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "run a scenario as containers: one per robot (docker)",
     ),
     "agent": (
-        "fluidswarm.agent.node",
+        "fluidswarm.agent.process",
         "one robot process of a lock-step run (started by run --engine processes)",
     ),
 }

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fluidswarm.common.scenario import Scenario, ScenarioError
-from fluidswarm.orchestrator.sim.engine import DirectionField, Engine
+from fluidswarm.fieldsvc.field import Field
+from fluidswarm.orchestrator.sim.engine import Engine
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 ENGINES = ("inproc", "processes")
@@ -45,7 +46,7 @@ class EngineSpec:
 
     engine: str = "inproc"
     timing: str = "lockstep"
-    time_scale: float = DEFAULT_TIME_SCALE
+    time_scale: float | str = DEFAULT_TIME_SCALE  # or "auto"
     deadline: float = DEFAULT_DEADLINE_S
     listen: str | None = None
     connect: tuple[str, ...] = ()
@@ -67,7 +68,7 @@ class EngineSpec:
         orchestrator container of a deployment)."""
         out = ["--engine", self.engine]
         if self.engine == "processes":
-            out += ["--realtime", "--time-scale", repr(self.time_scale)] if self.realtime else []
+            out += ["--realtime", "--time-scale", str(self.time_scale)] if self.realtime else []
             out += (
                 [] if self.deadline == DEFAULT_DEADLINE_S else ["--deadline", repr(self.deadline)]
             )
@@ -129,10 +130,11 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--time-scale",
-        type=float,
+        type=time_scale,
         default=DEFAULT_TIME_SCALE,
-        metavar="S",
-        help=f"--realtime: simulated seconds per wall second (default {DEFAULT_TIME_SCALE:g})",
+        metavar="S|auto",
+        help=f"--realtime: simulated seconds per wall second (default {DEFAULT_TIME_SCALE:g}); "
+        "auto: the largest at which the robots keep up, measured in a warm-up",
     )
     parser.add_argument(
         "--deadline",
@@ -142,6 +144,19 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
         help="--lockstep: wall seconds a robot has for its control before it is held at "
         f"zero acceleration for the tick and counted (default {DEFAULT_DEADLINE_S:g})",
     )
+
+
+def time_scale(text: str) -> float | str:
+    """A --time-scale value: a finite number > 0, or "auto"."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0 or auto, got {text!r}") from None
+    if not (value > 0.0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
 
 
 def spec_from_args(args: argparse.Namespace) -> EngineSpec:
@@ -161,7 +176,7 @@ def spec_from_args(args: argparse.Namespace) -> EngineSpec:
 def open_engine(
     spec: EngineSpec,
     scn: Scenario,
-    field: DirectionField,
+    field: Field,
     out_dir: Path,
     scenario_file: Path,
     log: Callable[[str], None] = print,
@@ -176,11 +191,12 @@ def open_engine(
     # Emulation: zenoh and the process machinery, only now.
     from fluidswarm.orchestrator.emulation.launch import fleet_launched
     from fluidswarm.orchestrator.emulation.lockstep import LockstepRobots
-    from fluidswarm.orchestrator.emulation.realtime import RealtimeRobots, check_faults
+    from fluidswarm.orchestrator.emulation.realtime import AUTO_SCALES, RealtimeRobots, check_faults
     from fluidswarm.orchestrator.sim.clock import WallClock
 
+    scale = spec.time_scale
     if spec.realtime:
-        check_faults(scn, spec.time_scale)
+        check_faults(scn, AUTO_SCALES[0] if scale == "auto" else float(scale))
     with fleet_launched(
         scn,
         scenario_file,
@@ -188,18 +204,24 @@ def open_engine(
         spec.listen,
         log,
         mode=spec.timing,
-        time_scale=spec.time_scale if spec.realtime else 1.0,
+        # auto: the robots are told the slowest scale (their queries may take longest).
+        time_scale=(AUTO_SCALES[0] if scale == "auto" else float(scale)) if spec.realtime else 1.0,
         deadline=spec.deadline,
         connect=spec.connect,
         spawn_robots=spec.spawn_robots,
         spawn_fieldsvc=spec.spawn_fieldsvc,
     ) as fleet:
         if spec.realtime:
-            clock = WallClock(scn.time.dt, spec.time_scale)
+            robots = RealtimeRobots(scn, fleet)
+            if scale == "auto":
+                scale = robots.calibrate(fleet.x0, log)
+                log(f"realtime: --time-scale auto chose {scale:g}")
+            robots.set_time_scale(float(scale))
+            clock = WallClock(scn.time.dt, float(scale))
             log(
-                f"realtime: time scale {spec.time_scale:g}, physics and robot period "
-                f"{clock.period * 1e3:.1f} ms"
+                f"realtime: time scale {scale:g}, physics tick {clock.period * 1e3:.1f} ms, "
+                f"control period {clock.period * scn.period_ticks * 1e3:.1f} ms"
             )
-            yield Engine(scn, RealtimeRobots(scn, fleet), fleet.x0, clock)
+            yield Engine(scn, robots, fleet.x0, clock)
         else:
-            yield Engine(scn, LockstepRobots(scn, fleet), fleet.x0)
+            yield Engine(scn, LockstepRobots(scn, field, fleet), fleet.x0)

@@ -19,8 +19,8 @@ import pytest
 import zenoh
 from procscan import live_children
 
-from fluidswarm.agent.node import MOVE_MARGIN, cell_of, cell_size, cells_near
 from fluidswarm.common import messages, wire, zenohconf
+from fluidswarm.common.cells import MOVE_MARGIN, cell_of, cell_size, cells_near
 from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import load_scenario, parse_override
 from fluidswarm.orchestrator import cli
@@ -81,7 +81,7 @@ def inject(endpoint: str, done: threading.Event, sent: list[str]) -> None:
     """Once the run is at INJECT_AT_TICK, publish garbage on robot VICTIM's state key, on
     the control key and on the victim's beacon cell."""
     scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SETTINGS))
-    cell = cell_of(start_positions(scn)[VICTIM], cell_size(scn.control.comm_range))
+    cell = cell_of(*start_positions(scn)[VICTIM], cell_size(scn.control.comm_range))
     with zenoh.open(zenohconf.client_config([endpoint])) as session:
         controls = session.declare_subscriber(
             wire.control_pattern(RUN), zenoh.handlers.FifoChannel(1 << 16)
@@ -218,7 +218,7 @@ def test_malformed_messages_are_dropped_and_counted(injected: tuple[Path, list[s
     out, _ = injected
     messages = json.loads((out / "ledger.json").read_text())["messages"]
     assert messages["controls_malformed"] == 1
-    assert "missing key" in messages["last_error"]
+    assert "expected a control" in messages["last_error"]
     # The victim dropped the bad state and the bad beacon on its own cell.
     assert messages["robots_malformed"][VICTIM] >= 2
     assert json.loads((out / "status.json").read_text())["state"] == "complete"
@@ -289,12 +289,12 @@ def test_beacon_cells_cover_the_reach_and_little_more() -> None:
     counts = []
     for _ in range(2000):
         p = rng.uniform(-20.0, 20.0, 2)
-        cells = cells_near(p, reach, size)
+        cells = cells_near(*p, reach, size)
         counts.append(len(cells))
         angle = rng.uniform(0.0, 2.0 * np.pi, 30)
         radius = reach * np.sqrt(rng.uniform(0.0, 1.0, 30))
         radius[:4] = reach  # on the rim
         for q in p + radius[:, None] * np.column_stack([np.cos(angle), np.sin(angle)]):
-            assert cell_of(q, size) in cells
+            assert cell_of(*q, size) in cells
     assert max(counts) <= 25
     assert np.mean(counts) * size * size < 1.8 * np.pi * reach * reach

@@ -28,6 +28,8 @@ BASE = {
         "start": {"kind": "grid", "origin": [4, 13], "rows": 4, "cols": 4, "spacing": 1.0},
     },
     "time": {"dt": 0.01, "duration": 2.0},
+    # The stand-in fields below answer point queries only: no sampler grid to tile.
+    "field": {"query": "point"},
 }
 NOISY = {"loss": 0.2, "latency": 1, "jitter": 1, "burst": {"p_good_to_bad": 0.1}}
 

@@ -22,6 +22,8 @@ BASE = {
         "start": {"kind": "grid", "origin": [4, 13], "rows": 4, "cols": 4, "spacing": 1.0},
     },
     "time": {"dt": 0.01, "duration": 1.0},
+    # The stand-in fields below answer point queries only: no sampler grid to tile.
+    "field": {"query": "point"},
 }
 
 

@@ -13,10 +13,13 @@ from fluidswarm.agent.radio import (
     Burst,
     Radio,
     RadioModel,
+    RobotRadio,
     burst_bad_probability,
     in_range,
-    scalar_power,
 )
+from fluidswarm.agent.sph import int_power
+from fluidswarm.common import streams
+from fluidswarm.common.faults import ChannelState, Zone
 
 PERFECT = RadioModel(seed=11, comm_range=2.0, loss=0.0, burst=None, latency=0, jitter=0, max_age=5)
 
@@ -122,12 +125,16 @@ def test_burst_probability_is_the_exact_k_step_transition() -> None:
     assert never[0] == pytest.approx(0.25)
 
 
-def test_scalar_power_by_squaring() -> None:
+def test_int_power_by_squaring() -> None:
+    """One product sequence for array exponents, a scalar exponent and plain floats."""
     n = np.arange(0, 40)
-    np.testing.assert_allclose(scalar_power(0.93, n), 0.93**n, rtol=1e-13)
-    np.testing.assert_array_equal(
-        scalar_power(-0.5, np.array([0, 1, 2, 3])), [1, -0.5, 0.25, -0.125]
-    )
+    np.testing.assert_allclose(int_power(0.93, n), 0.93**n, rtol=1e-13)
+    np.testing.assert_array_equal(int_power(-0.5, np.array([0, 1, 2, 3])), [1, -0.5, 0.25, -0.125])
+    x = np.random.default_rng(3).uniform(0.5, 1.5, size=50)
+    for k in range(12):
+        by_array = int_power(x, np.full(50, k))
+        assert int_power(x, k).tobytes() == by_array.tobytes()
+        assert [int_power(float(v), k) for v in x] == by_array.tolist()
 
 
 @pytest.mark.parametrize("latency, jitter", [(3, 2), (1, 3), (0, 0), (4, 0)])
@@ -247,3 +254,71 @@ def test_in_range_is_inclusive_and_symmetric() -> None:
     assert in_range(a, b, 2.0).tolist() == in_range(b, a, 2.0).tolist()
     assert in_range(a, b, 2.0)[0] and in_range(a, b, 2.0)[2]
     assert not in_range(a, b, 1.999)[0]
+
+
+def test_one_draw_in_plain_integers_is_the_array_draw() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        seed = int(rng.integers(0, 2**63))
+        words = [int(w) for w in rng.integers(-(2**40), 2**40, size=int(rng.integers(1, 4)))]
+        assert streams.hash64_one(seed, "radio/loss", *words) == int(
+            streams.hash64(seed, "radio/loss", *words)
+        )
+        assert streams.uniform_one(seed, "radio/jitter_ms", *words) == float(
+            streams.uniform(seed, "radio/jitter_ms", *words)
+        )
+
+
+ZONED = ChannelState(
+    0.1,
+    1,
+    1,
+    zones=(
+        Zone(((0.0, 0.0), (5.0, 5.0)), 0.6, 3, None),
+        Zone(None, None, None, 2),
+    ),
+    cuts=(((2.5, -10.0), (2.5, 10.0)),),
+)
+
+
+@pytest.mark.parametrize(
+    "radio_model, channel",
+    [
+        (PERFECT, PERFECT.channel),
+        (NOISY, NOISY.channel),
+        (NOISY, ZONED),
+        (model(loss=0.2, latency=1, jitter=0, max_age=3), ZONED),
+    ],
+)
+def test_one_robot_radio_decides_as_the_batch(
+    radio_model: RadioModel, channel: ChannelState
+) -> None:
+    """RobotRadio (a lock-step robot process) = its row of a Radio batch (in-process):
+    the same delivered beacons, held beacons and release ticks, tick after tick."""
+    rng = np.random.default_rng(11)
+    n, ticks = 10, 40
+    script = scripted_links(rng, n, ticks)
+    x = rng.uniform(0.0, 6.0, size=(ticks, n, 2))
+    batch = Radio(radio_model, np.arange(n), n)
+    ones = [RobotRadio(radio_model, i) for i in range(n)]
+    for tick, (r, s, b) in enumerate(script):
+        xs, xr = x[tick][s], x[tick][r]
+        delivered = batch.hear(tick, r, s, b, channel, xs, xr)
+        for i in range(n):
+            mine = np.flatnonzero(r == i)
+            got = ones[i].hear(
+                tick,
+                s[mine].tolist(),
+                [tuple(row) for row in b[mine].tolist()],
+                channel,
+                [tuple(p) for p in xs[mine].tolist()],
+                tuple(x[tick][i].tolist()),
+            )
+            assert got == delivered[mine].tolist()
+        nbrs = batch.inbox(tick + 1)
+        for i in range(n):
+            mine = nbrs.robot(i)
+            held = np.array(ones[i].inbox(tick + 1)).reshape(-1, 6)
+            assert held.tobytes() == np.ascontiguousarray(mine.beacons[:, :, 0].T).tobytes()
+    assert batch.heard.tolist() == [one.heard for one in ones]
+    assert sum(one.heard for one in ones) > 0

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from procscan import live_children
 
-from fluidswarm.agent.controller import ControllerParams, RobotState, control
-from fluidswarm.agent.radio import Radio, RadioModel
-from fluidswarm.agent.realtime import RealtimeRadio, RealtimeTiming
+from fluidswarm.agent.controller import ControllerParams, control_one
+from fluidswarm.agent.radio import RadioModel, RobotRadio
+from fluidswarm.agent.realtime import RealtimeRadio
 from fluidswarm.common import messages, streams, wire
 from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import Scenario, load_scenario, parse_override
@@ -36,21 +36,26 @@ SLOT = 0
 PERIOD = 0.04  # s
 
 
-def model(loss: float = 0.0, burst: object = None, max_age: int = 5) -> RadioModel:
-    return RadioModel(SEED, 2.0, loss, burst, 0, 0, max_age)
+def model(
+    loss: float = 0.0,
+    burst: object = None,
+    max_age: int = 5,
+    latency_ms: float = 0.0,
+    jitter_ms: float = 0.0,
+) -> RadioModel:
+    return RadioModel(SEED, 2.0, loss, burst, 0, 0, max_age, latency_ms, jitter_ms)
 
 
-def radio(latency_ms: float = 0.0, jitter_ms: float = 0.0, **kw: object) -> RealtimeRadio:
-    timing = RealtimeTiming(PERIOD, latency_ms * 1e-3, jitter_ms * 1e-3)
-    return RealtimeRadio(model(**kw), SLOT, timing)
+def radio(**kw: object) -> RealtimeRadio:
+    return RealtimeRadio(model(**kw), SLOT)
 
 
 def beacon(sender: int, seq: int, true_x: tuple[float, float] = (0.5, 0.0)) -> messages.Beacon:
-    row = np.array([true_x[0], true_x[1], 0.1 * sender, 0.0, 1000.0 + sender, 3.0])
-    return messages.Beacon(seq, sender, row, np.array(true_x, dtype=float))
+    row = (true_x[0], true_x[1], 0.1 * sender, 0.0, 1000.0 + sender, 3.0)
+    return messages.Beacon(seq, sender, row, true_x)
 
 
-HERE = np.zeros(2)
+HERE = (0.0, 0.0)
 
 
 # ------------------------------------------------------------------ the radio layer
@@ -59,11 +64,11 @@ HERE = np.zeros(2)
 def test_a_beacon_is_held_for_latency_ms_then_released() -> None:
     r = radio(latency_ms=50.0)
     r.receive([beacon(1, 0)], 10.0, HERE)
-    assert r.inbox(10.0).valid.shape == (0, 1)
-    assert r.inbox(10.0499).valid.shape == (0, 1)
+    assert r.inbox(10.0, 0) == []
+    assert r.inbox(10.0499, 0) == []
     assert r.counts["heard"] == 0 and r.in_flight == 1
-    got = r.inbox(10.05)
-    assert got.valid.shape == (1, 1) and got.beacons[4, 0, 0] == 1001.0
+    got = r.inbox(10.05, 0)
+    assert len(got) == 1 and got[0][4] == 1001.0
     assert r.counts["heard"] == 1 and r.in_flight == 0
 
 
@@ -90,9 +95,9 @@ def test_range_cut_uses_both_true_positions() -> None:
     r = radio()
     r.receive([beacon(1, 0, (1.9, 0.0)), beacon(2, 0, (2.1, 0.0))], 0.0, HERE)
     assert r.counts["out_of_range"] == 1
-    assert r.inbox(0.0).valid.shape == (1, 1)
-    r.receive([beacon(2, 1, (2.1, 0.0))], 0.1, np.array([0.5, 0.0]))  # receiver moved
-    assert r.counts["out_of_range"] == 1 and r.inbox(0.1).valid.shape == (2, 1)
+    assert len(r.inbox(0.0, 0)) == 1
+    r.receive([beacon(2, 1, (2.1, 0.0))], 0.1, (0.5, 0.0))  # receiver moved
+    assert r.counts["out_of_range"] == 1 and len(r.inbox(0.1, 0)) == 2
 
 
 def test_loss_is_the_keyed_lockstep_stream_by_sequence_number() -> None:
@@ -106,7 +111,7 @@ def test_loss_is_the_keyed_lockstep_stream_by_sequence_number() -> None:
     for r in (at_once, one_by_one):
         assert r.counts["received"] == len(seqs)
         assert r.counts["lost"] == int(expected.sum())
-        r.inbox(0.0)
+        r.inbox(0.0, 0)
         assert r.counts["heard"] == len(seqs) - int(expected.sum())
     assert 0.45 < expected.mean() < 0.55
 
@@ -124,14 +129,17 @@ def test_burst_states_at_the_extremes() -> None:
 
 
 def test_old_beacons_are_forgotten_and_late_ones_expire() -> None:
+    """Ages are in the world's ticks: the receiver's state tick minus the tick of the
+    sender's state, both from the world's clock."""
     r = radio(max_age=5)
-    r.receive([beacon(1, 0)], 0.0, HERE)
-    assert r.inbox(0.0).valid.shape == (1, 1)
-    assert r.inbox(5 * PERIOD).valid.shape == (1, 1)  # exactly max_age periods: kept
-    assert r.inbox(5 * PERIOD + 1e-6).valid.shape == (0, 1)
-    slow = radio(latency_ms=1000 * 6 * PERIOD, max_age=5)
-    slow.receive([beacon(1, 0)], 0.0, HERE)
-    assert slow.inbox(1.0).valid.shape == (0, 1)
+    r.receive([beacon(1, 10)], 0.0, HERE)
+    assert len(r.inbox(0.0, 10)) == 1
+    assert len(r.inbox(0.1, 15)) == 1  # exactly max_age ticks old: kept
+    assert r.inbox(0.2, 16) == []
+    slow = radio(latency_ms=500.0, max_age=5)
+    slow.receive([beacon(1, 10)], 0.0, HERE)
+    assert slow.inbox(0.4, 12) == []  # not yet due
+    assert slow.inbox(0.5, 16) == []  # due, but already too old
     assert slow.counts["expired"] == 1 and slow.counts["heard"] == 0
 
 
@@ -141,70 +149,33 @@ def test_reordered_and_own_beacons_are_dropped() -> None:
     r.receive([beacon(1, 5), beacon(1, 3)], 0.01, HERE)
     assert r.counts["received"] == 3  # its own beacon is not counted
     assert r.counts["reordered"] == 2
-    assert r.inbox(0.02).beacons.shape == (6, 1, 1)
+    assert len(r.inbox(0.02, 0)) == 1
     assert r.counts["heard"] == 1
 
 
 def test_the_radio_gives_the_controller_what_the_lockstep_radio_gives() -> None:
-    """The same beacons held: the same Neighbours, hence the same control bits."""
-    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SMALL))
+    """The same beacons held: the same rows, hence the same control bits."""
     beacons = [beacon(s, 3, (0.2 * s, 0.2)) for s in (4, 1, 7, 2)]  # all in range
     rt = radio()
     rt.receive(beacons, 1.0, HERE)
-    lock = Radio(model(), np.array([SLOT]), 9)
+    lock = RobotRadio(model(), SLOT)
     order = sorted(beacons, key=lambda b: b.sender)
-    senders = np.array([b.sender for b in order])
-    lock.hear(3, np.zeros(4, np.int64), senders, np.array([b.beacon for b in order]))
-    a, b = rt.inbox(1.0), lock.inbox(4)
-    assert np.array_equal(a.beacons, b.beacons) and np.array_equal(a.valid, b.valid)
+    lock.hear(
+        3,
+        [b.sender for b in order],
+        [b.beacon for b in order],
+        model().channel,
+        [b.true_x for b in order],
+        HERE,
+    )
+    a, b = rt.inbox(1.0, 4), lock.inbox(4)
+    assert a == b and len(a) == 4
+    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SMALL))
     params = ControllerParams.from_scenario(scn)
-    own = RobotState(np.array([[0.1, 0.1]]), np.array([[0.2, 0.0]]), np.array([1000.0]))
-    direction = np.array([[0.6, 0.8]])
-    ua = control(params, own, a, direction).u
-    ub = control(params, own, b, direction).u
-    assert np.array_equal(ua, ub)
-
-
-# ------------------------------------------------------------------ the messages
-
-
-def test_realtime_control_round_trip_and_strictness() -> None:
-    counts = {k: i for i, k in enumerate(messages.REALTIME_COUNTS)}
-    c = messages.RealtimeControl(7, 5, 3, np.array([0.5, -1.0]), 1001.5, counts)
-    back = messages.decode_realtime_control(messages.encode_realtime_control(c))
-    assert (back.loop, back.state_tick, back.slot, back.rho) == (7, 5, 3, 1001.5)
-    assert np.array_equal(back.u, c.u) and back.counts == counts
-    good = wire.decode_map(messages.encode_realtime_control(c), 4096)
-    bad_counts = [
-        {k: v for k, v in counts.items() if k != "lost"},
-        counts | {"lost": -1},
-        counts | {"lost": True},
-        counts | {"extra": 1},
-        counts | {1: 2},
-        [1, 2],
-    ]
-    for bad in bad_counts:
-        with pytest.raises(wire.MalformedMessage):
-            messages.decode_realtime_control(wire.encode(good | {"counts": bad}))
-    for key, value in [("loop", -1), ("u", [0.0, float("nan")]), ("rho", "x")]:
-        with pytest.raises(wire.MalformedMessage):
-            messages.decode_realtime_control(wire.encode(good | {key: value}))
-    with pytest.raises(wire.MalformedMessage):  # a lock-step control is not one
-        messages.decode_realtime_control(
-            messages.encode_control(messages.Control(0, 0, np.zeros(2), 1.0, 0))
-        )
-
-
-def test_assignment_carries_a_valid_time_scale() -> None:
-    a = messages.Assignment(1, 4, "name = 'x'", np.array([1.0, 2.0]), "realtime", 0.25)
-    back = messages.decode_assignment(messages.encode_assignment(a))
-    assert (back.mode, back.time_scale) == ("realtime", 0.25)
-    good = wire.decode_map(messages.encode_assignment(a), 1 << 20)
-    for value in (0.0, -1.0, float("inf"), True, "1"):
-        with pytest.raises(wire.MalformedMessage):
-            messages.decode_assignment(wire.encode(good | {"time_scale": value}))
-    with pytest.raises(wire.MalformedMessage):
-        messages.decode_assignment(wire.encode({k: v for k, v in good.items() if k != "mode"}))
+    own = (0.1, 0.1, 0.2, 0.0)
+    assert control_one(params, own, 1000.0, a, (0.6, 0.8)) == control_one(
+        params, own, 1000.0, b, (0.6, 0.8)
+    )
 
 
 # ------------------------------------------------------------------ the physics clock

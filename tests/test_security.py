@@ -506,8 +506,8 @@ class Rogue(threading.Thread):
                     control.put(self._control(state.tick, secret))
                     self.sent += 1
                 if not self.malformed:
-                    m = wire.decode_map(self._control(state.tick, own), 4096)
-                    control.put(wire.encode({k: v for k, v in m.items() if k != "secret"}))
+                    # A control cut short inside its secret: malformed, never refused.
+                    control.put(self._control(state.tick, own)[:-12])
                     self.malformed += 1
 
 
@@ -542,7 +542,7 @@ def assert_refused(out: Path, rogue: Rogue) -> dict:
     assert messages["robots_controls_refused"] == expected
     assert messages["controls_refused"] == rogue.sent
     assert messages["controls_malformed"] == rogue.malformed == 1
-    assert "missing key(s): secret" in messages["last_error"]
+    assert "control of" in messages["last_error"] and "bytes" in messages["last_error"]
     return messages
 
 

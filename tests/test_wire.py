@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import msgpack
 import numpy as np
 import pytest
 
-from fluidswarm.common import messages, wire, zenohconf
+from fluidswarm.common import wire, zenohconf
 
 
 def test_keys_follow_the_architecture_table() -> None:
@@ -177,98 +176,9 @@ def test_zenoh_configs_set_the_platform_lessons() -> None:
     assert client.get_json("scouting/multicast/enabled") == "false"
 
 
-# ------------------------------------------------------------------ slot secrets
-
-SECRET = bytes(range(1, messages.SECRET_BYTES + 1))
-
-
-def test_hello_and_controls_carry_the_secret_as_16_bytes_of_binary() -> None:
-    assert messages.decode_hello(messages.encode_hello(messages.Hello(SECRET))).secret == SECRET
-    c = messages.Control(4, 2, np.array([0.5, -1.0]), 1000.0, 0, 99, 1, 0, SECRET)
-    assert messages.decode_control(messages.encode_control(c)).secret == SECRET
-    counts = dict.fromkeys(messages.REALTIME_COUNTS, 0)
-    r = messages.RealtimeControl(7, 5, 2, np.zeros(2), 1.0, counts, SECRET)
-    assert messages.decode_realtime_control(messages.encode_realtime_control(r)).secret == SECRET
-    # on the wire: a msgpack bin (0xc4, length 16), not a str
-    assert b"\xc4\x10" + SECRET in messages.encode_control(c)
-
-
-@pytest.mark.parametrize(
-    "secret", [None, "0123456789abcdef", SECRET[:-1], SECRET + b"x", 7, [1] * 16, "missing"]
-)
-def test_a_missing_or_wrong_typed_secret_is_malformed(secret: object) -> None:
-    c = messages.Control(4, 2, np.zeros(2), 1000.0, 0, secret=SECRET)
-    counts = dict.fromkeys(messages.REALTIME_COUNTS, 0)
-    r = messages.RealtimeControl(7, 5, 2, np.zeros(2), 1.0, counts, SECRET)
-    cases = [
-        (messages.encode_control(c), messages.decode_control),
-        (messages.encode_realtime_control(r), messages.decode_realtime_control),
-        (messages.encode_hello(messages.Hello(SECRET)), messages.decode_hello),
-    ]
-    for payload, decode in cases:
-        m = wire.decode_map(payload, 4096)
-        bad = {k: v for k, v in m.items() if k != "secret"}
-        if secret != "missing":
-            bad["secret"] = secret
-        with pytest.raises(wire.MalformedMessage, match="secret"):
-            decode(wire.encode(bad))
-
-
-def test_the_all_zero_secret_is_no_hello() -> None:
-    with pytest.raises(wire.MalformedMessage, match="zero"):
-        messages.decode_hello(messages.encode_hello(messages.Hello(messages.NO_SECRET)))
-    assert messages.Control(0, 0, np.zeros(2), 1.0, 0).secret == messages.NO_SECRET
-
-
 def test_message_counts_count_refusals_by_claimed_slot() -> None:
     counts = wire.MessageCounts()
     for slot in (3, 3, 0):
         counts.count_refused(slot)
     assert counts.refused_by_slot(5) == [1, 0, 0, 2, 0]
     assert (counts.ok, counts.malformed) == (0, 0)
-
-
-# ------------------------------------------------------------------ late beacons per link
-
-
-def test_controls_name_the_senders_of_late_beacons() -> None:
-    c = messages.Control(4, 2, np.zeros(2), 1000.0, 0, late=3, late_from=((1, 2), (7, 1)))
-    assert messages.decode_control(messages.encode_control(c)).late_from == ((1, 2), (7, 1))
-    assert (
-        messages.decode_control(
-            messages.encode_control(dataclasses.replace(c, late_from=()))
-        ).late_from
-        == ()
-    )
-
-
-@pytest.mark.parametrize(
-    "late_from",
-    [
-        None,
-        3,
-        [[1]],
-        [[1, 0]],
-        [[-1, 2]],
-        [[1, 1.5]],
-        [[2, 1], [1, 1]],
-        [[1, 1], [1, 1]],
-        [[i, 1] for i in range(messages.MAX_LATE_SENDERS + 1)],
-    ],
-)
-def test_a_bad_late_from_is_malformed(late_from: object) -> None:
-    m = wire.decode_map(messages.encode_control(messages.Control(4, 2, np.zeros(2), 1.0, 0)), 4096)
-    m["late_from"] = late_from
-    with pytest.raises(wire.MalformedMessage, match="late_from"):
-        messages.decode_control(wire.encode(m))
-
-
-def test_a_robot_counts_late_beacons_per_sender() -> None:
-    from fluidswarm.agent.node import RobotNode
-    from fluidswarm.common.scenario import load_scenario
-
-    node = RobotNode(load_scenario("scenarios/fig3_circle_obstacle.toml"), slot=0, n=81)
-    node.tick = 5
-    for sender, tick in [(3, 4), (3, 2), (9, 4), (9, 5), (0, 1)]:
-        node.buffer(messages.Beacon(tick, sender, np.ones(6), np.zeros(2)))
-    assert node.late == 3 and node.late_from == {3: 2, 9: 1}  # its own beacon is dropped

@@ -81,6 +81,9 @@ def main(args: argparse.Namespace) -> int:
         )
         for line in fault_report(summary.ledger):
             recorder.write_log(line)
+        if (lag := behind(summary.ledger)) is not None:
+            recorder.write_log(f"warning: {lag}")
+            print(f"fluidswarm run: warning: {lag}", file=sys.stderr)
         traj = recorder.close_trajectory()
         metrics = compute_metrics(scn, field, traj["t"], traj["x"], traj["v"], events(summary))
         recorder.finish(metrics, summary.ledger)
@@ -118,15 +121,39 @@ def fault_report(ledger: dict[str, Any]) -> list[str]:
     return lines
 
 
+def behind(ledger: dict[str, Any]) -> str | None:
+    """What to warn of when real-time robots did not keep up with the world (None if they
+    did, or the run was not real time)."""
+    k = ledger.get("keeping_up")
+    if k is None or k["ok"]:
+        return None
+    return (
+        f"the robots did not keep up with the world: {k['reason']}; the run is not what "
+        "the scenario describes (try a smaller --time-scale, or --time-scale auto)"
+    )
+
+
 def events(summary: RunSummary) -> dict[str, Any]:
     """What the engine counted on every tick, for compute_metrics (they take precedence)."""
     alive = summary.ledger.get("faults", {}).get("robots", {}).get("alive_at_end")
-    return summary.events | {
-        "ticks": summary.ticks,
-        "wall_seconds": summary.wall_seconds,
-        "ticks_per_second": summary.ticks_per_second,
-        **({} if alive is None else {"alive_at_end": alive}),
-    }
+    keeping_up = summary.ledger.get("keeping_up")
+    if keeping_up is not None:
+        realtime = {
+            "realtime_kept_up": keeping_up["ok"],
+            "control_age_p95_periods": keeping_up["control_age_p95_periods"],
+        }
+    else:
+        realtime = {}
+    return (
+        summary.events
+        | realtime
+        | {
+            "ticks": summary.ticks,
+            "wall_seconds": summary.wall_seconds,
+            "ticks_per_second": summary.ticks_per_second,
+            **({} if alive is None else {"alive_at_end": alive}),
+        }
+    )
 
 
 def summary_text(scn: Scenario, metrics: dict[str, Any], out: Path) -> str:

@@ -2,7 +2,7 @@
 their secrets, assignments, states out, controls in, and the faults that act on the
 robot processes (kill, restart, field service down and up).
 
-Every robot proves its slot on every control with the secret of its hello (agent.node):
+Every robot proves its slot on every control with the secret of its hello (agent.process):
 the Fleet binds a slot to the secret of the zid it assigns it to, and refuses (drops and
 counts per slot, never applies) a control whose secret is not its slot's, so a rogue
 control never counts as the robot's for the tick (docs/security.md).
@@ -19,15 +19,14 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from fluidswarm.agent.node import BLOCK
 from fluidswarm.common import messages, wire
 from fluidswarm.common.faults import ChannelState
 from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.robotconfig import RobotConfig
 from fluidswarm.common.scenario import Scenario
-from fluidswarm.orchestrator.supervision import (
-    Children,
-    EmulationError,
-)
+from fluidswarm.common.zenohconf import BLOCK
+from fluidswarm.orchestrator.sim.engine import TickView
+from fluidswarm.orchestrator.supervision import Children, EmulationError
 
 JOIN_TIMEOUT_S = 120.0
 """Starting Python, numpy and zenoh in N processes on 2 cores takes a while."""
@@ -86,6 +85,7 @@ class Fleet:
         self.check = check
         self.x0 = start_positions(scn)
         self.n = len(self.x0)
+        self.config = RobotConfig.from_scenario(scn)  # what every robot is told
         self.counts = wire.MessageCounts()
         self.unexpected = 0  # well-formed controls for a tick not being waited for
         self.deadline = deadline
@@ -109,6 +109,7 @@ class Fleet:
         self.slot_secrets: list[bytes | None] = [None] * self.n
         self.hello_counts = wire.MessageCounts()
         self.hellos_refused = 0  # a second, different secret for a zid already known
+        self.refusals: dict[str, str] = {}  # zid -> why it refused its assignment
         self._hellos = session.declare_subscriber(
             wire.hello_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
         )
@@ -160,6 +161,9 @@ class Fleet:
                 self.hello_counts.count_malformed(err)
                 continue
             self.hello_counts.count_ok()
+            if isinstance(hello, messages.Refusal):
+                self.refusals[zid] = hello.reason  # believed once its token is gone too
+                continue
             known = self.secrets.setdefault(zid, hello.secret)
             if not hmac.compare_digest(known, hello.secret):
                 self.hellos_refused += 1
@@ -262,37 +266,40 @@ class Fleet:
         self.zids = zids
         # Every slot is bound before any assignment (which names its zid) is published.
         self.slot_secrets = [self.secrets[zid] for zid in zids]
-        text = robot_scenario(self.scn)
         for slot, zid in enumerate(zids):
-            a = messages.Assignment(slot, self.n, text, self.x0[slot], self.mode, self.time_scale)
-            self.session.put(
-                wire.assign_key(self.run, zid),
-                messages.encode_assignment(a),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
+            self._assign(slot, zid, self.x0[slot])
         self._collect(messages.READY_TICK, timeout)
         return zids
 
-    def exchange(
-        self,
-        tick: int,
-        x: np.ndarray,
-        v: np.ndarray,
-        true_x: np.ndarray,
-        heard_x: np.ndarray,
-        active: np.ndarray,
-        channel: ChannelState,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Publish state_tick to the active robots: sensed x, v (n, 2); for their radio
-        layers true_x (n, 2) now, heard_x (n, 2) and `channel` of tick - 1, for the
-        beacons they hear now. Then wait for their
-        controls: u (n, 2), rho (n,) and which robots answered (n,). One that has not
-        answered within `deadline` s is a deadline miss; one whose token vanished is not
-        waited for."""
-        for i in np.flatnonzero(active):
-            state = messages.encode_state(tick, x[i], v[i], true_x[i], heard_x[i], channel)
+    def _assign(self, slot: int, zid: str, x0: np.ndarray) -> None:
+        """Give `slot`, starting at true position x0 (m), to the robot process `zid`."""
+        a = messages.Assignment(
+            slot,
+            self.n,
+            (float(x0[0]), float(x0[1])),
+            self.config,
+            self.mode,
+            self.time_scale,
+            self.scn.period_ticks,
+        )
+        self.session.put(
+            wire.assign_key(self.run, zid),
+            messages.encode_assignment(a),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+
+    def exchange(self, view: TickView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Publish state_tick to the active robots (what the view gives each: sensed x,
+        v; for its radio layer the true x now, the previous control step, the true x
+        then and that step's channel). Then wait for their controls: u (n, 2), rho (n,)
+        and which robots answered (n,). One that has not answered within `deadline` s is
+        a deadline miss; one whose token vanished is not waited for."""
+        tick, heard, channel = view.tick, view.heard_tick, view.heard_channel
+        x, v, true_x, heard_x = (a.tolist() for a in (view.x, view.v, view.true_x, view.heard_x))
+        for i in np.flatnonzero(view.active).tolist():
+            state = messages.encode_state(tick, heard, x[i], v[i], true_x[i], heard_x[i], channel)
             self._states[i].put(state)
-        return self._collect(tick, self.deadline, active)
+        return self._collect(tick, self.deadline, view.active)
 
     def _collect(
         self, tick: int, timeout: float, expect: np.ndarray | None = None
@@ -315,6 +322,8 @@ class Fleet:
                 next_check = time.monotonic() + POLL_S
                 self.check()
                 self._notice_departures()
+                if tick == messages.READY_TICK:
+                    self._refused(waiting)
                 waiting[list(self.gone)] = False
                 if time.monotonic() > deadline:
                     late = np.flatnonzero(waiting)
@@ -353,10 +362,11 @@ class Fleet:
 
     def publish_newest(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
         """Real time: state_tick of every robot, sensed x, v and true x, each (n, 2)."""
+        xs, vs, ts = x.tolist(), v.tolist(), true_x.tolist()
         for i, pub in enumerate(self._newest):
-            # heard_x (lock-step's position at tick - 1) is not read by a real-time robot.
-            t = true_x[i]
-            pub.put(messages.encode_state(tick, x[i], v[i], t, heard_x=t, channel=self.channel))
+            # heard_tick and heard_x (lock-step's previous control step) are not read by a
+            # real-time robot.
+            pub.put(messages.encode_state(tick, tick - 1, xs[i], vs[i], ts[i], ts[i], self.channel))
 
     def take_newest(self) -> list[messages.RealtimeControl]:
         """Real time: every well-formed control with its slot's secret that has arrived
@@ -381,6 +391,16 @@ class Fleet:
         robots whose liveliness token vanished (in `gone`)."""
         self.check()
         self._notice_departures()
+
+    def _refused(self, waiting: np.ndarray) -> None:
+        """EmulationError naming a robot that refused its assignment and left."""
+        for slot in np.flatnonzero(waiting).tolist():
+            zid = self.zids[slot]
+            if zid in self.refusals and zid not in self.joined:
+                raise EmulationError(
+                    f"robot slot {slot} (zenoh id {zid}) refused its assignment and exited: "
+                    f"{self.refusals[zid]}"
+                )
 
     def kill(self, slot: int) -> None:
         """The robot's process dies now: SIGKILL if it is our child, else a KILLED stop
@@ -415,13 +435,7 @@ class Fleet:
             raise EmulationError(f"the restarted robot {slot} did not join in time")
         self.zids[slot] = new[0]
         self.slot_secrets[slot] = self.secrets[new[0]]  # the old process's controls: refused
-        text = robot_scenario(self.scn)
-        a = messages.Assignment(slot, self.n, text, x, self.mode, self.time_scale)
-        self.session.put(
-            wire.assign_key(self.run, new[0]),
-            messages.encode_assignment(a),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
+        self._assign(slot, new[0], x)
         only = np.zeros(self.n, bool)
         only[slot] = True
         self._collect(messages.READY_TICK, JOIN_TIMEOUT_S, only)
@@ -469,9 +483,3 @@ class Fleet:
             "deadline_misses": int(self.deadline_misses.sum()),
             "last_error": self.counts.last_error,
         }
-
-
-def robot_scenario(scn: Scenario) -> str:
-    """The resolved scenario as a robot gets it: without the fault schedule, which only
-    the orchestrator knows (a robot learns of a channel change when it takes effect)."""
-    return scn.model_copy(update={"faults": []}).to_toml()

@@ -18,22 +18,27 @@ from typing import Any
 
 import numpy as np
 
-from fluidswarm.agent.node import MOVE_MARGIN
 from fluidswarm.agent.radio import Radio, RadioModel
+from fluidswarm.common import cells
 from fluidswarm.common.scenario import Scenario
+from fluidswarm.fieldsvc.field import Field
 from fluidswarm.orchestrator.emulation.fleet import Fleet
 from fluidswarm.orchestrator.sim.engine import Thought, TickView
+from fluidswarm.orchestrator.sim.fieldcache import FieldCacheModel
 
 
 class LockstepRobots:
     """`Robots` whose think step is one exchange with the robot processes of a Fleet.
     Its `radio` only keeps the ledger: the robots' keyed decisions, without contents."""
 
-    def __init__(self, scn: Scenario, fleet: Fleet) -> None:
+    def __init__(self, scn: Scenario, field: Field, fleet: Fleet) -> None:
         self.n = fleet.n
+        self.period = scn.period_ticks
         self.fleet = fleet
         self.radio = Radio(RadioModel.from_scenario(scn), np.arange(self.n), self.n)
-        self.max_move = MOVE_MARGIN * scn.control.comm_range
+        # What the robots' field caches will do, for the ledger's field failures.
+        self.cache = FieldCacheModel(field, self.n, scn.field.query)
+        self.max_move = cells.MOVE_MARGIN * scn.control.comm_range
         self.fast_ticks = 0  # ticks in which a robot moved farther than its cells allow
         self.restarts = np.zeros(self.n, np.int64)
 
@@ -52,8 +57,10 @@ class LockstepRobots:
             if self.fleet.restart(int(slot), xy, int(self.restarts[slot])):
                 self.restarts[slot] += 1
                 back.append(slot)
-        self.radio.forget(np.array(back, np.int64))
-        return np.array(back, np.int64)
+        back_slots = np.array(back, np.int64)
+        self.radio.forget(back_slots)
+        self.cache.forget(back_slots)
+        return back_slots
 
     def set_outage(self, down: bool) -> None:
         if down:
@@ -66,13 +73,11 @@ class LockstepRobots:
         d = view.true_x - view.heard_x
         if view.tick > 0 and (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).max() > self.max_move**2:
             self.fast_ticks += 1
-        return self.fleet.exchange(
-            view.tick, view.x, view.v, view.true_x, view.heard_x, view.active, view.heard_channel
-        )
+        return self.fleet.exchange(view)
 
     def think(self, view: TickView) -> Thought:
+        field_failed = view.active & ~self.cache.answered(view.x, view.active, view.outage)
         u, rho, got = self._exchange(view)
-        field_failed = view.active if view.outage else np.zeros(self.n, bool)
         return Thought(u, rho, got, field_failed)
 
     def final_rho(self, view: TickView) -> Thought:

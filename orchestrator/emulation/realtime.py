@@ -3,13 +3,16 @@
 The same processes as lock-step (orchestrator.emulation.launch: router, field service,
 one process per robot), admitted in "realtime" mode; the engine runs on the wall clock
 (orchestrator.sim.clock.WallClock: tick k starts at t0 + k dt / time_scale). Per tick it
-1. publishes every robot's state_k (sensed x, v; true x for the radio layer) with
-   congestion control DROP (Fleet.publish_newest);
+1. at a control step (every `control.period`), publishes every robot's state_k (sensed
+   x, v; true x for the radio layer) with congestion control DROP
+   (Fleet.publish_newest): each robot computes once per state, on its own;
 2. takes every control that has arrived (the newest per robot wins);
 3. records the frame and integrates with the newest control of each robot, held since it
    arrived (zero-order hold; zero before a robot's first control).
 It counts the age of the controls used (tick minus the tick of the state each control
-was computed from); the clock counts overruns.
+was computed from), and says whether the robots kept up (`keeping_up`: control age p95
+at most 2 periods, and at most 5% of the states skipped by the robots); the clock counts
+the physics' own overruns.
 
 Robot failures: `kill` faults and `[failure]` kill the robot processes at their tick
 (SIGKILL), and a robot whose liveliness token stays away REJOIN_GRACE_S (a crash) is
@@ -37,15 +40,26 @@ from fluidswarm.orchestrator.sim.engine import Thought, TickView
 
 POLL_S = 1.0
 """How often (wall s) the physics loop checks the children and the robots' tokens."""
-AGE_BINS = 256
+AGE_BINS = 1024
 """Control ages (ticks) are histogrammed; the last bin holds every older age."""
+KEEP_UP_AGE = 2.0
+"""Robots keep up while the control age p95 is at most this many control periods: a
+control computed from the state of a step and held until the next one is at most one
+period plus the robot's reaction time old."""
+AUTO_SCALES = (0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0)
+"""The time scales `--time-scale auto` tries, in this order."""
+WARMUP_S = 3.0
+"""Wall seconds of each `--time-scale auto` trial."""
+KEEP_UP_SKIPPED = 0.05
+"""... and while they skip at most this share of the states (a robot that computes
+slower than the states come skips the older ones)."""
 
 
 def check_faults(scn: Scenario, time_scale: float) -> None:
     """ScenarioError for what real time cannot do: a bad time scale, or faults other
     than kills."""
     if not (time_scale > 0.0 and np.isfinite(time_scale)):
-        raise ScenarioError(f"--time-scale must be a finite number > 0, got {time_scale}")
+        raise ScenarioError(f"--time-scale must be a finite number > 0 or auto, got {time_scale}")
     other = sorted({f.kind for f in scn.faults} - {"kill"})
     if other:
         raise ScenarioError(
@@ -59,12 +73,23 @@ class RealtimeRobots:
     control of each robot (zero-order hold)."""
 
     radio = None  # no per-link ledger: each robot's radio layer decides on its own clock
+    period = 1  # the physics takes the newest controls every tick
 
-    def __init__(self, scn: Scenario, fleet: Fleet, clock: Any = time.monotonic) -> None:
+    def __init__(
+        self,
+        scn: Scenario,
+        fleet: Fleet,
+        clock: Any = time.monotonic,
+        sleep: Any = time.sleep,
+    ) -> None:
         n = self.n = fleet.n
         self.fleet = fleet
         self.clock = clock
-        self.period = scn.time.dt / fleet.time_scale  # wall s per tick
+        self.sleep = sleep
+        self.dt = scn.time.dt
+        self.tick0 = 0  # the robots' clock: state tick = tick0 + engine tick (warm-ups)
+        self.steps = scn.period_ticks  # ticks between two states: the control period
+        self.tick_s = scn.time.dt / fleet.time_scale  # wall s per tick
         self.u = np.zeros((n, 2))
         self.rho = np.full(n, scn.sph.rho0)
         self.alive = np.ones(n, bool)
@@ -76,6 +101,7 @@ class RealtimeRobots:
         self.ages = np.zeros(AGE_BINS, np.int64)
         self.zero_held = 0  # robot-ticks integrated before the robot's first control
         self._next_poll = -math.inf  # the first tick polls
+        self._skipped_before = 0  # states the robots skipped in warm-ups
 
     def notice(self, tick: int, alive: np.ndarray) -> tuple[list[int], list[int]]:
         """Every POLL_S: robots whose token has been away REJOIN_GRACE_S (or whose
@@ -120,12 +146,13 @@ class RealtimeRobots:
         """The ages of the controls held at `tick`."""
         held = self.state_tick >= 0
         self.zero_held += int(self.n - held.sum())
-        age = np.minimum(tick - self.state_tick[held], AGE_BINS - 1)
+        age = np.minimum(self.tick0 + tick - self.state_tick[held], AGE_BINS - 1)
         self.ages += np.bincount(np.maximum(age, 0), minlength=AGE_BINS)
 
     def think(self, view: TickView) -> Thought:
         self._stopped(~view.active)  # died since (noticed by the engine): motors stop
-        self.fleet.publish_newest(view.tick, view.x, view.v, view.true_x)
+        if view.tick % self.steps == 0:
+            self.fleet.publish_newest(self.tick0 + view.tick, view.x, view.v, view.true_x)
         return self.final_rho(view)
 
     def final_rho(self, view: TickView) -> Thought:
@@ -140,9 +167,11 @@ class RealtimeRobots:
         totals = {k: int(sum(v)) for k, v in per_robot.items()}
         in_range = totals["received"] - totals["out_of_range"] - totals["reordered"]
         totals["loss_fraction"] = totals["lost"] / in_range if in_range else None
+        ages = self._age_summary()
         return {
             "mode": "realtime",
-            "control_age": self._age_summary(),
+            "control_age": ages,
+            "keeping_up": self.keeping_up(ages, totals),
             "robots": {
                 "controls": self.controls.tolist(),
                 "loops": (self.loop + 1).tolist(),
@@ -163,15 +192,106 @@ class RealtimeRobots:
                 "s); overruns = ticks that ended after the next tick was due; max_lag_ms = "
                 "the latest a tick started after it was due. control_age: per robot and "
                 "tick, the tick minus the tick of the state the held control was computed "
-                "from (ticks; ms = wall ms); zero_held = robot-ticks before a robot's first "
-                "control (u = 0). departed: robots whose liveliness token vanished (their "
-                "last control stays held). messages.controls_refused: well-formed controls "
-                "without their slot's secret, never held (per slot: robots_controls_refused). "
-                "robots: controls received, loops done (newest control), "
+                "from (ticks; ms = wall ms; periods = control periods); zero_held = "
+                "robot-ticks before a robot's first control (u = 0). keeping_up: ok when "
+                "control age p95 <= 2 control periods and the robots skipped at most 5% of "
+                "their states; else reason says which. departed: robots whose liveliness "
+                "token vanished (their last control stays held). messages.controls_refused: "
+                "well-formed controls without their slot's secret, never held (per slot: "
+                "robots_controls_refused). robots: controls received, loops done (newest "
+                "control), "
                 "and each robot's own counts (agent/realtime.py RADIO_COUNTS) as of its "
                 "newest control; totals.loss_fraction = lost / (received - out_of_range - "
                 "reordered)."
             ),
+        }
+
+    def set_time_scale(self, time_scale: float) -> None:
+        self.tick_s = self.dt / time_scale
+
+    def calibrate(self, x0: np.ndarray, log: Any) -> float:
+        """`--time-scale auto`: the robots run at increasing time scales (AUTO_SCALES) on
+        the start state, the world frozen (nothing integrates, their controls are
+        dropped), WARMUP_S wall seconds each; the largest scale at which they keep up
+        (the first at which they do not ends the search). The counts start afresh
+        after it; the robots keep what they heard (their neighbours at the start)."""
+        best = None
+        for scale in AUTO_SCALES:
+            verdict = self._trial(scale, x0)
+            log(
+                f"realtime: warm-up at time scale {scale:g}: "
+                + ("keeps up" if verdict["ok"] else f"falls behind ({verdict['reason']})")
+                + f", control age p95 {verdict['control_age_p95_periods']} periods"
+            )
+            if not verdict["ok"]:
+                break
+            best = scale
+        self._fresh()
+        if best is None:
+            raise ScenarioError(
+                f"--time-scale auto: the robots keep up at no time scale, not even "
+                f"{AUTO_SCALES[0]:g} (see the run log)"
+            )
+        self.set_time_scale(best)
+        return best
+
+    def _trial(self, scale: float, x0: np.ndarray) -> dict[str, Any]:
+        """Run the frozen world at `scale` for WARMUP_S: the keeping_up verdict."""
+        self._fresh()
+        self.set_time_scale(scale)
+        v0 = np.zeros_like(x0)
+        start = self.clock()
+        k = 0
+        while (now := self.clock()) < start + WARMUP_S:
+            due = start + k * self.tick_s
+            if now < due:
+                self.sleep(due - now)
+            if k % self.steps == 0:
+                self.fleet.publish_newest(self.tick0 + k, x0, v0, x0)
+            self._take()
+            self._account(k)
+            k += 1
+        totals = dict.fromkeys(("skipped_states", "overruns"), 0)
+        for key in totals:
+            totals[key] = int(self.counts[:, messages.REALTIME_COUNTS.index(key)].sum())
+        verdict = self.keeping_up(self._age_summary(), totals)
+        self.tick0 += -(-k // self.steps) * self.steps  # the next trial's states are newer
+        return verdict
+
+    def _fresh(self) -> None:
+        """Forget the controls held and the ages counted (the robots' own counts stay)."""
+        self.u[:] = 0.0
+        self.state_tick[:] = -1
+        self.ages[:] = 0
+        self.zero_held = 0
+        self.controls[:] = 0
+        self.superseded = 0
+        self._skipped_before = int(
+            self.counts[:, messages.REALTIME_COUNTS.index("skipped_states")].sum()
+        )
+
+    def keeping_up(self, ages: dict[str, Any], totals: dict[str, Any]) -> dict[str, Any]:
+        """Whether the robots kept up with the world, and the figures that say so."""
+        skipped_states = totals["skipped_states"] - self._skipped_before  # since the warm-up
+        states = skipped_states + int(self.controls.sum())
+        skipped = skipped_states / states if states else 0.0
+        p95 = ages.get("periods", {}).get("p95")
+        problems = []
+        if p95 is None:
+            problems.append("no control ever arrived")
+        elif p95 > KEEP_UP_AGE:
+            problems.append(
+                f"control age p95 {p95:.2f} control periods "
+                f"({ages['ms']['p95']:.0f} ms, {ages['ticks']['p95']} ticks) > {KEEP_UP_AGE:g}"
+            )
+        if skipped > KEEP_UP_SKIPPED:
+            problems.append(f"the robots skipped {skipped:.0%} of their states")
+        return {
+            "ok": not problems,
+            "control_age_p95_periods": p95,
+            "skipped_states_fraction": skipped,
+            "robot_overruns": totals["overruns"],
+            "reason": "; ".join(problems),
         }
 
     def _age_summary(self) -> dict[str, Any]:
@@ -188,6 +308,7 @@ class RealtimeRobots:
             "max": int(bins[self.ages > 0].max()),
         }
         summary["ticks"] = ticks
-        summary["ms"] = {k: v * self.period * 1e3 for k, v in ticks.items()}
+        summary["ms"] = {k: v * self.tick_s * 1e3 for k, v in ticks.items()}
+        summary["periods"] = {k: v / self.steps for k, v in ticks.items()}
         summary["histogram"] = self.ages[: ticks["max"] + 1].tolist()
         return summary

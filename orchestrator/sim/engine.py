@@ -151,11 +151,12 @@ class RunSummary:
 class TickView:
     """What the world gives the robots at tick k: for their controllers the sensed state
     (true state plus `[sensing]` noise: x (n, 2) m, v (n, 2) m/s); for their radio
-    layers the true positions now and at the previous tick and the channel of the
-    previous tick (the beacons they hear now were sent then); who acts (alive and not
-    frozen) and whether the field service is down."""
+    layers the tick of the previous control step, the true positions then and its
+    channel (the beacons they hear now were sent then), and the true positions now; who
+    acts (alive and not frozen) and whether the field service is down."""
 
     tick: int
+    heard_tick: int
     x: np.ndarray
     v: np.ndarray
     true_x: np.ndarray
@@ -184,6 +185,9 @@ class Robots(Protocol):
     """Where a tick's controls come from, and what the faults on robots act on."""
 
     n: int
+    period: int
+    """Ticks between two control steps: the engine asks for controls at ticks 0, period,
+    2 period, ... and holds them in between (zero-order hold); 1 asks every tick."""
     radio: Radio | None
     """The radio model the engine's channel feeds with each tick's beacons (true
     distances): the robots' own radios in process, a ledger replay of the robot
@@ -286,8 +290,10 @@ class Engine:
         self.outage = False
         self.faults = FaultLog(n)
         self.tick = 0
+        self.u = np.zeros((n, 2))  # the controls held since the last control step
         self._outbox: Outbox | None = None
-        self._heard_x = self.world.x.copy()  # true positions at the previous tick
+        self._heard_x = self.world.x.copy()  # true positions at the last control step
+        self._heard_tick = -robots.period  # the last control step
 
     # -- faults ----------------------------------------------------------------------
 
@@ -335,14 +341,15 @@ class Engine:
         self.alive[robots] = True
         self.fresh[robots] = True
         self.rho[robots] = self.scn.sph.rho0
+        self.u[robots] = 0.0  # nothing computed yet
         self.faults.restarts[robots] += 1
         self.faults.log(self.tick, "restart", robots)
 
     # -- one tick --------------------------------------------------------------------
 
     def deliver(self) -> None:
-        """Step 2: the previous tick's beacons reach the radios of the robots that listen
-        now (done by `step`; a no-op once done, or without a channel)."""
+        """Step 2: the previous control step's beacons reach the radios of the robots that
+        listen now (done by `step`; a no-op once done, or without a channel)."""
         box, self._outbox = self._outbox, None
         if box is None or self.channel is None:
             return
@@ -362,11 +369,12 @@ class Engine:
         x, v = sense(self.scn.sensing, self.scn.seed, self.tick, self.world.x, self.world.v)
         return TickView(
             self.tick,
+            self._heard_tick,
             x,
             v,
             self.world.x,
             self._heard_x,
-            self.schedule.channel_at(self.tick - 1),
+            self.schedule.channel_at(self._heard_tick),
             self.active,
             self.outage,
         )
@@ -382,33 +390,45 @@ class Engine:
             sink.append(self.tick, self.tick * self.scn.time.dt, self.world.x, self.world.v, rho)
 
     def step(self, sink: FrameSink | None = None) -> None:
-        """One tick: faults, hear, think, record, broadcast, integrate."""
+        """One tick: faults; at a control step hear, think and broadcast; record;
+        integrate (with the controls of the last control step in between)."""
         self.clock.wait(self.tick)
         self._apply_faults()
-        self.deliver()
-        self.fresh[:] = False
-        thought = self.robots.think(self.view())
-        self.faults.field_failures += thought.field_failed
-        # A robot that did not answer (deadline) is held at zero acceleration, its
-        # density kept.
-        acting = self.active = self.active & thought.answered
-        self.rho = thought.rho if acting.all() else np.where(acting, thought.rho, self.rho)
+        thought = None
+        if self.tick % self.robots.period == 0:
+            self.deliver()
+            self.fresh[:] = False
+            thought = self.robots.think(self.view())
+            self.faults.field_failures += thought.field_failed
+            # A robot that did not answer (deadline) is held at zero acceleration, its
+            # density kept.
+            self.active &= thought.answered
+            self.u = thought.u
+            a = self.active
+            self.rho = thought.rho if a.all() else np.where(a, thought.rho, self.rho)
         self._record(sink, self.rho)
         pairs, d2 = self._pairs()
         self.world.account_pairs(d2)
-        self._heard_x = self.world.x.copy()
-        if self.channel is not None:
-            channel = self.schedule.channel_at(self.tick)
-            beacon = thought.beacon
-            if beacon is None:
-                beacon = np.zeros((self.n, BEACON_WIDTH))
-            # Positions are only read for the channel's zones and cuts.
-            x = self.world.x if channel.plain else self._heard_x
-            self._outbox = Outbox(self.tick, pairs, d2, beacon, x, acting.copy(), channel)
-        u = thought.u if acting.all() else np.where(acting[:, None], thought.u, 0.0)
+        if thought is not None:
+            self._heard_x, self._heard_tick = self.world.x.copy(), self.tick
+            self._post(thought, pairs, d2)
+        acting = self.active
+        u = self.u if acting.all() else np.where(acting[:, None], self.u, 0.0)
         self.world.step(u)
         self.clock.done(self.tick)
         self.tick += 1
+
+    def _post(self, thought: Thought, pairs: Pairs, d2: np.ndarray) -> None:
+        """The beacons of this control step go in the outbox (where a channel is kept)."""
+        if self.channel is None:
+            return
+        channel = self.schedule.channel_at(self.tick)
+        beacon = thought.beacon
+        if beacon is None:
+            beacon = np.zeros((self.n, BEACON_WIDTH))
+        # Positions are only read for the channel's zones and cuts.
+        x = self.world.x if channel.plain else self._heard_x
+        self._outbox = Outbox(self.tick, pairs, d2, beacon, x, self.active.copy(), channel)
 
     def run(
         self,

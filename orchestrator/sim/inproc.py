@@ -13,22 +13,28 @@ from typing import Any
 
 import numpy as np
 
-from fluidswarm.agent.controller import ControllerParams, RobotState, control
-from fluidswarm.agent.radio import Radio, RadioModel
+from fluidswarm.agent.controller import RobotState, control
+from fluidswarm.agent.radio import Radio
 from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.robotconfig import RobotConfig
 from fluidswarm.common.scenario import Scenario
-from fluidswarm.orchestrator.sim.engine import DirectionField, Engine, Thought, TickView
+from fluidswarm.fieldsvc.field import Field
+from fluidswarm.orchestrator.sim.engine import Engine, Thought, TickView
+from fluidswarm.orchestrator.sim.fieldcache import FieldCacheModel
 
 
 class InprocRobots:
     """`Robots` computed here: think = agent.controller.control for all active robots."""
 
-    def __init__(self, scn: Scenario, field: DirectionField, n: int) -> None:
+    def __init__(self, scn: Scenario, field: Field, n: int) -> None:
         self.n = n
         self.field = field
-        self.params = ControllerParams.from_scenario(scn)
+        self.period = scn.period_ticks
+        config = RobotConfig.from_scenario(scn)
+        self.params = config.controller
         self.rho0 = scn.sph.rho0
-        self.radio: Radio = Radio(RadioModel.from_scenario(scn), np.arange(n), n)
+        self.radio: Radio = Radio(config.radio, np.arange(n), n)
+        self.cache = FieldCacheModel(field, n, config.field_query)
         self.rho = np.full(n, scn.sph.rho0)  # each robot's density memory (A1)
         self.last_direction = np.zeros((n, 2))  # what each robot last got from the field
 
@@ -43,26 +49,29 @@ class InprocRobots:
         self.rho[slots] = self.rho0
         self.last_direction[slots] = 0.0
         self.radio.forget(slots)
+        self.cache.forget(slots)
         return slots
 
     def set_outage(self, down: bool) -> None:
         pass  # `think` reads view.outage
 
     def _directions(self, view: TickView) -> np.ndarray:
-        """The field answer each active robot uses at its sensed position; its last one
-        during an outage."""
-        if not view.outage:
+        """The field answer each active robot uses at its sensed position: from its tile
+        or a point query (orchestrator.sim.fieldcache), its last one where it got none."""
+        answered = self.cache.answered(view.x, view.active, view.outage)
+        if answered.any():
             d = self.field.direction(view.x)
-            if view.active.all():
+            if answered.all():
                 self.last_direction = d
             else:
-                self.last_direction = np.where(view.active[:, None], d, self.last_direction)
-        return self.last_direction
+                self.last_direction = np.where(answered[:, None], d, self.last_direction)
+        return answered
 
     def think(self, view: TickView) -> Thought:
         nbrs = self.radio.inbox(view.tick)
-        field_failed = view.active if view.outage else np.zeros(self.n, bool)
-        direction = self._directions(view)
+        answered = self._directions(view)
+        field_failed = view.active & ~answered
+        direction = self.last_direction
         out = control(self.params, RobotState(view.x, view.v, self.rho), nbrs, direction)
         a = view.active
         self.rho = out.rho if a.all() else np.where(a, out.rho, self.rho)
@@ -78,7 +87,7 @@ class InprocRobots:
         return {}
 
 
-def inproc_engine(scn: Scenario, field: DirectionField) -> Engine:
+def inproc_engine(scn: Scenario, field: Field) -> Engine:
     """The in-process engine of a scenario: its robots at their start positions."""
     x0 = start_positions(scn)
     return Engine(scn, InprocRobots(scn, field, len(x0)), x0)

@@ -1,0 +1,139 @@
+"""One robot in lock-step: its local state, and its loop (docs/architecture.md).
+
+The robot holds only local state: its density memory, its radio (agent.radio.RobotRadio)
+and the last field answer it got. Per control step k (a state arrives):
+1. the radio layer hears the beacons sent at the previous control step (`heard_tick` of
+   the state): every one of them has arrived before state_k (the ordering argument);
+   the range cut uses the sender's attached true position and this robot's true
+   position then; loss, burst and latency are agent.radio's keyed draws, exactly as the
+   in-process engine makes them;
+2. the radio releases its inbox for k; the field answer at the sensed x comes from the
+   robot's tile or a point query (agent.fieldcache); agent.controller.control_one
+   computes u and the beacon;
+3. the beacon goes out on the cell of its true position with that position attached (the
+   controller never sees it), then the control.
+Beacons from a later step (a fast neighbour) wait in a buffer keyed by their send tick.
+"""
+
+from __future__ import annotations
+
+import os
+
+from fluidswarm.agent.controller import control_one
+from fluidswarm.agent.fieldcache import FieldCache
+from fluidswarm.agent.radio import RobotRadio
+from fluidswarm.agent.transport import Transport
+from fluidswarm.common import messages
+from fluidswarm.common.faults import ChannelState
+from fluidswarm.common.robotconfig import RobotConfig
+
+
+class LockstepRobot:
+    """A robot's local state and its radio layer: no zenoh, so it is testable alone."""
+
+    def __init__(self, config: RobotConfig, slot: int) -> None:
+        self.params = config.controller
+        self.slot = slot
+        self.comm2 = config.radio.comm_range * config.radio.comm_range
+        self.radio = RobotRadio(config.radio, slot)
+        self.rho = config.controller.sph.rho0
+        self.tick = -1  # the last tick computed; -1 before the first
+        self.direction = (0.0, 0.0)  # the last field answer (held while none comes)
+        self.late = 0  # beacons for a step already heard: the ordering claim failed
+        self.late_from: dict[int, int] = {}  # the same per sender slot
+        self.field_failures = 0
+        self._buffer: dict[int, dict[int, messages.Beacon]] = {}
+
+    def buffer(self, b: messages.Beacon) -> None:
+        """Keep a received beacon until its send tick is heard (own beacons are dropped)."""
+        if b.sender == self.slot:
+            return
+        if b.tick < self.tick:
+            self.late += 1
+            self.late_from[b.sender] = self.late_from.get(b.sender, 0) + 1
+            return
+        self._buffer.setdefault(b.tick, {})[b.sender] = b
+
+    def _hear(self, tick: int, channel: ChannelState, at: tuple[float, float]) -> None:
+        """The radio layer's decisions on the beacons sent at `tick` (range, loss, latency,
+        the channel's zones and cuts), with this robot's true position `at` then."""
+        got = self._buffer.pop(tick, None)
+        if not got:
+            return
+        rx, ry = at
+        senders, beacons, where = [], [], []
+        for s in sorted(got):
+            b = got[s]
+            dx, dy = b.true_x[0] - rx, b.true_x[1] - ry
+            if dx * dx + dy * dy <= self.comm2:  # agent.radio.within_range, in floats
+                senders.append(s)
+                beacons.append(b.beacon)
+                where.append(b.true_x)
+        if senders:
+            self.radio.hear(tick, senders, beacons, channel, where, at)
+
+    def step(
+        self, state: messages.State, direction: tuple[float, float] | None
+    ) -> tuple[tuple[float, float], tuple[float, ...], float]:
+        """Tick state.tick: hear the previous control step (unless this is the robot's
+        first: it was not listening before), release the inbox, compute (u, beacon,
+        rho: the density memory after this step, which the record shows). direction:
+        the field's answer at the sensed position, None if none came (the robot keeps
+        its last one). Beacons of older steps (sent while this robot
+        was frozen) are dropped unheard, as the engine's radio never hears them."""
+        if self.tick >= 0:
+            self._hear(state.heard_tick, state.channel, state.heard_x)
+        for old in [t for t in self._buffer if t < state.tick]:
+            del self._buffer[old]
+        self.tick = state.tick
+        if direction is None:
+            self.field_failures += 1
+        else:
+            self.direction = direction
+        own = (state.x[0], state.x[1], state.v[0], state.v[1])
+        u, beacon, rho = control_one(
+            self.params, own, self.rho, self.radio.inbox(state.tick), self.direction
+        )
+        self.rho = rho
+        return u, beacon, rho
+
+
+def serve_lockstep(
+    transport: Transport, assignment: messages.Assignment, secret: bytes
+) -> tuple[str, LockstepRobot, FieldCache]:
+    """Run lock-step control steps until the orchestrator says stop: its reason."""
+    a = assignment
+    robot = LockstepRobot(a.config, a.slot)
+    field = FieldCache(a.config.field_query, transport.field_point, transport.field_tile)
+    pid = os.getpid()
+
+    def control(tick: int, u: tuple[float, float], rho: float) -> bytes:
+        c = messages.Control(
+            tick,
+            a.slot,
+            u,
+            rho,
+            transport.counts.malformed,
+            pid,
+            robot.field_failures,
+            robot.late,
+            secret,
+            tuple(sorted(robot.late_from.items())),
+        )
+        return messages.encode_control(c)
+
+    transport.subscribe_around(*a.x0)
+    transport.send_control(control(messages.READY_TICK, (0.0, 0.0), robot.rho))
+    while True:
+        state = transport.next_state()
+        if isinstance(state, messages.Stop):
+            return state.reason, robot, field
+        for b in transport.drain_beacons():
+            robot.buffer(b)
+        u, beacon, rho = robot.step(state, field.direction(*state.x))
+        # Cells chosen now are in place for the beacons of the next step: declared
+        # before this control, on the same FIFO link (docs/architecture.md).
+        for b in transport.subscribe_around(*state.true_x):
+            robot.buffer(b)
+        transport.publish_beacon(state.tick, beacon, state.true_x)
+        transport.send_control(control(state.tick, u, rho))

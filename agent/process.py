@@ -1,0 +1,146 @@
+"""One robot as a process: `fluidswarm agent --connect ENDPOINT [--run NAME]`.
+
+The process joins a run anonymously (a liveliness token named by its zenoh id), gets its
+slot, its start position, its time mode and what it needs to know (common/robotconfig.py)
+in its assignment, and then holds only local state (agent/lockstep.py or
+agent/realtime.py). Before joining it draws a random slot secret and announces it on its
+hello key, which only the orchestrator can read; every control it sends carries the
+secret, and the orchestrator refuses a control whose secret is not its slot's
+(docs/security.md). An assignment of a format version it does not know is refused: it
+says so on its hello key and exits (exit status 3).
+
+It imports numpy, zenoh, msgpack and its own code only (tests/test_layering.py): no
+scenario model, no geometry, no plotting, so it starts fast and stays small.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import secrets
+import sys
+import time
+
+import zenoh
+
+from fluidswarm.agent import transport as tr
+from fluidswarm.agent.lockstep import serve_lockstep
+from fluidswarm.agent.realtime import serve_realtime
+from fluidswarm.common import messages, wire, zenohconf
+from fluidswarm.common.zenohconf import BLOCK
+
+DEFAULT_RUN = "default"
+HELLO_EVERY_S = 1.0
+"""A robot repeats its hello this often until it is assigned: a hello is a plain put, and
+an orchestrator that subscribes later (a deployment's robots may start first) gets it."""
+ASSIGN_POLL_S = 0.02
+EXIT_REFUSED = 3
+
+
+def new_secret() -> bytes:
+    """A fresh slot secret from the OS's cryptographic source: a credential, not a
+    simulation draw (common/streams.py), so it must not be reproducible from the seed; it
+    never reaches the controller, so no trajectory depends on it."""
+    while (secret := secrets.token_bytes(messages.SECRET_BYTES)) == messages.NO_SECRET:
+        pass
+    return secret
+
+
+def wait_assignment(
+    session: zenoh.Session, run: str, secret: bytes
+) -> tuple[messages.Assignment | None, zenoh.LivelinessToken]:
+    """Say hello with `secret`, declare the join token (after the assign subscriber and
+    the first hello: the orchestrator gives a slot only to a zid whose secret it has),
+    wait for a valid assignment, repeating the hello every HELLO_EVERY_S. None if the
+    assignment is of a format this program does not know (refused on the hello key).
+    The token lives as long as the returned object."""
+    zid = str(session.info.zid())
+    assign = session.declare_subscriber(wire.assign_key(run, zid), zenoh.handlers.FifoChannel(16))
+    hello = session.declare_publisher(wire.hello_key(run, zid), **BLOCK)
+    payload = messages.encode_hello(messages.Hello(secret))
+    hello.put(payload)
+    token = session.liveliness().declare_token(wire.join_key(run, zid))
+    said = time.monotonic()
+    while True:
+        # Polled, not a blocking recv: the hello is repeated meanwhile.
+        sample = assign.handler.try_recv()
+        if sample is None:
+            if time.monotonic() - said >= HELLO_EVERY_S:
+                hello.put(payload)
+                said = time.monotonic()
+            time.sleep(ASSIGN_POLL_S)
+            continue
+        try:
+            a = messages.decode_assignment(sample.payload.to_bytes())
+        except messages.UnknownFormat as err:
+            print(f"agent {zid}: refusing the assignment: {err}", file=sys.stderr, flush=True)
+            hello.put(messages.encode_hello(messages.Refusal(str(err))))
+            return None, token
+        except wire.MalformedMessage as err:
+            print(f"agent {zid}: dropped assignment: {err}", file=sys.stderr, flush=True)
+            continue
+        hello.undeclare()
+        return a, token
+
+
+def serve(session: zenoh.Session, run: str) -> int:
+    """Join, then run control steps in the assigned mode until the orchestrator says stop."""
+    secret = new_secret()
+    a, _token = wait_assignment(session, run, secret)
+    if a is None:
+        time.sleep(0.5)  # let the refusal reach the orchestrator before the token goes
+        return EXIT_REFUSED
+    dt = a.config.controller.dt  # the control period, s
+    if a.mode == "realtime":
+        period = dt / a.time_scale
+        transport = tr.Transport(session, run, a.slot, a.config, tr.realtime(period))
+        reason, robot, field, loops = serve_realtime(transport, a, secret, period)
+        counts = robot.counts(transport.counts.malformed)
+        what = f"realtime, {loops} controls, loop period {period * 1e3:.1f} ms; " + ", ".join(
+            f"{k.replace('_', ' ')} {counts[k]}" for k in messages.REALTIME_COUNTS
+        )
+    else:
+        transport = tr.Transport(session, run, a.slot, a.config, tr.LOCKSTEP)
+        reason, robot, field = serve_lockstep(transport, a, secret)
+        what = (
+            f"payloads ok {transport.counts.ok}, malformed {transport.counts.malformed}, "
+            f"late beacons {robot.late}, field failures {robot.field_failures}"
+        )
+    if reason == messages.KILLED:
+        os._exit(137)  # a kill fault on a robot the orchestrator cannot signal: die now
+    cpu = os.times()
+    problem = f" (last field problem: {transport.problem})" if transport.problem else ""
+    print(
+        f"agent {a.slot}: stopped ({reason}); {what}; field tiles {field.tiles}, point "
+        f"queries {field.points}{problem}; cpu {cpu.user + cpu.system:.2f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"the run's zenoh router (repeatable; default {zenohconf.DEFAULT_ENDPOINT})",
+    )
+    parser.add_argument(
+        "--run",
+        metavar="NAME",
+        default=DEFAULT_RUN,
+        help=f"run name in the keys fluidswarm/NAME/... (default {DEFAULT_RUN})",
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    connect = args.connect or [zenohconf.DEFAULT_ENDPOINT]
+    with zenoh.open(zenohconf.client_config(connect)) as session:
+        return serve(session, args.run)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="agent", description=__doc__)
+    configure(parser)
+    sys.exit(main(parser.parse_args()))

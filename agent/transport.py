@@ -1,0 +1,200 @@
+"""The zenoh side of one robot: one transport, configured for either time mode.
+
+A robot process talks over four kinds of keys (docs/protocol.md): its state key (the
+orchestrator's states and the stop message), the beacon cells around it (range-limited
+pub/sub: common/cells.py), its control key, and the field service's queryable. Every
+payload it takes is decoded strictly (common/messages.py, common/fieldtile.py);
+malformed ones are dropped and counted in `counts`, never fatal.
+
+Lock-step and real time differ in three settings only: how states are kept (every one
+in order, or only the newest few), how long a field query may take (seconds, or one
+loop period) and how many times it is tried. Nothing here calls Python from a zenoh
+thread: every subscription is a channel that the robot's one thread drains.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from fluidswarm.common import cells, fieldtile, messages, wire
+from fluidswarm.common.robotconfig import RobotConfig
+from fluidswarm.common.zenohconf import BLOCK
+
+QUEUE = 4096
+"""Beacons and lock-step states a subscription keeps before zenoh holds them back."""
+STATE_RING = 8
+"""States a real-time robot keeps (oldest dropped): only the newest is used, and the
+stop message is the last one the orchestrator sends."""
+
+
+@dataclass(frozen=True)
+class Timing:
+    """How the transport waits: states kept in order (lock-step) or newest only; a field
+    query may take `query_timeout` s and is tried `query_attempts` times."""
+
+    ordered_states: bool
+    query_timeout: float
+    query_attempts: int
+
+
+LOCKSTEP = Timing(ordered_states=True, query_timeout=5.0, query_attempts=3)
+
+
+def realtime(period: float) -> Timing:
+    """A real-time robot asks once per state and waits one loop period (s) at most:
+    retries would only add load to a service that is late because it is overloaded."""
+    return Timing(ordered_states=False, query_timeout=period, query_attempts=1)
+
+
+class Transport:
+    """Subscriptions, publishers and the field querier of the robot in `slot`."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run: str,
+        slot: int,
+        config: RobotConfig,
+        timing: Timing,
+    ) -> None:
+        self.session = session
+        self.run = run
+        self.slot = slot
+        self.timing = timing
+        self.counts = wire.MessageCounts()
+        self.problem = ""  # why the last field query failed
+        handler = (
+            zenoh.handlers.FifoChannel(QUEUE)
+            if timing.ordered_states
+            else zenoh.handlers.RingChannel(STATE_RING)
+        )
+        self._states = session.declare_subscriber(wire.state_key(run, slot), handler)
+        self._control = session.declare_publisher(wire.control_key(run, slot), **BLOCK)
+        self._querier = session.declare_querier(wire.field_key(run), timeout=timing.query_timeout)
+        self._choice = cells.CellChoice(config.cell_size, config.reach)
+        self._cells: dict[tuple[int, int], zenoh.Subscriber] = {}
+        self._beacon_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
+
+    # -- beacons -----------------------------------------------------------------------
+
+    def subscribe_around(self, x: float, y: float) -> list[messages.Beacon]:
+        """Subscribe to the beacon cells within reach of the true position (x, y), drop
+        the others (rarely changes); what a dropped subscription still held is returned
+        (the caller may need it: it came from out of range only in lock-step)."""
+        wanted = self._choice.update(x, y)
+        if wanted is None:
+            return []
+        left = []
+        for cell in set(self._cells) - wanted:
+            sub = self._cells.pop(cell)
+            left += self._drain(sub)
+            sub.undeclare()
+        for cell in wanted - set(self._cells):
+            self._cells[cell] = self.session.declare_subscriber(
+                wire.beacon_cell_pattern(self.run, *cell), zenoh.handlers.FifoChannel(QUEUE)
+            )
+        return left
+
+    def _drain(self, sub: zenoh.Subscriber) -> list[messages.Beacon]:
+        out = []
+        while (sample := sub.handler.try_recv()) is not None:
+            try:
+                out.append(messages.decode_beacon(sample.payload.to_bytes()))
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                continue
+            self.counts.count_ok()
+        return out
+
+    def drain_beacons(self) -> list[messages.Beacon]:
+        """Every well-formed beacon waiting in the cell subscriptions."""
+        out = []
+        for sub in self._cells.values():
+            out += self._drain(sub)
+        return out
+
+    def publish_beacon(
+        self, tick: int, beacon: tuple[float, ...], true_x: tuple[float, float]
+    ) -> None:
+        """The beacon on the cell of the true position (the radio layer attaches it)."""
+        cell = cells.cell_of(true_x[0], true_x[1], self._choice.size)
+        pub = self._beacon_pubs.get(cell)
+        if pub is None:
+            key = wire.beacon_key(self.run, *cell, self.slot)
+            pub = self._beacon_pubs[cell] = self.session.declare_publisher(key, **BLOCK)
+        pub.put(messages.encode_beacon(tick, self.slot, beacon, true_x))
+
+    # -- states and controls ---------------------------------------------------------
+
+    def next_state(self) -> messages.State | messages.Stop:
+        """Block until a well-formed state or stop arrives (lock-step)."""
+        while True:
+            sample = self._states.handler.recv()
+            try:
+                message = messages.decode_state(sample.payload.to_bytes())
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                continue
+            self.counts.count_ok()
+            return message
+
+    def newest_state(self) -> messages.State | messages.Stop:
+        """Block until a well-formed state or stop arrives, then take whatever else has
+        arrived: the stop if one came, else the newest state (real time)."""
+        newest = self.next_state()
+        while not isinstance(newest, messages.Stop):
+            sample = self._states.handler.try_recv()
+            if sample is None:
+                break
+            try:
+                message = messages.decode_state(sample.payload.to_bytes())
+            except wire.MalformedMessage as err:
+                self.counts.count_malformed(err)
+                continue
+            self.counts.count_ok()
+            if isinstance(message, messages.Stop) or message.tick > newest.tick:
+                newest = message
+        return newest
+
+    def send_control(self, payload: bytes) -> None:
+        self._control.put(payload)
+
+    # -- the field service -------------------------------------------------------------
+
+    def _ask(self, request: bytes, decode: Callable[[bytes], Any]) -> Any:
+        """The decoded first good reply to `request`, or None (why: `problem`)."""
+        for _ in range(self.timing.query_attempts):
+            answered = False
+            for reply in self._querier.get(payload=request):
+                answered = True
+                if reply.ok is None:
+                    self.problem = f"error reply: {reply.err.payload.to_string()}"
+                    continue
+                try:
+                    return decode(reply.ok.payload.to_bytes())
+                except wire.MalformedMessage as err:
+                    self.counts.count_malformed(err)  # counted and asked again, never used
+                    self.problem = f"malformed reply: {err}"
+            if not answered:
+                # No queryable at all (the service is down): the router says so at once.
+                self.problem = "no field service"
+                return None
+        return None
+
+    def field_point(self, x: float, y: float) -> tuple[float, float] | None:
+        """E/|E| at (x, y) from a point query (float64 on the wire: the same bits)."""
+        answer = self._ask(wire.encode_field_request((x, y), batch=False), wire.decode_field_reply)
+        if answer is None:
+            return None
+        e = answer.E[0].tolist()
+        return e[0], e[1]
+
+    def field_tile(self, x: float, y: float) -> fieldtile.Tile | None:
+        """The field tile holding (x, y); a reply for another place is malformed."""
+        return self._ask(
+            fieldtile.encode_tile_request(x, y), lambda p: fieldtile.decode_tile(p, x, y)
+        )

@@ -1,0 +1,59 @@
+"""The robots' field caches, modelled: which robots get a field answer at a control step.
+
+A robot asks the field service for the tile of the grid around its sensed position and
+keeps it while its position's cell lies in the tile (common/fieldtile.py,
+agent/fieldcache.py); it needs a point query only where its tile cannot answer (a cell
+the region map is not sure of, an obstacle, outside). So during a field outage a robot
+still steers by its tile, and it fails (keeps its last direction) only where it needs
+the service. Which robot holds which tile is a pure function of its sensed positions:
+this model replays it for the in-process robots and for the lock-step ledger, so field
+outages stay bit-identical between the engines. With `[field] query = "point"` a robot
+asks every control step and every one fails during an outage.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fluidswarm.common import wire
+from fluidswarm.common.fieldtile import TILE_CELLS, TILE_MARGIN
+from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.sampler import locate
+
+
+class FieldCacheModel:
+    """The tile each of n robots holds (-1: none) and whether each gets an answer."""
+
+    def __init__(self, field: Field, n: int, query: str) -> None:
+        self.field = field
+        self.query = query
+        self.tile = np.full((n, 2), -1, np.int64)
+        self._codes: np.ndarray | None = None  # the region map: built on the first use
+
+    def forget(self, slots: np.ndarray) -> None:
+        """These robots start again with no tile (a restart)."""
+        self.tile[slots] = -1
+
+    def answered(self, x: np.ndarray, active: np.ndarray, outage: bool) -> np.ndarray:
+        """Which active robots at sensed positions x (n, 2) get a field answer (n,) bool;
+        the robots that need a new tile fetch it (it arrives unless the service is down)."""
+        if self.query == "point":
+            return active & (not outage)
+        if self._codes is None:
+            self._codes = self.field.region_codes()
+        frame = self.field.grid.geometry
+        cell, _ = locate(self.field.grid, x)
+        ix, iy = cell % frame.nx, cell // frame.nx
+        held = self.tile
+        lo = np.maximum(held * TILE_CELLS - TILE_MARGIN, 0)
+        hi = np.minimum((held + 1) * TILE_CELLS + TILE_MARGIN, [frame.nx - 1, frame.ny - 1])
+        covered = (held[:, 0] >= 0) & (lo[:, 0] <= ix) & (ix < hi[:, 0])
+        covered &= (lo[:, 1] <= iy) & (iy < hi[:, 1])
+        fetch = active & ~covered
+        if not outage and fetch.any():
+            held[fetch, 0] = ix[fetch] // TILE_CELLS
+            held[fetch, 1] = iy[fetch] // TILE_CELLS
+            covered |= fetch
+        code = self._codes[cell]
+        local = covered & ((code == wire.REGION_FREE) | (code == wire.REGION_BAND))
+        return active & (local | (not outage))

@@ -1,0 +1,101 @@
+"""The one-robot control law in plain floats (`control_one`, what a robot process runs)
+gives the bits of the batch law (`control`, what the in-process engine runs), for every
+SPH choice (A1-A3) and on neighbourhoods with coincident, touching and far robots."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fluidswarm.agent.controller import (
+    PADDING_BEACON,
+    ControllerParams,
+    Neighbours,
+    RobotState,
+    control,
+    control_one,
+)
+from fluidswarm.common.robotconfig import SphParams
+
+BASE = SphParams(
+    h=1.0,
+    mass=1500.0,
+    rho0=1000.0,
+    gamma=7,
+    b=1000.0 * 200 * 9.81 * 0.051 / 7,
+    c0=10.0,
+    alpha=1.0,
+    beta=1.0,
+    eta=0.1,
+    summation_density=True,
+    per_robot_sound_speed=True,
+    clip_negative_pressure=False,
+)
+
+
+def neighbourhood(rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """An own state (4,) and k beacons (k, 6): some far, some coincident, some at 2 h."""
+    own = rng.normal(size=4) * [3, 3, 0.5, 0.5]
+    rows = np.empty((k, 6))
+    rows[:, :2] = own[:2] + rng.normal(size=(k, 2)) * 1.2
+    rows[:, 2:4] = rng.normal(size=(k, 2)) * 0.5
+    rows[:, 4] = 1000.0 * (1 + rng.normal(size=k) * 0.2)
+    rows[:, 5] = rng.normal(size=k) * 50.0
+    if k >= 3:
+        rows[0, :4] = own  # coincident, same velocity: q = 0, v_ab = 0
+        rows[1, :2] = own[:2] + np.array([2.0, 0.0])  # exactly at 2 h: the kernel's edge
+        rows[2, :2] = own[:2] + np.array([1.0, 0.0])  # exactly at h: where the branches meet
+    return own, rows
+
+
+@pytest.mark.parametrize(
+    "summation, per_robot, clip", list(itertools.product([True, False], repeat=3))
+)
+def test_control_one_equals_the_batch(summation: bool, per_robot: bool, clip: bool) -> None:
+    sph = replace(
+        BASE,
+        summation_density=summation,
+        per_robot_sound_speed=per_robot,
+        clip_negative_pressure=clip,
+    )
+    params = ControllerParams(sph, k=1.0, c1=1.0, c2=1.0, dt=0.01)
+    rng = np.random.default_rng(7)
+    n, k_max = 40, 24
+    drawn = [neighbourhood(rng, int(rng.integers(0, k_max))) for _ in range(n)]
+    owns, rows_of = [d[0] for d in drawn], [d[1] for d in drawn]
+    own = np.array(owns)
+    rho = 1000.0 * (1 + rng.normal(size=n) * 0.1)
+    direction = rng.normal(size=(n, 2))
+    # The batch: padded to K neighbours per robot, neighbour-major.
+    k = max(len(r) for r in rows_of)
+    beacons = np.broadcast_to(PADDING_BEACON[:, None, None], (6, k, n)).copy()
+    valid = np.zeros((k, n), bool)
+    for i, rows in enumerate(rows_of):
+        beacons[:, : len(rows), i] = rows.T
+        valid[: len(rows), i] = True
+    state = RobotState(own[:, :2], own[:, 2:], rho)
+    batch = control(
+        params, state, Neighbours(beacons, valid, np.zeros((k, n), np.int64)), direction
+    )
+    for i, rows in enumerate(rows_of):
+        u, beacon, rho_next = control_one(
+            params,
+            tuple(own[i].tolist()),
+            float(rho[i]),
+            [tuple(r) for r in rows.tolist()],
+            tuple(direction[i].tolist()),
+        )
+        assert np.array(u).tobytes() == batch.u[i].tobytes(), i
+        assert np.array(beacon).tobytes() == batch.beacon[i].tobytes(), i
+        assert np.float64(rho_next).tobytes() == batch.rho[i].tobytes(), i
+
+
+def test_control_one_alone_is_the_free_law() -> None:
+    """No neighbour: u = c1 E/|E| - c2 v, density m W(0) (summation form)."""
+    params = ControllerParams(BASE, k=1.0, c1=2.0, c2=0.5, dt=0.01)
+    u, beacon, rho = control_one(params, (1.0, 2.0, 0.4, -0.2), 999.0, [], (0.6, 0.8))
+    assert u == (2.0 * 0.6 - 0.5 * 0.4, 2.0 * 0.8 - 0.5 * -0.2)
+    assert rho == beacon[4] > 0 and beacon[:4] == (1.0, 2.0, 0.4, -0.2)

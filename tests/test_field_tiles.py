@@ -1,0 +1,109 @@
+"""Field tiles (common/fieldtile.py): a robot's own interpolation of a tile of the
+field service's grid gives the service's point answers bit for bit; a tile says None
+where only the exact geometry can answer; malformed tiles and tiles of the wrong place
+are refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from field_helpers import shipped_field
+
+from fluidswarm.common import fieldtile, wire
+from fluidswarm.fieldsvc.service import FieldService
+
+
+@pytest.fixture(scope="module", params=["fig3_circle_obstacle", "fig4_star"])
+def field(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    return shipped_field(tmp_path_factory, request.param)
+
+
+def points_over(field, n: int, seed: int) -> np.ndarray:
+    """Random points over the grid and a little beyond it, plus points on cell corners."""
+    f = field.grid.geometry
+    rng = np.random.default_rng(seed)
+    lo = np.array([f.x0, f.y0]) - 1.0
+    hi = np.array([f.x0 + (f.nx - 1) * f.spacing, f.y0 + (f.ny - 1) * f.spacing]) + 1.0
+    pts = rng.uniform(lo, hi, size=(n, 2))
+    corners = np.array([f.x0, f.y0]) + f.spacing * rng.integers(0, [f.nx, f.ny], size=(200, 2))
+    return np.concatenate([pts, corners])
+
+
+def test_a_tile_answers_with_the_bits_of_a_point_query(field) -> None:
+    pts = points_over(field, 4000, seed=1)
+    batch = field.direction(pts)
+    tiles: dict[tuple[int, int], fieldtile.Tile] = {}
+    answered = unsure = 0
+    for (x, y), want in zip(pts.tolist(), batch, strict=True):
+        frame = field.grid.geometry
+        key = frame.tile_of(*frame.cell_of(x, y))
+        tile = tiles.get(key) or tiles.setdefault(key, field.tile_at(x, y))
+        got = tile.direction(x, y)
+        if got is None:
+            unsure += 1
+            continue
+        answered += 1
+        assert np.array(got).tobytes() == want.tobytes(), (x, y)
+        assert np.array(got).tobytes() == field.direction(np.array([[x, y]]))[0].tobytes()
+    assert answered > 0.8 * len(pts) and unsure > 0  # obstacles, outside, near boundaries
+
+
+def test_a_tile_serves_its_margin_and_says_none_beyond(field) -> None:
+    frame = field.grid.geometry
+    x, y = 0.5 * (frame.x0 + frame.x0 + (frame.nx - 1) * frame.spacing), frame.y0 + 10.0
+    tile = field.tile_at(x, y)
+    ix, iy = frame.cell_of(x, y)
+    assert tile.covers(ix, iy)
+    i0, j0, ci, cj = frame.tile_cells(tile.tx, tile.ty)
+    assert (tile.i0, tile.j0, tile.ci, tile.cj) == (i0, j0, ci, cj)
+    inside = tile.tx * fieldtile.TILE_CELLS - 1  # a cell of the tile to the left: margin
+    assert tile.covers(inside, iy) == (inside >= i0)
+    beyond = (tile.tx + 1) * fieldtile.TILE_CELLS + fieldtile.TILE_MARGIN
+    bx = frame.x0 + (beyond + 0.5) * frame.spacing
+    assert not tile.covers(beyond, iy) and tile.direction(bx, y) is None
+
+
+def test_the_service_sends_tiles_that_decode_to_the_same(field) -> None:
+    service = FieldService(field, "fluidswarm/x/field")
+    x, y = 30.0, 20.0
+    ok, body = service.answer(fieldtile.encode_tile_request(x, y))
+    assert ok and service.tiles == 1
+    got = fieldtile.decode_tile(body, x, y)
+    want = field.tile_at(x, y)
+    assert got == want
+    # The right tile for this place, and no other: a reply for (x, y) is refused for a
+    # point of another tile.
+    far = x + 2 * fieldtile.TILE_CELLS * field.grid.spacing
+    with pytest.raises(wire.MalformedMessage, match="not the tile"):
+        fieldtile.decode_tile(body, far, y)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"values": b"\x00" * 8}, "values must be"),
+        ({"codes": b"\x07" * 4}, "codes must be"),
+        ({"cells": [0, 0, 1, 1]}, "are not tile"),
+        ({"frame": [0.0, 0.0, 0.0, 10, 10]}, "spacing"),
+        ({"threshold": float("nan")}, "threshold"),
+        ({"extra": 1}, "unknown key"),
+    ],
+)
+def test_malformed_tiles_are_refused(field, change: dict, message: str) -> None:
+    x, y = 30.0, 20.0
+    good = wire.decode_map(fieldtile.encode_tile(field.tile_at(x, y)), 1 << 22)
+    if "codes" in change:
+        ci, cj = good["cells"][2:]
+        change = {"codes": bytes([7]) + good["codes"][1:]}
+        assert len(change["codes"]) == ci * cj
+    with pytest.raises(wire.MalformedMessage, match=message):
+        fieldtile.decode_tile(wire.encode(good | change), x, y)
+
+
+def test_a_non_finite_value_is_refused(field) -> None:
+    x, y = 30.0, 20.0
+    good = wire.decode_map(fieldtile.encode_tile(field.tile_at(x, y)), 1 << 22)
+    values = bytearray(good["values"])
+    values[8:16] = np.float64(np.inf).tobytes()
+    with pytest.raises(wire.MalformedMessage, match="finite"):
+        fieldtile.decode_tile(wire.encode(good | {"values": bytes(values)}), x, y)

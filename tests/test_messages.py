@@ -1,0 +1,211 @@
+"""The robot messages (common/messages.py): every kind round-trips exactly, and every way
+a payload can be wrong (kind, length, counts, numbers, ranges, secret, format version)
+is a MalformedMessage naming the problem, never another exception."""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+
+import numpy as np
+import pytest
+
+from fluidswarm.agent.lockstep import LockstepRobot
+from fluidswarm.common import messages, wire
+from fluidswarm.common.faults import ChannelState, Zone
+from fluidswarm.common.robotconfig import CONFIG_FORMAT, RobotConfig
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.scenarios import path as shipped
+
+SECRET = bytes(range(1, messages.SECRET_BYTES + 1))
+CONFIG = RobotConfig.from_scenario(load_scenario(shipped("fig3_circle_obstacle")))
+ZONED = ChannelState(
+    0.25,
+    2,
+    1,
+    zones=(Zone(((0.0, 1.0), (5.0, 6.0)), 0.5, None, 3), Zone(None, None, 4, None)),
+    cuts=(((1.0, -2.0), (1.0, 2.0)),),
+)
+COUNTS = {k: i for i, k in enumerate(messages.REALTIME_COUNTS)}
+
+
+def state(channel: ChannelState = ZONED) -> bytes:
+    return messages.encode_state(7, 2, (1.5, -2.0), (0.25, 0.0), (1.0, 2.0), (3.0, 4.0), channel)
+
+
+def control(**changes: object) -> messages.Control:
+    c = messages.Control(4, 2, (0.5, -1.0), 1000.5, 3, 99, 1, 2, SECRET, ((1, 2), (7, 1)))
+    return dataclasses.replace(c, **changes)
+
+
+def test_every_message_round_trips_exactly() -> None:
+    for channel in (ChannelState(0.1, 0, 0), ZONED):
+        back = messages.decode_state(state(channel))
+        assert back == messages.State(
+            7, 2, (1.5, -2.0), (0.25, 0.0), (1.0, 2.0), (3.0, 4.0), channel
+        )
+    assert messages.decode_state(messages.encode_stop("run over")) == messages.Stop("run over")
+    b = messages.Beacon(5, 3, (1.0, 2.0, 0.1, -0.2, 1010.0, 55.0), (1.5, 2.5))
+    assert messages.decode_beacon(messages.encode_beacon(b.tick, 3, b.beacon, b.true_x)) == b
+    c = control()
+    assert messages.decode_control(messages.encode_control(c)) == c
+    assert messages.decode_control(messages.encode_control(control(late_from=()))).late_from == ()
+    r = messages.RealtimeControl(9, 8, 2, (0.5, 0.25), 999.0, COUNTS, SECRET)
+    assert messages.decode_realtime_control(messages.encode_realtime_control(r)) == r
+    assert messages.decode_hello(messages.encode_hello(messages.Hello(SECRET))).secret == SECRET
+    refusal = messages.Refusal("assignment format 9")
+    assert messages.decode_hello(messages.encode_hello(refusal)) == refusal
+    a = messages.Assignment(3, 81, (1.0, 2.0), CONFIG, "realtime", 0.5, 5)
+    assert messages.decode_assignment(messages.encode_assignment(a)) == a
+
+
+def test_the_fixed_layouts_are_small() -> None:
+    """What a robot decodes ~20 times per control step: no keys, no per-field tags."""
+    assert len(messages.encode_beacon(1, 2, (0.0,) * 6, (0.0, 0.0))) == 77
+    assert len(state(ChannelState(0.0, 0, 0))) == 101
+    assert len(messages.encode_control(control(late_from=()))) == 71
+
+
+def mutated(payload: bytes, at: int, fmt: str, value: object) -> bytes:
+    b = bytearray(payload)
+    struct.pack_into(fmt, b, at, value)
+    return bytes(b)
+
+
+@pytest.mark.parametrize(
+    "payload, match",
+    [
+        (b"", "empty"),
+        (b"Q" + state()[1:], "kind"),
+        (state()[:-1], "bytes"),
+        (state() + b"\0", "bytes"),
+        (mutated(state(), 1, "<q", -1), "tick"),
+        (mutated(state(), 9, "<q", 7), "heard_tick"),
+        (mutated(state(), 17, "<d", float("nan")), "finite"),
+        (mutated(state(), 81, "<d", 1.5), "loss"),
+        (mutated(state(), 89, "<i", -1), "latency"),
+        (mutated(state(), 97, "<H", 65), "at most"),
+        (mutated(state(), 101, "<B", 16), "flags"),
+        (b"X" + b"\xff\xfe", "UTF-8"),
+    ],
+)
+def test_a_bad_state_is_malformed(payload: bytes, match: str) -> None:
+    with pytest.raises(wire.MalformedMessage, match=match):
+        messages.decode_state(payload)
+
+
+def test_bad_beacons_and_controls_are_malformed() -> None:
+    beacon = messages.encode_beacon(1, 2, (0.0,) * 6, (0.0, 0.0))
+    for bad in (beacon[:-1], beacon + b"\0", b"C" + beacon[1:], mutated(beacon, 13, "<d", np.inf)):
+        with pytest.raises(wire.MalformedMessage):
+            messages.decode_beacon(bad)
+    c = messages.encode_control(control())
+    cases = [
+        c[:-1],
+        c + b"\0\0\0\0",
+        mutated(c, 1, "<q", -2),  # below READY_TICK
+        mutated(c, 17, "<d", float("inf")),
+        mutated(c, 69, "<H", messages.MAX_LATE_SENDERS + 1),
+        mutated(c, 71, "<I", 9),  # senders not ascending
+        mutated(c, 75, "<I", 0),  # a count of 0
+    ]
+    for bad in cases:
+        with pytest.raises(wire.MalformedMessage):
+            messages.decode_control(bad)
+    r = messages.encode_realtime_control(
+        messages.RealtimeControl(9, 8, 2, (0.5, 0.25), 999.0, COUNTS, SECRET)
+    )
+    for bad in (r[:-1], mutated(r, 1, "<q", -1), mutated(r, 21, "<d", float("nan"))):
+        with pytest.raises(wire.MalformedMessage):
+            messages.decode_realtime_control(bad)
+
+
+def test_random_bytes_never_raise_anything_but_malformed() -> None:
+    rng = np.random.default_rng(2)
+    decoders = [
+        messages.decode_state,
+        messages.decode_beacon,
+        messages.decode_control,
+        messages.decode_realtime_control,
+        messages.decode_hello,
+        messages.decode_assignment,
+    ]
+    seeds = [
+        state(),
+        messages.encode_control(control()),
+        messages.encode_beacon(1, 2, (0.0,) * 6, (0.0, 0.0)),
+    ]
+    for _ in range(400):
+        if rng.random() < 0.5:
+            payload = rng.bytes(int(rng.integers(0, 200)))
+        else:  # a real payload with a few bytes flipped
+            b = bytearray(seeds[int(rng.integers(len(seeds)))])
+            for i in rng.integers(0, len(b), size=3):
+                b[i] ^= int(rng.integers(1, 256))
+            payload = bytes(b)
+        for decode in decoders:
+            try:
+                decode(payload)
+            except wire.MalformedMessage:
+                pass
+
+
+@pytest.mark.parametrize("secret", [None, "0123456789abcdef", SECRET[:-1], SECRET + b"x", 7])
+def test_a_wrong_secret_in_a_hello_is_malformed(secret: object) -> None:
+    with pytest.raises(wire.MalformedMessage, match="secret"):
+        messages.decode_hello(wire.encode({"secret": secret}))
+    with pytest.raises(wire.MalformedMessage, match="zero"):
+        messages.decode_hello(messages.encode_hello(messages.Hello(messages.NO_SECRET)))
+
+
+def test_an_assignment_of_another_format_is_refused_by_name() -> None:
+    good = wire.decode_map(
+        messages.encode_assignment(messages.Assignment(0, 4, (0.0, 0.0), CONFIG)), 1 << 20
+    )
+    with pytest.raises(
+        messages.UnknownFormat, match=f"format 99, this robot knows format {CONFIG_FORMAT}"
+    ):
+        messages.decode_assignment(wire.encode(good | {"format": 99}))
+    for change in (
+        {"slot": 4},
+        {"mode": "fast"},
+        {"time_scale": 0.0},
+        {"period": 0},
+        {"x0": [0.0]},
+        {"extra": 1},
+    ):
+        with pytest.raises(wire.MalformedMessage):
+            messages.decode_assignment(wire.encode(good | change))
+
+
+@pytest.mark.parametrize(
+    "path, value, match",
+    [
+        (("controller", "k"), -1.0, "config.controller.k"),
+        (("controller", "sph", "gamma"), 7.5, "gamma"),
+        (("controller", "sph", "summation_density"), 1, "summation_density"),
+        (("radio", "loss"), 1.5, "config.radio.loss"),
+        (("radio", "max_age"), 0, "max_age"),
+        (("field_query",), "both", "field_query"),
+    ],
+)
+def test_a_bad_config_names_its_key(path: tuple[str, ...], value: object, match: str) -> None:
+    m = CONFIG.to_wire()
+    node = m
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    with pytest.raises(wire.MalformedMessage, match=match):
+        RobotConfig.from_wire(m)
+    m = CONFIG.to_wire()
+    del m["radio"]["seed"]
+    with pytest.raises(wire.MalformedMessage, match="missing seed"):
+        RobotConfig.from_wire(m)
+
+
+def test_a_robot_counts_late_beacons_per_sender() -> None:
+    robot = LockstepRobot(CONFIG, slot=0)
+    robot.tick = 5
+    for sender, tick in [(3, 4), (3, 2), (9, 4), (9, 5), (0, 1)]:
+        robot.buffer(messages.Beacon(tick, sender, (1.0,) * 6, (0.0, 0.0)))
+    assert robot.late == 3 and robot.late_from == {3: 2, 9: 1}  # its own beacon is dropped
