@@ -20,16 +20,16 @@ from typing import Annotated, Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fluidswarm.common.errors import ScenarioError
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_override", "scenario_from_dict"]
+
 Point = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Probability = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 FinitePoint = tuple[FiniteFloat, FiniteFloat]
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used. The message names the key and the problem."""
 
 
 class _Model(BaseModel):

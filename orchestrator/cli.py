@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-from fluidswarm.common.scenario import ScenarioError
+from fluidswarm.common.errors import EmulationError, ScenarioError
 
 # name -> (module with configure(parser) and main(args), one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -76,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as err:
         print(f"fluidswarm {args.command}: {err}", file=sys.stderr)
         return 2
+    except EmulationError as err:
+        print(f"fluidswarm {args.command}: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"fluidswarm {args.command}: interrupted", file=sys.stderr)
         return 130

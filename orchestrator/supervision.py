@@ -18,13 +18,12 @@ from pathlib import Path
 from typing import Any
 
 from fluidswarm.common import zenohconf
+from fluidswarm.common.errors import EmulationError
+
+__all__ = ["EmulationError"]
 
 STOP_GRACE_S = 5.0
 """How long children get to exit after the stop message or SIGTERM before SIGKILL."""
-
-
-class EmulationError(RuntimeError):
-    """A robot or the field service failed or never answered: the run cannot go on."""
 
 
 def free_endpoint() -> str:

@@ -378,3 +378,20 @@ def test_no_child_outlives_a_realtime_run(lossy_run: Path) -> None:
 def test_realtime_needs_the_processes_engine(tmp_path: Path) -> None:
     argv = ["run", str(SCENARIO), "--out", str(tmp_path), "--realtime", "--quiet"]
     assert cli.main(argv) == 2
+
+
+def test_the_ledger_says_when_the_robots_fall_behind() -> None:
+    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SMALL))
+    n = 9
+    prompt = {k: [rt_control(i, k, k, (0.0, 0.0)) for i in range(n)] for k in range(20)}
+    late = {2: [rt_control(i, 0, 1, (0.0, 0.0)) for i in range(n)]}  # then nothing
+    verdicts = {}
+    for name, script in (("prompt", prompt), ("late", late)):
+        clock = FakeClock()
+        summary = realtime_engine(scn, FakeFleet(scn, clock, script), clock).run(ticks=20)
+        verdicts[name] = summary.ledger["keeping_up"]
+    assert verdicts["prompt"]["ok"] and verdicts["prompt"]["reason"] == ""
+    assert verdicts["prompt"]["control_age_p95_periods"] <= 1.0
+    assert not verdicts["late"]["ok"]
+    assert "control age p95" in verdicts["late"]["reason"]
+    assert verdicts["late"]["control_age_p95_periods"] > 2.0

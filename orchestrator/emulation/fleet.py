@@ -320,10 +320,10 @@ class Fleet:
                     idle = min(2.0 * idle, IDLE_MAX_S)
                     continue
                 next_check = time.monotonic() + POLL_S
-                self.check()
                 self._notice_departures()
                 if tick == messages.READY_TICK:
-                    self._refused(waiting)
+                    self._refused(waiting)  # before check(): say why a robot left
+                self.check()
                 waiting[list(self.gone)] = False
                 if time.monotonic() > deadline:
                     late = np.flatnonzero(waiting)
@@ -393,10 +393,17 @@ class Fleet:
         self._notice_departures()
 
     def _refused(self, waiting: np.ndarray) -> None:
-        """EmulationError naming a robot that refused its assignment and left."""
+        """EmulationError naming a robot that refused its assignment and left (its token
+        is gone, or a child of ours exited: a refusal alone, which any robot could
+        forge, stops nothing)."""
+        try:
+            self.check()
+            exited = False
+        except EmulationError:
+            exited = True
         for slot in np.flatnonzero(waiting).tolist():
             zid = self.zids[slot]
-            if zid in self.refusals and zid not in self.joined:
+            if zid in self.refusals and (exited or zid not in self.joined):
                 raise EmulationError(
                     f"robot slot {slot} (zenoh id {zid}) refused its assignment and exited: "
                     f"{self.refusals[zid]}"

@@ -1,0 +1,96 @@
+"""The robot process (agent/): lean (no scenario model, geometry, FEM or plotting), it
+refuses an assignment of a format it does not know and the orchestrator says which
+robot, and a malformed or misplaced field tile is counted and asked again, never used."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+from array import array
+
+import pytest
+import zenoh
+
+from fluidswarm.agent.transport import LOCKSTEP, Transport
+from fluidswarm.common import fieldtile, messages, wire, zenohconf
+from fluidswarm.common.robotconfig import RobotConfig
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.supervision import free_endpoint
+from fluidswarm.scenarios import path as shipped
+
+HEAVY = ("scipy", "shapely", "pydantic", "skfem", "matplotlib", "triangle", "tomli_w", "tqdm")
+SCENARIO = shipped("fig3_circle_obstacle")
+
+
+def test_the_robot_entry_point_loads_nothing_heavy() -> None:
+    """`fluidswarm agent` as its console script starts it: cli, then agent.process."""
+    code = (
+        "import json, sys\n"
+        "from fluidswarm.orchestrator import cli\n"
+        "sys.argv = ['fluidswarm', 'agent', '--help']\n"
+        "try:\n"
+        "    cli.main()\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "import fluidswarm.agent.process\n"
+        "print(json.dumps(sorted(sys.modules)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    loaded = {m.split(".")[0] for m in json.loads(out.stdout.strip().splitlines()[-1])}
+    assert "zenoh" in loaded and "numpy" in loaded and "msgpack" in loaded
+    assert not loaded & set(HEAVY), sorted(loaded & set(HEAVY))
+
+
+@pytest.mark.processes
+def test_a_robot_refuses_an_assignment_format_it_does_not_know(
+    tmp_path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(messages, "CONFIG_FORMAT", 99)  # this orchestrator speaks format 99
+    argv = ["run", str(SCENARIO), "--out", str(tmp_path), "--engine", "processes", "--quiet"]
+    argv += ["--set", "swarm.count=2", "--set", "swarm.start.rows=1", "--set", "swarm.start.cols=2"]
+    assert cli.main(argv) != 0
+    err = capsys.readouterr().err
+    assert "refused its assignment" in err and "robot slot" in err
+    assert "format 99, this robot knows format 1" in err
+    logs = " ".join(p.read_text() for p in (tmp_path / "processes").glob("agent-*.log"))
+    assert "refusing the assignment" in logs
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("reply", ["misplaced", "garbage"])
+def test_a_bad_tile_is_counted_and_asked_again_never_used(reply: str) -> None:
+    """A field service that answers tile requests with another place's tile (or with
+    garbage): the robot's transport asks again (all its attempts), counts each as
+    malformed, and returns no tile."""
+    scn = load_scenario(SCENARIO)
+    config = RobotConfig.from_scenario(scn)
+    endpoint = free_endpoint()
+    frame = fieldtile.GridFrame(-0.1, -0.1, 0.05, 805, 805)
+    wrong = fieldtile.Tile(frame, 5, 5, *frame.tile_cells(5, 5), array("d"), array("b"), 1e-9)
+    asked = []
+    with zenoh.open(zenohconf.router_config([endpoint])) as router:
+        queries = router.declare_queryable(
+            wire.field_key("t"), zenoh.handlers.FifoChannel(64), complete=True
+        )
+
+        def serve() -> None:
+            while (query := queries.handler.recv()) is not None:
+                with query:
+                    asked.append(1)
+                    body = fieldtile.encode_tile(wrong) if reply == "misplaced" else b"\x93\x01"
+                    query.reply(query.key_expr, body)
+                if len(asked) >= LOCKSTEP.query_attempts:
+                    return
+
+        server = threading.Thread(target=serve, daemon=True)
+        server.start()
+        with zenoh.open(zenohconf.client_config([endpoint])) as session:
+            transport = Transport(session, "t", 0, config, LOCKSTEP)
+            assert transport.field_tile(30.0, 20.0) is None
+            assert transport.counts.malformed == LOCKSTEP.query_attempts
+            assert "malformed reply" in transport.problem
+        server.join(timeout=10)
+    assert len(asked) == LOCKSTEP.query_attempts
