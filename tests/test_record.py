@@ -159,7 +159,12 @@ def test_exception_inside_the_context_interrupts(tmp_path: Path, scn) -> None:
 
 def test_a_new_record_replaces_an_old_one(tmp_path: Path, scn) -> None:
     record(tmp_path, scn, ticks=30, every=1).finish({"old": 1}, {})
+    (tmp_path / "processes").mkdir()  # an --engine processes run's child logs
+    (tmp_path / "processes" / "agent-0000.log").write_text("old run\n")
+    (tmp_path / "notes.txt").write_text("not the record's")
     rec = record(tmp_path, scn, ticks=2, every=1, flush_seconds=1e9)
+    assert not (tmp_path / "processes").exists()
+    assert (tmp_path / "notes.txt").exists()
     assert not (tmp_path / "metrics.json").exists()
     assert not (tmp_path / "trajectory.npz").exists()
     traj = load_trajectory(tmp_path)  # nothing flushed yet: an empty, well-shaped prefix

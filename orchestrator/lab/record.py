@@ -10,6 +10,10 @@ Layout of a record directory:
     trajectory.npz    tick (T,), t (T,) s, x (T, N, 2) m, v (T, N, 2) m/s, rho (T, N) kg/m^2
     metrics.json      orchestrator.lab.metrics (docs/metrics.md)
     ledger.json       what happened to the messages, per link and per robot
+    processes/        --engine processes: one log per child process
+
+A record started in a directory that holds one replaces it: the files above are deleted
+first (other files are left alone).
 
 Crash safety: every file is written to a temporary name in the same directory and
 renamed over its target (os.replace is atomic on POSIX), so a reader sees either the
@@ -38,6 +42,8 @@ if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
 
 FRAMES_DIR = "frames"
+PROCESSES_DIR = "processes"
+"""The child processes' logs of an `--engine processes` run (orchestrator.supervision)."""
 CHUNK_GLOB = "chunk_*.npz"
 ARRAYS = ("tick", "t", "x", "v", "rho")
 SNAPSHOTS_PNG, CONVERGENCE_PNG, ANIMATION_GIF = "snapshots.png", "convergence.png", "animation.gif"
@@ -126,7 +132,8 @@ class RunRecorder:
         self.flush_seconds = flush_seconds
         self.chunk_frames = chunk_frames
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        shutil.rmtree(self.out_dir / FRAMES_DIR, ignore_errors=True)
+        for folder in (FRAMES_DIR, PROCESSES_DIR):
+            shutil.rmtree(self.out_dir / folder, ignore_errors=True)
         for name in _OWNED:
             (self.out_dir / name).unlink(missing_ok=True)
         self.frames_dir = self.out_dir / FRAMES_DIR
