@@ -1,6 +1,6 @@
 """SPH of one robot's neighbourhood: kernel (3), equation of state (6)-(8), viscosity (4)-(5).
 
-Equation numbers are those of docs/equations.md (../shared/design/equations.md). Units:
+Equation numbers are those of docs/model.md. Units:
 lengths in metres, times in seconds, densities in kg/m^2 (2-D), pressures in kg/s^2.
 
 Every function is elementwise over numpy arrays of any shape, so a robot evaluated in a

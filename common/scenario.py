@@ -4,7 +4,7 @@ Units: lengths in metres (the paper's h is the unit of everything spatial), time
 seconds, densities in kg/m^2 (2-D), angles in degrees. Coordinates are the world frame
 of the scenario file: x to the right, y up.
 
-Every default is the one in ../shared/design/equations.md. Defaults that depend on
+Every default is the one in docs/model.md. Defaults that depend on
 other keys (mass, max_depth, eta, comm_range, mesh_size) are filled in by the model
 validators, so a loaded `Scenario` is always fully resolved and `to_toml()` writes
 every value that was used.

@@ -10,7 +10,7 @@ Flows are seen from the router: `ingress` is a message a client sends in, `egres
 the router sends out to a client. So "a robot may publish beacons" is `put` ingress on
 `beacon/**`, and "a robot receives states" is `put` egress on `state/*`. With default deny
 every declaration must be allowed too: subscribers, queryables, liveliness tokens and
-their subscribers, queries and replies (../shared/design/platform-notes.md).
+their subscribers, queries and replies (docs/security.md).
 
 What the ACL cannot enforce, one credential being shared: which slot's keys a robot
 publishes on. Controls are authenticated per slot by the application instead: each robot

@@ -1,6 +1,6 @@
 """zenoh.Config builders for the two roles every fluidswarm process plays: router or client.
 
-The settings encode traps measured on this platform (../shared/design/platform-notes.md):
+The settings encode traps measured on this platform (docs/protocol.md, "Sessions"):
 - the mode is always explicit and multicast scouting is off (the zenoh default is a peer
   that scouts, which builds a full mesh of links);
 - shared memory is off: with it a router caps at ~350 sessions ("No available SHM

@@ -361,7 +361,7 @@ def min_pair_distance(x: np.ndarray) -> float | None:
 
 
 def choices(scn: Scenario) -> dict[str, dict[str, Any]]:
-    """The settings of the ambiguous points A1-A6 of equations.md used by the run."""
+    """The settings of the ambiguous points A1-A6 (docs/model.md) used by the run."""
     return {
         "A1": {"density": scn.sph.density},
         "A2": {"sound_speed": scn.sph.sound_speed},
