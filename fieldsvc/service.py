@@ -103,7 +103,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="append",
         metavar="ENDPOINT",
         help="join the zenoh router at ENDPOINT as a client (repeatable); the default is "
-        f"--connect {zenohconf.DEFAULT_ENDPOINT}, the orchestrator's router",
+        f"--connect {zenohconf.DEFAULT_ENDPOINT}, where `fluidswarm router` listens by default "
+        "(`fluidswarm run --engine processes` starts its own service on its own router)",
     )
     where.add_argument(
         "--listen",
