@@ -6,7 +6,7 @@
    separate process (its own router, `--listen` on loopback), from a client session:
    `Session.get` and a declared `Querier`, median and p99 over Q queries after a
    warm-up, in blocks of BLOCK back-to-back queries per kind, the kinds taking turns.
-   Target median <= 250 us; platform-notes baseline get() p50 ~200 us. Taking turns
+   Target median <= 250 us; baseline get() p50 ~200 us (docs/benchmarks.md). Taking turns
    with them, the same query to the same service code around a constant field (stub):
    zenoh plus the service's own work, without the field library. Both vary with how
    idle the CPUs are (docs/benchmarks.md).
