@@ -1,0 +1,423 @@
+"""The docs tell the truth about the code they document.
+
+- docs/scenarios.md documents exactly the keys the scenario loader accepts: every key of
+  its tables is a key of the pydantic models of common/scenario.py, and every key of
+  those models (the variants of a tagged table included: pattern kinds, start kinds,
+  fault kinds) is in a table, with its allowed string values;
+- docs/metrics.md documents exactly the keys a run writes to metrics.json (a short
+  in-process run of fig3 makes one);
+- no file of the repository points outside it (the design notes the project started
+  from are not part of it);
+- the repository paths, `fluidswarm` subcommands and Python imports the docs name exist.
+
+How the tables are read: a table whose first header cell is `key` (or `kind`, for the
+kinds of a tagged table) belongs to the nearest heading above it that names a TOML
+table in backticks (`[sph]`, `[[faults]]`) or reads "Top level". A key cell holds one or
+more keys in backticks, optionally after a variant of a tagged table (`circle: `center``);
+a key without a variant is one that every variant which has it shares. In a `kind`
+table the second cell lists exactly the keys that kind takes.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import types
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
+
+import pytest
+from pydantic import BaseModel
+
+from fluidswarm.common.scenario import Scenario
+from fluidswarm.orchestrator import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+TOP_FOLDERS = ("common", "agent", "fieldsvc", "orchestrator", "docker", "scenarios", "tests")
+TOP_FOLDERS += ("benchmarks", "docs")
+GENERATED = {"docker/wheels"}
+"""Paths the docs name that a build makes (gitignored), not the repository."""
+OUTSIDE = "../" + "shared"
+"""The folder beside the checkout that the project's design notes came from."""
+
+_CELL_SPLIT = re.compile(r"(?<!\\)\|")
+_BACKTICKED = re.compile(r"`([A-Za-z_][A-Za-z0-9_.]*)`")
+_QUOTED = re.compile(r'`"([^"`]+)"`')
+_TOML_TABLE = re.compile(r"`\[\[?([A-Za-z_][A-Za-z0-9_.]*)\]\]?`")
+_VARIANT = re.compile(r"^([a-z_]+):\s*(.*)$")
+
+
+# --- reading markdown -------------------------------------------------------------------
+
+
+def tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
+    """Every table of a markdown text as (the headings above it, outermost first; its rows
+    of cells, header row first, separator row dropped)."""
+    found: list[tuple[list[str], list[list[str]]]] = []
+    headings: list[str] = []
+    rows: list[list[str]] = []
+    fenced = False
+    for line in [*text.splitlines(), ""]:
+        if line.startswith("```"):
+            fenced = not fenced
+        if not fenced and line.startswith("|"):
+            cells = [c.strip() for c in _CELL_SPLIT.split(line.strip().strip("|"))]
+            if not all(re.fullmatch(r":?-+:?", c) for c in cells):
+                rows.append(cells)
+            continue
+        if rows:
+            found.append((list(headings), rows))
+            rows = []
+        if not fenced and (m := re.match(r"^(#+)\s+(.*)$", line)):
+            level = len(m.group(1))
+            headings = [*headings[: level - 1], m.group(2)]
+            headings += [""] * (level - len(headings))
+    return found
+
+
+def toml_table_of(headings: list[str]) -> str | None:
+    """The TOML table a heading names ("" for the top level), nearest heading first."""
+    for heading in reversed(headings):
+        if m := _TOML_TABLE.search(heading):
+            return m.group(1)
+        if heading.strip().lower().startswith("top level"):
+            return ""
+        if heading:
+            return None
+    return None
+
+
+def join(table: str, key: str) -> str:
+    return f"{table}.{key}" if table else key
+
+
+class DocumentedKeys:
+    """What docs/scenarios.md says a scenario may contain."""
+
+    def __init__(self, text: str) -> None:
+        self.plain: dict[str, str] = {}  # "network.burst.loss_bad" -> its row
+        self.variant: dict[str, str] = {}  # "pattern[circle].center" -> its row
+        self.kinds: dict[str, dict[str, set[str]]] = {}  # "faults" -> kind -> its keys
+        self.tag_values: dict[str, set[str]] = {}  # "pattern" -> {"circle", ...}
+        self.tables: set[str] = set()
+        for headings, rows in tables(text):
+            table = toml_table_of(headings)
+            if table is None or rows[0][0] not in ("key", "kind"):
+                continue
+            if table:
+                self.tables.add(table)
+            for cells in rows[1:]:
+                row = " | ".join(cells)
+                if rows[0][0] == "kind":
+                    (tag,) = _BACKTICKED.findall(cells[0])
+                    self.kinds.setdefault(table, {})[tag] = set(_BACKTICKED.findall(cells[1]))
+                    continue
+                m = _VARIANT.match(cells[0])
+                variant, names = (m.group(1), m.group(2)) if m else (None, cells[0])
+                keys = _BACKTICKED.findall(names)
+                assert keys, f"docs/scenarios.md: no key in {cells[0]!r} ({table or 'top level'})"
+                for key in keys:
+                    if variant is None:
+                        self.plain[join(table, key)] = row
+                    else:
+                        self.variant[f"{table}[{variant}].{key}"] = row
+                    if key == "kind" and variant is None and (values := _QUOTED.findall(row)):
+                        self.tag_values[table] = set(values)
+
+
+def metric_keys(text: str) -> set[str]:
+    """The keys of the tables of docs/metrics.md, "The metrics" section."""
+    keys: set[str] = set()
+    for headings, rows in tables(text):
+        if len(headings) >= 2 and headings[1] == "The metrics" and rows[0][0] == "key":
+            for cells in rows[1:]:
+                keys.update(_BACKTICKED.findall(cells[0]))
+    return keys
+
+
+# --- what the loader accepts ------------------------------------------------------------
+
+
+def models_in(tp: Any) -> list[type[BaseModel]]:
+    """The pydantic models an annotation can hold (through Optional, unions, lists)."""
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return [tp]
+    origin = get_origin(tp)
+    if origin is Annotated:
+        return models_in(get_args(tp)[0])
+    if origin in (Union, types.UnionType, list, tuple, dict):
+        return [m for arg in get_args(tp) for m in models_in(arg)]
+    return []
+
+
+def tag_field(variants: list[type[BaseModel]]) -> str | None:
+    """The field whose Literal value tells the variants of a tagged union apart."""
+    if len(variants) < 2:
+        return None
+    for name in variants[0].model_fields:
+        if all(
+            name in v.model_fields and get_origin(v.model_fields[name].annotation) is Literal
+            for v in variants
+        ):
+            return name
+    return None
+
+
+def literal_strings(tp: Any) -> set[str]:
+    """The string values of a Literal annotation (also inside Optional), else empty."""
+    if get_origin(tp) is Literal:
+        return {a for a in get_args(tp) if isinstance(a, str)}
+    if get_origin(tp) in (Union, types.UnionType):
+        return {s for arg in get_args(tp) for s in literal_strings(arg)}
+    return set()
+
+
+class AcceptedKeys:
+    """Every key the scenario model accepts, as dotted paths; a tagged table's variant
+    is written after it: `pattern[circle].center`, `faults[kill].robots`."""
+
+    def __init__(self, model: type[BaseModel]) -> None:
+        self.keys: set[str] = set()
+        self.values: dict[str, set[str]] = {}  # key -> its allowed strings (Literal)
+        self.tags: dict[str, set[str]] = {}  # tagged table -> its variants
+        self._walk(model, "")
+
+    def _walk(self, model: type[BaseModel], path: str) -> None:
+        for name, info in model.model_fields.items():
+            key = join(path, name)
+            self.keys.add(key)
+            variants = models_in(info.annotation)
+            tag = tag_field(variants)
+            if tag is not None:
+                for v in variants:
+                    (value,) = get_args(v.model_fields[tag].annotation)
+                    self.tags.setdefault(key, set()).add(value)
+                    self._walk(v, f"{key}[{value}]")
+            elif variants:
+                (sub,) = variants
+                self._walk(sub, key)
+            elif strings := literal_strings(info.annotation):
+                self.values[key] = strings
+
+
+def split_variant(key: str) -> tuple[str, str, str] | None:
+    """ "pattern[circle].center" -> ("pattern", "circle", "center"); None without one."""
+    m = re.fullmatch(r"(.*)\[([^\]]+)\]\.(.+)", key)
+    return (m.group(1), m.group(2), m.group(3)) if m else None
+
+
+@pytest.fixture(scope="module")
+def documented() -> DocumentedKeys:
+    return DocumentedKeys((DOCS / "scenarios.md").read_text())
+
+
+@pytest.fixture(scope="module")
+def accepted() -> AcceptedKeys:
+    return AcceptedKeys(Scenario)
+
+
+# --- (a) scenario keys ------------------------------------------------------------------
+
+
+def test_every_documented_scenario_key_is_accepted(documented, accepted) -> None:
+    wrong = []
+    for key in documented.plain:
+        table, _, last = key.rpartition(".")
+        in_variants = [
+            t for t in accepted.tags.get(table, ()) if f"{table}[{t}].{last}" in accepted.keys
+        ]
+        if key not in accepted.keys and not in_variants:
+            wrong.append(key)
+    wrong += [k for k in documented.variant if k not in accepted.keys]
+    for table, kinds in documented.kinds.items():
+        for kind, keys in kinds.items():
+            wrong += [
+                f"{table}[{kind}].{k}" for k in keys if f"{table}[{kind}].{k}" not in accepted.keys
+            ]
+    wrong += [t for t in documented.tables if t not in accepted.keys]
+    assert not wrong, f"docs/scenarios.md documents keys the loader refuses: {sorted(wrong)}"
+
+
+def test_every_accepted_scenario_key_is_documented(documented, accepted) -> None:
+    missing = []
+    for key in sorted(accepted.keys):
+        parts = split_variant(key)
+        if parts is None:
+            ok = key in documented.plain or key in documented.tables
+        else:
+            table, kind, rest = parts
+            ok = (
+                key in documented.variant
+                or join(table, rest) in documented.plain
+                or rest in documented.kinds.get(table, {}).get(kind, ())
+            )
+        if not ok:
+            missing.append(key)
+    assert not missing, (
+        f"keys the loader accepts that docs/scenarios.md does not document: {missing}"
+    )
+
+
+def test_the_kinds_of_every_tagged_table_are_documented_with_their_keys(
+    documented, accepted
+) -> None:
+    for table, tags in accepted.tags.items():
+        listed = documented.tag_values.get(table) or set(documented.kinds.get(table, {}))
+        assert listed == tags, (
+            f"docs/scenarios.md: {table}.kind lists {sorted(listed)}, the loader {sorted(tags)}"
+        )
+        used = {split_variant(k)[1] for k in documented.variant if split_variant(k)[0] == table}
+        assert used <= tags, (
+            f"docs/scenarios.md: {table} variants {sorted(used - tags)} do not exist"
+        )
+    for table, kinds in documented.kinds.items():
+        for kind, keys in kinds.items():
+            prefix = f"{table}[{kind}]."
+            takes = {k[len(prefix) :] for k in accepted.keys if k.startswith(prefix)} - {"kind"}
+            assert keys == takes, (
+                f"docs/scenarios.md: {table} kind {kind} lists {sorted(keys)}, "
+                f"the loader takes {sorted(takes)}"
+            )
+
+
+def test_allowed_values_are_documented(documented, accepted) -> None:
+    for key, values in accepted.values.items():
+        if key.rpartition(".")[2] == "kind":
+            continue  # a tag: checked with the kinds
+        parts = split_variant(key)
+        row = documented.plain.get(key) or documented.variant.get(key)
+        if row is None and parts is not None:
+            row = documented.plain.get(join(parts[0], parts[2]))
+        listed = set(_QUOTED.findall(row or ""))
+        assert listed == values, (
+            f"docs/scenarios.md: {key} lists {sorted(listed)}, the loader takes {sorted(values)}"
+        )
+
+
+# --- (b) metrics ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def metrics(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """metrics.json of a 2 s fig3 run (200 ticks), made in this process as
+    `fluidswarm run` makes it."""
+    out = tmp_path_factory.mktemp("docs") / "fig3"
+    argv = sys.argv[:]
+    try:
+        code = cli.main(
+            [
+                "run",
+                str(ROOT / "scenarios" / "fig3_circle_obstacle.toml"),
+                "--set",
+                "time.duration=2",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+    finally:
+        sys.argv[:] = argv
+    assert code == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_every_written_metric_is_documented(metrics) -> None:
+    documented = metric_keys((DOCS / "metrics.md").read_text())
+    missing = sorted(set(metrics) - documented)
+    assert not missing, f"metrics.json keys that docs/metrics.md does not document: {missing}"
+
+
+def test_every_documented_metric_is_written(metrics) -> None:
+    documented = metric_keys((DOCS / "metrics.md").read_text())
+    absent = sorted(documented - set(metrics))
+    assert not absent, f"docs/metrics.md documents metrics a run does not write: {absent}"
+
+
+# --- (c) nothing outside the repository -------------------------------------------------
+
+
+def repository_files() -> list[Path]:
+    """The files of the repository: tracked or new, not ignored."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+        ).stdout
+        files = [ROOT / p for p in listed.decode().split("\0") if p]
+    except (OSError, subprocess.CalledProcessError):  # not a checkout: every file
+        skip = {".git", ".venv", ".venv-ci", "__pycache__", ".pytest_cache", ".ruff_cache"}
+        files = [p for p in ROOT.rglob("*") if not skip & set(p.relative_to(ROOT).parts)]
+    return [f for f in files if f.is_file()]
+
+
+def test_no_file_points_outside_the_repository() -> None:
+    hits = []
+    for path in repository_files():
+        data = path.read_bytes()
+        if b"\0" in data:
+            continue  # binary
+        for n, line in enumerate(data.decode(errors="replace").splitlines(), 1):
+            if OUTSIDE in line:
+                hits.append(f"{path.relative_to(ROOT)}:{n}")
+    assert not hits, f"references to {OUTSIDE}, which is not in the repository: {hits}"
+
+
+# --- (d) what the docs name exists ------------------------------------------------------
+
+
+def doc_texts() -> dict[str, str]:
+    files = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
+    return {str(f.relative_to(ROOT)): f.read_text() for f in files}
+
+
+def test_repository_paths_in_the_docs_exist() -> None:
+    pattern = re.compile(rf"(?<![\w./<-])((?:{'|'.join(TOP_FOLDERS)})/[\w./*-]*[\w*])(?![\w<])")
+    missing = []
+    for name, text in doc_texts().items():
+        for path in pattern.findall(text):
+            if path in GENERATED or path.rstrip("/") in GENERATED:
+                continue
+            if "*" in path:
+                ok = any(ROOT.glob(path))
+            else:
+                ok = (ROOT / path).exists()
+            if not ok:
+                missing.append(f"{name}: {path}")
+    assert not missing, f"paths the docs name that are not in the repository: {missing}"
+
+
+def code_in(text: str) -> list[str]:
+    """The code of a markdown text: fenced and indented blocks, inline code spans."""
+    fenced = re.findall(r"^```[a-z]*\n(.*?)^```", text, flags=re.S | re.M)
+    prose = re.sub(r"^```[a-z]*\n.*?^```", "", text, flags=re.S | re.M)
+    indented = re.findall(r"^(?: {4}|\t)(.*)$", prose, flags=re.M)
+    spans = re.findall(r"`([^`\n]+)`", prose)
+    return fenced + indented + spans
+
+
+def test_fluidswarm_subcommands_in_the_docs_exist() -> None:
+    unknown = []
+    for name, text in doc_texts().items():
+        for code in code_in(text):
+            for sub in re.findall(r"(?<![\w/-])fluidswarm ([a-z][a-z-]*)", code):
+                if sub not in cli.SUBCOMMANDS:
+                    unknown.append(f"{name}: fluidswarm {sub}")
+    assert not unknown, f"subcommands the docs name that `fluidswarm` does not have: {unknown}"
+
+
+def test_python_imports_in_the_docs_work() -> None:
+    failed = []
+    for name, text in doc_texts().items():
+        for block in re.findall(r"```python\n(.*?)```", text, flags=re.S):
+            for line in block.splitlines():
+                if re.match(r"(from \S+ )?import ", line):
+                    try:
+                        exec(line, {})
+                    except ImportError as err:
+                        failed.append(f"{name}: {line} ({err})")
+    assert not failed, f"imports in the docs' examples that fail: {failed}"
