@@ -1,11 +1,12 @@
-"""Shared pieces of the field tests: scenarios, cached fields, field-line tracing."""
+"""Shared pieces of the field tests: scenarios, field-line tracing (the session's cached
+fields are the fixtures `field_cache` and `shipped_field` of conftest.py)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pytest
 import shapely
 
 from fluidswarm.common import geometry
@@ -15,14 +16,8 @@ from fluidswarm.fieldsvc import REGION_BAND, REGION_FREE, Field
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
 
-
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One field cache per test session, shared by the field test modules."""
-    return tmp_path_factory.getbasetemp() / "field-cache"
-
-
-def shipped_field(tmp_path_factory: pytest.TempPathFactory, name: str) -> Field:
-    return Field.from_scenario(SCENARIOS / f"{name}.toml", cache_dir=cache_dir(tmp_path_factory))
+ShippedField = Callable[[str], Field]
+"""The `shipped_field` fixture (conftest.py): a shipped scenario's field by name."""
 
 
 def annulus_scenario(

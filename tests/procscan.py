@@ -6,6 +6,11 @@ import os
 from pathlib import Path
 
 
+def _stat_fields(entry: Path) -> list[str]:
+    """The fields of /proc/PID/stat after the command name: state, ppid, ..."""
+    return (entry / "stat").read_text().rsplit(")", 1)[1].split()
+
+
 def live_children(pid: int | None = None) -> list[int]:
     """Pids of the live processes whose parent is `pid` (default this one; from /proc)."""
     pid = os.getpid() if pid is None else pid
@@ -14,10 +19,26 @@ def live_children(pid: int | None = None) -> list[int]:
         if not entry.name.isdigit():
             continue
         try:
-            stat = (entry / "stat").read_text()
+            fields = _stat_fields(entry)
         except OSError:
             continue
-        fields = stat.rsplit(")", 1)[1].split()
         if int(fields[1]) == pid and fields[0] != "Z":
             out.append(int(entry.name))
     return out
+
+
+def processes_with(text: str) -> list[int]:
+    """Pids of the live processes but this one whose command line (arguments joined by
+    spaces) contains `text`, e.g. an endpoint or a run directory."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ")
+            state = _stat_fields(entry)[0]
+        except OSError:
+            continue
+        if text.encode() in cmdline and state != "Z":
+            found.append(int(entry.name))
+    return found

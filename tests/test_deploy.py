@@ -7,10 +7,11 @@ completes; so does a run whose router is restarted mid-run. Two routers linked
 router-to-router with 20 robot containers split between them converge; the impairment
 override really drops packets inside the robot containers.
 
-Needs docker: docker/setup-host.sh installs and starts it if it is not there (.ci/run
-calls it first). The first run also builds the Debian base image and the project image
-(docker/build-base.sh, docker/Dockerfile); later runs reuse them while the sources are
-unchanged.
+The docker tier (tests/conftest.py): skipped where no docker daemon answers, and never
+installs one; `sudo bash docker/setup-host.sh` does (.ci/run calls it first, and fails if
+a docker test is skipped). The first run builds the Debian base image and the project
+image (docker/build-base.sh, docker/Dockerfile); later runs reuse them while the sources
+are unchanged.
 """
 
 from __future__ import annotations
@@ -43,11 +44,7 @@ FIG3_20 = [
 ROBOTS = 20
 DEPLOY_TIMEOUT_S = 1500
 
-
-@pytest.fixture(scope="module", autouse=True)
-def docker_host() -> None:
-    """docker and dockerd ready (idempotent: nothing happens if they already are)."""
-    subprocess.run(["bash", str(ROOT / "docker" / "setup-host.sh")], check=True)
+pytestmark = [pytest.mark.docker, pytest.mark.processes]
 
 
 def deploy_argv(out: Path, robots: int, overrides: list[str]) -> list[str]:

@@ -191,6 +191,7 @@ def assert_same_arrays(a: Path, b: Path) -> None:
         assert np.array_equal(ta[key], tb[key]), key
 
 
+@pytest.mark.processes
 def test_processes_reproduce_inproc_bit_for_bit(inproc: Path, processes: Path) -> None:
     traj = load_trajectory(processes)
     assert traj["x"].shape == (301, 20, 2)
@@ -206,6 +207,7 @@ def test_processes_reproduce_inproc_bit_for_bit(inproc: Path, processes: Path) -
     assert ledger["links"]["late"] == [0] * len(ledger["links"]["sender"])
 
 
+@pytest.mark.processes
 def test_two_processes_runs_are_identical_despite_malformed_messages(
     processes: Path, injected: tuple[Path, list[str]]
 ) -> None:
@@ -214,6 +216,7 @@ def test_two_processes_runs_are_identical_despite_malformed_messages(
     assert_same_arrays(processes, out)
 
 
+@pytest.mark.processes
 def test_malformed_messages_are_dropped_and_counted(injected: tuple[Path, list[str]]) -> None:
     out, _ = injected
     messages = json.loads((out / "ledger.json").read_text())["messages"]
@@ -224,6 +227,7 @@ def test_malformed_messages_are_dropped_and_counted(injected: tuple[Path, list[s
     assert json.loads((out / "status.json").read_text())["state"] == "complete"
 
 
+@pytest.mark.processes
 def test_no_child_process_outlives_a_run(injected: tuple[Path, list[str]]) -> None:
     out, _ = injected
     assert live_children() == []
@@ -232,6 +236,7 @@ def test_no_child_process_outlives_a_run(injected: tuple[Path, list[str]]) -> No
     assert all("stopped (run over)" in p.read_text() for p in logs if "agent" in p.name)
 
 
+@pytest.mark.processes
 def test_faults_act_on_real_processes_and_keep_the_bits(
     faults_inproc: Path, faults_processes: Path
 ) -> None:
@@ -255,6 +260,7 @@ def test_faults_act_on_real_processes_and_keep_the_bits(
     assert sorted(set(failures)) == [0, 30]
 
 
+@pytest.mark.processes
 def test_a_crashed_robot_is_noticed_and_a_stalled_one_misses_deadlines(
     crashed: tuple[Path, list[int]],
 ) -> None:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from standins import SQUARE_16, Toward
 
 from fluidswarm.agent.controller import RobotState, control
 from fluidswarm.agent.sph import kernel
@@ -18,30 +19,8 @@ from fluidswarm.orchestrator.commands import run as run_command
 from fluidswarm.orchestrator.sim.engine import Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
-BASE = {
-    "name": "t",
-    "seed": 5,
-    "domain": {"outer": [[0, 0], [30, 0], [30, 30], [0, 30]]},
-    "pattern": {"kind": "circle", "center": [20, 15], "radius": 3.0},
-    "swarm": {
-        "count": 16,
-        "start": {"kind": "grid", "origin": [4, 13], "rows": 4, "cols": 4, "spacing": 1.0},
-    },
-    "time": {"dt": 0.01, "duration": 2.0},
-}
+BASE = {**SQUARE_16, "time": {"dt": 0.01, "duration": 2.0}}
 NOISY = {"loss": 0.2, "latency": 1, "jitter": 1, "burst": {"p_good_to_bad": 0.1}}
-
-
-class Toward:
-    """A stand-in field: unit vectors toward a point (elementwise, like fieldsvc's)."""
-
-    def __init__(self, target: tuple[float, float]) -> None:
-        self.target = np.array(target)
-
-    def direction(self, xy: np.ndarray) -> np.ndarray:
-        d = self.target - xy
-        n = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-        return d / np.maximum(n, 1e-12)[:, None]
 
 
 def scenario(**changes: object):

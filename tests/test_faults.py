@@ -6,35 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from standins import SQUARE_16, Toward
 
 from fluidswarm.common.faults import ChannelState, Schedule, Zone, crosses, pick, tick_at
 from fluidswarm.common.scenario import ScenarioError, scenario_from_dict
 from fluidswarm.orchestrator.sim.engine import Engine, Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
-BASE = {
-    "name": "t",
-    "seed": 5,
-    "domain": {"outer": [[0, 0], [30, 0], [30, 30], [0, 30]]},
-    "pattern": {"kind": "circle", "center": [20, 15], "radius": 3.0},
-    "swarm": {
-        "count": 16,
-        "start": {"kind": "grid", "origin": [4, 13], "rows": 4, "cols": 4, "spacing": 1.0},
-    },
-    "time": {"dt": 0.01, "duration": 1.0},
-}
-
-
-class Toward:
-    """Unit vectors toward a point (elementwise, like fieldsvc's)."""
-
-    def __init__(self, target: tuple[float, float]) -> None:
-        self.target = np.array(target)
-
-    def direction(self, xy: np.ndarray) -> np.ndarray:
-        d = self.target - xy
-        n = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-        return d / np.maximum(n, 1e-12)[:, None]
+BASE = {**SQUARE_16, "time": {"dt": 0.01, "duration": 1.0}}
 
 
 def scenario(faults: list[dict], **changes: object):

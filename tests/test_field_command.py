@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from field_helpers import SCENARIOS, cache_dir, shipped_field
+from field_helpers import SCENARIOS, ShippedField
 
 from fluidswarm.fieldsvc import command
 
@@ -25,9 +25,9 @@ def _sample(cache: Path, src: Path, dst: Path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    shipped_field(tmp_path_factory, "fig2_field")  # solved once, then loaded
-    return cache_dir(tmp_path_factory)
+def cache(field_cache: Path, shipped_field: ShippedField) -> Path:
+    shipped_field("fig2_field")  # solved once, then loaded
+    return field_cache
 
 
 def test_plot_writes_a_png(tmp_path: Path, cache: Path) -> None:
@@ -39,9 +39,7 @@ def test_plot_writes_a_png(tmp_path: Path, cache: Path) -> None:
     assert width > 500 and height > 500
 
 
-def test_sample_round_trip(
-    tmp_path: Path, cache: Path, tmp_path_factory: pytest.TempPathFactory
-) -> None:
+def test_sample_round_trip(tmp_path: Path, cache: Path, shipped_field: ShippedField) -> None:
     xy = np.random.default_rng(4).uniform(-2, 42, (500, 2))
     src, dst = tmp_path / "in.csv", tmp_path / "out.csv"
     src.write_text("x,y\n" + "".join(f"{x:.17g},{y:.17g}\n" for x, y in xy))
@@ -50,7 +48,7 @@ def test_sample_round_trip(
     lines = dst.read_text().splitlines()
     assert lines[0] == "x,y,V,Ex,Ey,region"
     table = np.loadtxt(dst, delimiter=",", skiprows=1)
-    v, e, region = shipped_field(tmp_path_factory, "fig2_field").sample(xy)
+    v, e, region = shipped_field("fig2_field").sample(xy)
     assert np.array_equal(table[:, :2], xy)
     assert np.array_equal(table[:, 2], v)
     assert np.array_equal(table[:, 3:5], e)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
-from field_helpers import random_points, shipped_field
+from field_helpers import ShippedField, random_points
 from matplotlib.tri import TrapezoidMapTriFinder, Triangulation
 from shapely.geometry import Point
 
@@ -17,8 +17,8 @@ from fluidswarm.fieldsvc.solve import solve_laplace
 
 
 @pytest.fixture(scope="module")
-def fig2(tmp_path_factory: pytest.TempPathFactory) -> Field:
-    return shipped_field(tmp_path_factory, "fig2_field")
+def fig2(shipped_field: ShippedField) -> Field:
+    return shipped_field("fig2_field")
 
 
 def _everywhere(field: Field, n: int, seed: int) -> np.ndarray:
@@ -83,9 +83,9 @@ def _near_boundaries(field: Field, seed: int) -> np.ndarray:
 
 @pytest.mark.parametrize("name", ["fig2_field", "fig3_circle_obstacle", "fig4_star"])
 def test_batch_regions_from_the_cell_map_are_the_exact_ones(
-    tmp_path_factory: pytest.TempPathFactory, name: str
+    shipped_field: ShippedField, name: str
 ) -> None:
-    field = shipped_field(tmp_path_factory, name)
+    field = shipped_field(name)
     xy = np.concatenate([_everywhere(field, 50_000, seed=12), _near_boundaries(field, 13)])
     got = field.sample(xy)[2]
     assert np.array_equal(got, field.region(xy))

@@ -8,10 +8,10 @@ import shapely
 import skfem
 from field_helpers import (
     SCENARIOS,
+    ShippedField,
     annulus_scenario,
     free_seeds,
     random_points,
-    shipped_field,
     trace,
 )
 from shapely.geometry import Point
@@ -24,13 +24,13 @@ from fluidswarm.fieldsvc.mesh import mesh_free_space
 
 
 @pytest.fixture(scope="module")
-def fig2(tmp_path_factory: pytest.TempPathFactory) -> Field:
-    return shipped_field(tmp_path_factory, "fig2_field")
+def fig2(shipped_field: ShippedField) -> Field:
+    return shipped_field("fig2_field")
 
 
 @pytest.fixture(scope="module")
-def star(tmp_path_factory: pytest.TempPathFactory) -> Field:
-    return shipped_field(tmp_path_factory, "fig4_star")
+def star(shipped_field: ShippedField) -> Field:
+    return shipped_field("fig4_star")
 
 
 def _annulus_errors(order: int) -> tuple[float, float]:

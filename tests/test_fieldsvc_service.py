@@ -11,7 +11,6 @@ import argparse
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,18 +27,13 @@ from fluidswarm.common import geometry, wire, zenohconf
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.fieldsvc import Field
 from fluidswarm.fieldsvc.service import FieldService, configure
+from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig2_field.toml"
 RUN = "svctest"
 KEY = wire.field_key(RUN)
 START_TIMEOUT_S = 120.0  # meshing and solving fig2 takes seconds; a loaded CI box more
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Service:
@@ -88,24 +82,19 @@ def _connect(proc: subprocess.Popen[str], endpoint: str) -> zenoh.Session:
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("field-cache")
-
-
-@pytest.fixture(scope="module")
-def field(cache_dir: Path) -> Field:
+def field(field_cache: Path) -> Field:
     # Solved here and cached, so the service below loads it instead of solving again.
-    return Field.from_scenario(load_scenario(SCENARIO), cache_dir=cache_dir)
+    return Field.from_scenario(load_scenario(SCENARIO), cache_dir=field_cache)
 
 
 @pytest.fixture(scope="module")
-def service(field: Field, cache_dir: Path) -> Iterator[Service]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+def service(field: Field, field_cache: Path) -> Iterator[Service]:
+    endpoint = free_endpoint()
     cmd = [sys.executable, "-m", "fluidswarm.orchestrator.cli", "fieldsvc", str(SCENARIO)]
     proc = subprocess.Popen(
         [*cmd, "--listen", endpoint, "--run", RUN],
         cwd=ROOT,
-        env={**os.environ, "FLUIDSWARM_CACHE": str(cache_dir)},
+        env={**os.environ, "FLUIDSWARM_CACHE": str(field_cache)},
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -155,6 +144,7 @@ def test_wire_region_codes_are_the_libraries() -> None:
     )
 
 
+@pytest.mark.processes
 def test_single_queries_agree_with_the_library(service: Service, field: Field) -> None:
     V, E, region = field.sample(np.array(PROBES))
     assert region.tolist() == PROBE_REGIONS, "the probes should cover every region"
@@ -166,12 +156,14 @@ def test_single_queries_agree_with_the_library(service: Service, field: Field) -
         assert type(got["region"]) is int and got["region"] == region[i]
 
 
+@pytest.mark.processes
 def test_integer_coordinates_are_served(service: Service, field: Field) -> None:
     x, y = round(FREE_POINT[0]), round(FREE_POINT[1])
     V, _, _ = field.sample(np.array([[float(x), float(y)]]))
     assert service.ok(msgpack.packb({"x": x, "y": y}))["V"] == V[0]
 
 
+@pytest.mark.processes
 def test_batch_queries_agree_with_the_library_bit_for_bit(service: Service, field: Field) -> None:
     xmin, ymin, xmax, ymax = geometry.outer_polygon(load_scenario(SCENARIO)).bounds
     xy = np.random.default_rng(7).uniform((xmin - 2, ymin - 2), (xmax + 2, ymax + 2), (5000, 2))
@@ -182,6 +174,7 @@ def test_batch_queries_agree_with_the_library_bit_for_bit(service: Service, fiel
     assert got["region"] == region.tolist()
 
 
+@pytest.mark.processes
 def test_a_batch_at_the_point_cap_is_served(service: Service) -> None:
     xy = np.random.default_rng(8).uniform(0.0, 1.0, size=(wire.MAX_POINTS, 2))
     got = service.ok(wire.encode_field_request(xy, batch=True))
@@ -217,6 +210,7 @@ MALFORMED: dict[str, tuple[bytes | None, str]] = {
 }
 
 
+@pytest.mark.processes
 def test_each_malformed_kind_gets_an_error_and_the_service_survives(
     service: Service, field: Field
 ) -> None:
@@ -239,6 +233,7 @@ def _random_structure(rng: np.random.Generator, depth: int = 0) -> object:
     return {str(rng.choice(keys)): _random_structure(rng, depth + 1) for _ in range(2)}
 
 
+@pytest.mark.processes
 def test_random_payloads_each_get_one_reply(service: Service, field: Field) -> None:
     rng = np.random.default_rng(13)
     for i in range(300):
@@ -253,6 +248,7 @@ def test_random_payloads_each_get_one_reply(service: Service, field: Field) -> N
     assert service.ok(_single(*FREE_POINT))["V"] == V[0]
 
 
+@pytest.mark.processes
 def test_sigterm_stops_it_cleanly_with_counts(service: Service) -> None:
     # Runs last (pytest keeps file order) because it ends the module's service.
     service.error(b"")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from field_helpers import SCENARIOS, shipped_field
+from field_helpers import SCENARIOS, ShippedField
 from PIL import Image
 
 from fluidswarm.common.geometry import start_positions
@@ -49,9 +49,11 @@ def check_image(path: Path, fmt: str, min_bytes: int) -> Image.Image:
     return im
 
 
-def test_snapshots_convergence_and_gif(tmp_path: Path, tmp_path_factory, scn, run) -> None:
+def test_snapshots_convergence_and_gif(
+    tmp_path: Path, shipped_field: ShippedField, scn, run
+) -> None:
     t, x, m = run
-    field = shipped_field(tmp_path_factory, "fig2_field")
+    field = shipped_field("fig2_field")
     paths = figures.render_figures(tmp_path, scn, field, t, x, m, gif=True)
     assert [p.name for p in paths] == ["snapshots.png", "convergence.png", "animation.gif"]
     assert paths[0].read_bytes()[:8] == PNG_MAGIC
@@ -71,8 +73,8 @@ def test_without_a_field_and_without_gif(tmp_path: Path, scn, run) -> None:
     assert not (tmp_path / "animation.gif").exists()
 
 
-def test_arrows_point_along_the_field(tmp_path_factory, scn) -> None:
-    field = shipped_field(tmp_path_factory, "fig2_field")
+def test_arrows_point_along_the_field(shipped_field: ShippedField, scn) -> None:
+    field = shipped_field("fig2_field")
     pts, d = figures.field_arrows(scn, field)
     assert len(pts) > 300
     np.testing.assert_allclose(d, field.direction(pts) * np.hypot(*d.T).max(), atol=1e-12)

@@ -12,29 +12,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from procscan import processes_with
 
 from fluidswarm.orchestrator.lab.record import load_trajectory
 from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
+pytestmark = pytest.mark.processes
+
 SMALL = ["swarm.count=6", "swarm.start.rows=3", "swarm.start.cols=2", "time.duration=60"]
-
-
-def processes_with(text: str) -> list[int]:
-    """Pids of live processes whose command line contains `text` (here: the endpoint)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes()
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if text.encode() in cmdline and state != "Z":
-            found.append(int(entry.name))
-    return found
 
 
 def start(out: Path, endpoint: str) -> subprocess.Popen:

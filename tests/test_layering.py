@@ -186,6 +186,7 @@ def loaded_after(code: str) -> set[str]:
     return set(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("package", ["common", "agent", "fieldsvc"])
 def test_runtime_import_loads_nothing_above(package: str) -> None:
     mods = [n for n in project_modules() if package_of(n) == package]
@@ -195,6 +196,7 @@ def test_runtime_import_loads_nothing_above(package: str) -> None:
     assert not {package_of(n) for n in loaded} & FORBIDDEN[package]
 
 
+@pytest.mark.processes
 def test_lab_loads_no_emulation() -> None:
     mods = [n for n in project_modules() if room_of(n) == "lab"]
     loaded = loaded_after(

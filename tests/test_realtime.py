@@ -329,6 +329,7 @@ def test_realtime_refuses_what_it_does_not_apply(tmp_path: Path) -> None:
     assert not (tmp_path / "out" / "processes").exists()  # refused before anything started
 
 
+@pytest.mark.processes
 def test_realtime_kills_robots_for_real_and_they_stop_where_they_die(tmp_path: Path) -> None:
     argv = ["run", str(SCENARIO), "--out", str(tmp_path), "--engine", "processes", "--realtime"]
     argv += ["--time-scale", "0.25", "--record-every", "1", "--quiet"]
@@ -365,6 +366,7 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.processes
 def test_realtime_run_moves_the_swarm_and_records_everything(lossy_run: Path) -> None:
     assert json.loads((lossy_run / "status.json").read_text())["state"] == "complete"
     traj = load_trajectory(lossy_run)
@@ -380,6 +382,7 @@ def test_realtime_run_moves_the_swarm_and_records_everything(lossy_run: Path) ->
     assert (lossy_run / "snapshots.png").stat().st_size > 0
 
 
+@pytest.mark.processes
 def test_realtime_run_applies_loss_and_reports_counts(lossy_run: Path) -> None:
     ledger = json.loads((lossy_run / "ledger.json").read_text())
     assert ledger["mode"] == "realtime"
@@ -395,6 +398,7 @@ def test_realtime_run_applies_loss_and_reports_counts(lossy_run: Path) -> None:
     assert ledger["schedule"]["ticks"] == 300 and ledger["schedule"]["overruns"] >= 0
 
 
+@pytest.mark.processes
 def test_no_child_outlives_a_realtime_run(lossy_run: Path) -> None:
     assert live_children() == []
     logs = sorted((lossy_run / "processes").glob("agent-*.log"))

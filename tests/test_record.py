@@ -189,6 +189,7 @@ WRITER = textwrap.dedent(
 )
 
 
+@pytest.mark.processes
 def test_sigkill_leaves_a_readable_prefix(tmp_path: Path, scn) -> None:
     code = WRITER.format(root=str(ROOT), tests=str(ROOT / "tests"), scenario=str(SCENARIO))
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stderr=subprocess.PIPE)

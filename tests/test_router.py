@@ -10,10 +10,13 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import pytest
 import zenoh
 
 from fluidswarm.common import zenohconf
 from fluidswarm.orchestrator.supervision import free_endpoint
+
+pytestmark = pytest.mark.processes
 
 
 @contextmanager

@@ -125,6 +125,7 @@ def until(cond: Callable[[], bool], tick: Callable[[], None]) -> bool:
 # ------------------------------------------------------------------ authentication
 
 
+@pytest.mark.processes
 def test_a_client_without_credentials_is_refused(router: Router) -> None:
     with zenoh.open(router.config("robot")) as ok:  # positive control: the router is up
         assert list(ok.info.routers_zid())
@@ -132,12 +133,14 @@ def test_a_client_without_credentials_is_refused(router: Router) -> None:
         zenoh.open(router.config(None, timeout_ms=1500))
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("user", ["robot", "orchestrator", "nobody"])
 def test_a_wrong_password_or_unknown_user_is_refused(router: Router, user: str) -> None:
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zenoh.open(router.config(user, password="wrong", timeout_ms=1500))
 
 
+@pytest.mark.processes
 def test_credentials_come_from_the_environment(
     router: Router, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -164,6 +167,7 @@ def test_credentials_are_refused_by_a_router_without_authentication() -> None:
 # ------------------------------------------------------------------ access control
 
 
+@pytest.mark.processes
 def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_arrive(
     router: Router,
 ) -> None:
@@ -219,6 +223,7 @@ def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_a
         assert {k for k, _ in at_orch} == {wire.control_key(RUN, 3), wire.control_key(RUN, 7)}
 
 
+@pytest.mark.processes
 def test_linked_acl_routers_carry_what_each_side_allows_and_nothing_else(users: Path) -> None:
     """Router B links to router A as user `router`: a robot behind B reaches the
     orchestrator behind A (beacons, controls), the orchestrator's states cross the link
@@ -273,6 +278,7 @@ def field_replies(session: zenoh.Session) -> list[bytes]:
     ]
 
 
+@pytest.mark.processes
 def test_a_robot_cannot_answer_field_queries_but_the_field_service_can(router: Router) -> None:
     with ExitStack() as stack:
         orch = router.open(stack, "orchestrator")
@@ -303,6 +309,7 @@ def test_a_robot_cannot_answer_field_queries_but_the_field_service_can(router: R
         real.undeclare()
 
 
+@pytest.mark.processes
 def test_a_robot_joins_with_a_liveliness_token_the_orchestrator_sees(router: Router) -> None:
     with ExitStack() as stack:
         orch = router.open(stack, "orchestrator")
@@ -321,6 +328,7 @@ def test_a_robot_joins_with_a_liveliness_token_the_orchestrator_sees(router: Rou
         token.undeclare()
 
 
+@pytest.mark.processes
 def test_no_robot_can_read_a_hello_a_control_or_a_join_token(router: Router) -> None:
     # Hellos and controls carry the slot secrets; a join token names a zid before its
     # assignment does. A second robot container trying every way in gets none of them.
@@ -546,6 +554,7 @@ def assert_refused(out: Path, rogue: Rogue) -> dict:
     return messages
 
 
+@pytest.mark.processes
 def test_a_rogue_robot_cannot_control_another_robots_slot_in_lockstep(
     users: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -619,6 +628,7 @@ def test_a_rogue_robot_cannot_control_another_robots_slot_in_lockstep(
         assert np.array_equal(a[key], b[key]), key
 
 
+@pytest.mark.processes
 def test_a_rogue_control_is_never_held_in_realtime(tmp_path: Path) -> None:
     """The same rogue in a real-time run (the run's own router: real time has no external
     robots yet, so no ACL; the slot check is the orchestrator's, independent of it): its

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import re
 import shutil
 import signal
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from PIL import Image
+from procscan import processes_with
 
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab import sweep
@@ -56,19 +56,6 @@ def fluidswarm(*argv: str) -> subprocess.CompletedProcess:
         text=True,
         timeout=600,
     )
-
-
-def processes_mentioning(text: str) -> list[int]:
-    """Live processes whose command line contains `text` (e.g. a sweep directory)."""
-    pids = []
-    for proc in Path("/proc").iterdir():
-        if proc.name.isdigit() and proc.name != str(os.getpid()):
-            try:
-                if text in (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode():
-                    pids.append(int(proc.name))
-            except OSError:
-                pass
-    return pids
 
 
 def mtimes(out: Path, names: list[str]) -> dict[str, int]:
@@ -151,6 +138,7 @@ def test_mean_and_student_t_band() -> None:
     assert mean_ci([])[2] == 0
 
 
+@pytest.mark.processes
 def test_a_bad_value_fails_before_any_run(tmp_path: Path) -> None:
     out = tmp_path / "bad"
     done = fluidswarm(*sweep_args(out, "--set", "network.loss=0,0.5,1.5"))
@@ -163,6 +151,7 @@ def test_a_bad_value_fails_before_any_run(tmp_path: Path) -> None:
 # ------------------------------------------------------------------- a complete sweep
 
 
+@pytest.mark.processes
 def test_every_cell_is_a_run_record_of_its_values(grid_a: Path) -> None:
     desc = json.loads((grid_a / "sweep.json").read_text())
     assert [c["name"] for c in desc["cells"]] == GRID_CELLS
@@ -191,6 +180,7 @@ def expected_field(value: object) -> str:
     return str(value)  # str(float) is its shortest round-trip repr
 
 
+@pytest.mark.processes
 def test_summary_rows_equal_each_runs_metrics(grid_a: Path) -> None:
     with open(grid_a / "summary.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -210,6 +200,7 @@ def test_summary_rows_equal_each_runs_metrics(grid_a: Path) -> None:
     assert [float(t["wall_seconds"]) > 0 for t in timing] == [True] * len(GRID_CELLS)
 
 
+@pytest.mark.processes
 def test_the_same_command_twice_gives_an_identical_summary(grid_a: Path, grid_b: Path) -> None:
     assert (grid_a / "summary.csv").read_bytes() == (grid_b / "summary.csv").read_bytes()
     # and the runs differ between cells, so the equality is not trivial
@@ -218,6 +209,7 @@ def test_the_same_command_twice_gives_an_identical_summary(grid_a: Path, grid_b:
     assert len(distances) > 1
 
 
+@pytest.mark.processes
 def test_report_and_its_figures(grid_a: Path) -> None:
     text = (grid_a / "report.md").read_text()
     figures = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
@@ -240,6 +232,7 @@ def test_report_and_its_figures(grid_a: Path) -> None:
     assert "| 0.3 | 2 | 1 |" in text  # the means table: a row per cell, 1 run each
 
 
+@pytest.mark.processes
 def test_report_only_rewrites_summary_and_report(grid_a: Path, tmp_path: Path) -> None:
     out = tmp_path / "copy"
     shutil.copytree(grid_a, out)
@@ -256,6 +249,7 @@ def test_report_only_rewrites_summary_and_report(grid_a: Path, tmp_path: Path) -
 # ------------------------------------------------------------------------- resuming
 
 
+@pytest.mark.processes
 def test_a_rerun_redoes_only_missing_and_partial_cells(grid_a: Path, tmp_path: Path) -> None:
     out = tmp_path / "resume"
     shutil.copytree(grid_a, out)
@@ -273,6 +267,7 @@ def test_a_rerun_redoes_only_missing_and_partial_cells(grid_a: Path, tmp_path: P
     assert (out / "summary.csv").read_bytes() == (grid_a / "summary.csv").read_bytes()
 
 
+@pytest.mark.processes
 def test_a_cell_is_done_only_if_its_record_is_this_cells(grid_a: Path, tmp_path: Path) -> None:
     cell = tmp_path / "cell"
     shutil.copytree(grid_a / GRID_CELLS[0], cell)
@@ -286,6 +281,7 @@ def test_a_cell_is_done_only_if_its_record_is_this_cells(grid_a: Path, tmp_path:
     assert not sweep.cell_done(cell, toml, record_every=10)
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
     tmp_path: Path, sig: signal.Signals
@@ -318,7 +314,7 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
             proc.wait()
     assert proc.returncode == 130
     assert "interrupted; 1 of 2 runs are complete" in stderr
-    assert processes_mentioning(str(out)) == []  # the running child was stopped
+    assert processes_with(str(out)) == []  # the running child was stopped
     # ... by the sweep's SIGINT: its record says so and its output keeps the note
     assert json.loads((long / "status.json").read_text())["state"] == "interrupted"
     assert "fluidswarm sweep: stopped (exit status 130)" in (long / sweep.CELL_OUTPUT).read_text()
@@ -338,6 +334,7 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
 # ---------------------------------------------------------------------- failed cells
 
 
+@pytest.mark.processes
 def test_a_failed_cell_is_reported_and_the_others_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:
