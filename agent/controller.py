@@ -12,18 +12,16 @@ Units: metres, seconds; u in m/s^2. Frame: the scenario's world frame.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from fluidswarm.agent import sph
+from fluidswarm.agent.law import BEACON_WIDTH
 from fluidswarm.common.robotconfig import ControllerParams
 
-__all__ = ["ControllerParams"]
+__all__ = ["BEACON_WIDTH", "ControllerParams"]
 
-BEACON_WIDTH = 6
-"""Columns of a beacon row: x, y, vx, vy, rho, P."""
 PADDING_BEACON = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 """What fills unused neighbour columns: at rest, unit density (no division by zero)."""
 
@@ -125,69 +123,3 @@ def control(
     rho_next = rho if p.summation_density else rho + params.dt * (scale * sums[2])
     beacon = np.concatenate([state.x, state.v, rho[:, None], pr[:, None]], axis=1)
     return ControlOutput(u=u, beacon=beacon, rho=rho_next)
-
-
-def control_one(
-    params: ControllerParams,
-    own: tuple[float, float, float, float],
-    rho_memory: float,
-    beacons: list[tuple[float, ...]],
-    direction: tuple[float, float],
-) -> tuple[tuple[float, float], tuple[float, ...], float]:
-    """`control` for one robot in plain Python floats: (u, beacon, rho_next).
-
-    own: the sensed (x, y, vx, vy); rho_memory: its density memory (A1, continuity form);
-    beacons: the rows (x, y, vx, vy, rho, P) it holds, in ascending sender slot; direction:
-    E/|E| at its sensed position. Every operation is the batch version's, in its order
-    (tests/test_controller.py compares the bits on random neighbourhoods): a robot process
-    computes its one robot without numpy's per-call cost, which at ~18 neighbours is most
-    of a batch-of-one evaluation. numpy's maximum(a, b) / minimum(a, b) return b when a
-    equals b, which matters only for signed zeros: `a if a > b else b` is the same.
-    """
-    p = params.sph
-    h, m, rho0, gamma = p.h, p.mass, p.rho0, p.gamma
-    x, y, vx, vy = own
-    near = []
-    w_sum = 4.0  # (2): the self term, w = 4 at q = 0 (A1)
-    for bx, by, bvx, bvy, rho_b, p_b in beacons:
-        dx, dy, dvx, dvy = x - bx, y - by, vx - bvx, vy - bvy
-        r2 = dx * dx + dy * dy
-        q = math.sqrt(r2) / h
-        # (3), branch-free as sph.kernel_shape: t = max(2 - q, 0), s = max(1 - q, 0).
-        t = 2.0 - q
-        t = t if t > 0.0 else 0.0
-        s = 1.0 - q
-        s = s if s > 0.0 else 0.0
-        tt, ss = t * t, s * s
-        w_sum = w_sum + (tt * t - 4.0 * (ss * s))
-        f = (4.0 * ss - tt) / (q if q > sph.Q_FLOOR else sph.Q_FLOOR)
-        near.append((dx, dy, dvx * dx + dvy * dy, r2, f, rho_b, p_b))
-    if p.summation_density:
-        rho = (m * sph.KERNEL_W_SCALE / (h * h)) * w_sum
-    else:
-        rho = rho_memory
-    pr = p.b * (sph.int_power(rho / rho0, gamma) - 1.0)  # (8)
-    if p.clip_negative_pressure:
-        pr = pr if pr > 0.0 else 0.0  # A3
-    ratio_a = sph.half_power_one(rho / rho0, gamma - 1) if p.per_robot_sound_speed else 1.0
-    h_mu, eta2 = h, p.eta * p.eta
-    beta2, alpha_c0 = 2.0 * p.beta, p.alpha * p.c0
-    own_term = pr / (rho * rho)
-    sx = sy = sr = 0.0
-    for dx, dy, vdotx, r2, f, rho_b, p_b in near:
-        ratio_b = sph.half_power_one(rho_b / rho0, gamma - 1) if p.per_robot_sound_speed else 1.0
-        mu = h_mu * (vdotx if vdotx < 0.0 else 0.0) / (r2 + eta2)  # (4)-(5)
-        pi = mu * (beta2 * mu - alpha_c0 * (ratio_a + ratio_b)) / (rho + rho_b)
-        coef = (own_term + p_b / (rho_b * rho_b) + pi) * f  # (11)
-        sx = sx + coef * dx
-        sy = sy + coef * dy
-        sr = sr + vdotx * f  # (2), continuity form
-    scale = m * sph.KERNEL_F_SCALE / (h * h * h * h)
-    gain = -params.k * scale
-    # (10) u = k a_SPH + f, (12) f = c1 E/|E| - c2 v
-    u = (
-        gain * sx + (params.c1 * direction[0] - params.c2 * vx),
-        gain * sy + (params.c1 * direction[1] - params.c2 * vy),
-    )
-    rho_next = rho if p.summation_density else rho + params.dt * (scale * sr)
-    return u, (x, y, vx, vy, rho, pr), rho_next

@@ -1,6 +1,6 @@
 """One robot in lock-step: its local state, and its loop (docs/architecture.md).
 
-The robot holds only local state: its density memory, its radio (agent.radio.RobotRadio)
+The robot holds only local state: its density memory, its radio (agent.receiver.RobotRadio)
 and the last field answer it got. Per control step k (a state arrives):
 1. the radio layer hears the beacons sent at the previous control step (`heard_tick` of
    the state): every one of them has arrived before state_k (the ordering argument);
@@ -8,7 +8,7 @@ and the last field answer it got. Per control step k (a state arrives):
    position then; loss, burst and latency are agent.radio's keyed draws, exactly as the
    in-process engine makes them;
 2. the radio releases its inbox for k; the field answer at the sensed x comes from the
-   robot's tile or a point query (agent.fieldcache); agent.controller.control_one
+   robot's tile or a point query (agent.fieldcache); agent.law.control_one
    computes u and the beacon;
 3. the beacon goes out on the cell of its true position with that position attached (the
    controller never sees it), then the control.
@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import os
 
-from fluidswarm.agent.controller import control_one
 from fluidswarm.agent.fieldcache import FieldCache
-from fluidswarm.agent.radio import RobotRadio
+from fluidswarm.agent.law import control_one
+from fluidswarm.agent.receiver import RobotRadio
 from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages
-from fluidswarm.common.faults import ChannelState
+from fluidswarm.common.channel import ChannelState
 from fluidswarm.common.robotconfig import RobotConfig
 
 

@@ -24,9 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from fluidswarm.agent.controller import BEACON_WIDTH, Neighbours
-from fluidswarm.agent.sph import int_power
+from fluidswarm.agent.law import int_power
 from fluidswarm.common import streams
-from fluidswarm.common.faults import ChannelState
+from fluidswarm.common.channel import ChannelState
+from fluidswarm.common.faults import link_values
 from fluidswarm.common.robotconfig import Burst, RadioModel
 
 __all__ = ["Burst", "RadioModel"]
@@ -56,6 +57,13 @@ def in_range(sender_xy: np.ndarray, receiver_xy: np.ndarray, comm_range: float) 
     return within_range(squared_distance(sender_xy, receiver_xy), comm_range)
 
 
+def _powers(base: float, n: np.ndarray) -> np.ndarray:
+    """base**n for each whole n >= 0 of the array: agent.law.int_power once per distinct
+    exponent (a handful of link ages), the very products a robot process computes."""
+    exponents, where = np.unique(n, return_inverse=True)
+    return np.array([int_power(base, int(e)) for e in exponents], dtype=float)[where]
+
+
 def burst_bad_probability(
     burst: Burst, seen: np.ndarray, last_bad: np.ndarray, ticks_since: np.ndarray
 ) -> np.ndarray:
@@ -68,7 +76,7 @@ def burst_bad_probability(
     """
     pi = burst.p_bad_stationary
     s0 = np.where(last_bad, 1.0, 0.0)
-    decayed = pi + (s0 - pi) * int_power(burst.decay, np.where(seen, ticks_since, 0))
+    decayed = pi + (s0 - pi) * _powers(burst.decay, np.where(seen, ticks_since, 0))
     return np.where(seen, decayed, pi)
 
 
@@ -171,7 +179,7 @@ class Radio:
             else:
                 if sender_x is None or receiver_x is None:
                     raise ValueError("a channel with zones or cuts needs the true positions")
-                loss, latency, jitter, cut = channel.link_values(sender_x, receiver_x)
+                loss, latency, jitter, cut = link_values(channel, sender_x, receiver_x)
             p_loss = loss
             if m.burst is not None:
                 bad = self._burst_state(tick, key, senders, receivers)
@@ -308,100 +316,3 @@ class Radio:
         source = np.full(k * n, len(key))
         source[flat] = np.arange(len(key))
         return _Layout(key, source, (source < len(key)).reshape(k, n))
-
-
-class RobotRadio:
-    """The receiving radio of one robot (slot `slot`) in plain Python: what a lock-step
-    robot process runs. The same decisions as `Radio` serving that robot as one row of a
-    batch (the same keyed draws, release rule and beacon store; tests/test_radio.py
-    compares them), without numpy's per-call cost on a handful of beacons.
-
-    hear() takes the beacons of one send tick from senders already cut by range; inbox()
-    releases what is due and gives the held beacons, one per sender (its latest by send
-    tick), in ascending sender slot.
-    """
-
-    def __init__(self, model: RadioModel, slot: int) -> None:
-        self.model = model
-        self.slot = slot
-        self.heard = 0  # beacons released so far
-        self._pending: list[tuple[int, int, int, tuple[float, ...]]] = []  # release, sent, sender
-        self._held: dict[int, tuple[int, tuple[float, ...]]] = {}  # sender -> sent, beacon
-        self._burst: dict[int, tuple[int, bool]] = {}  # sender -> tick last seen, bad then
-
-    def hear(
-        self,
-        tick: int,
-        senders: list[int],
-        beacons: list[tuple[float, ...]],
-        channel: ChannelState,
-        sender_x: list[tuple[float, float]],
-        receiver_x: tuple[float, float],
-    ) -> list[bool]:
-        """Receive the beacons sent at `tick` by `senders` (ascending, each once, all in
-        range): which were delivered. channel: the channel of `tick`; sender_x and
-        receiver_x the true positions at `tick` (m), read for its zones and cuts."""
-        m, me = self.model, self.slot
-        if m.burst is None and channel == _PERFECT:
-            for s, b in zip(senders, beacons, strict=True):
-                self._pending.append((tick + 1, tick, s, b))
-            return [True] * len(senders)
-        k = len(senders)
-        if channel.plain:
-            loss, latency, jitters = [channel.loss] * k, [channel.latency] * k, [channel.jitter] * k
-            cut = None
-        else:
-            arrays = channel.link_values(
-                np.array(sender_x, float).reshape(k, 2), np.tile(np.array(receiver_x), (k, 1))
-            )
-            loss, latency, jitters, cut = (a.tolist() for a in arrays)
-        delivered = []
-        for i, (s, b) in enumerate(zip(senders, beacons, strict=True)):
-            p_loss = loss[i]
-            if m.burst is not None:
-                p_loss = m.burst.loss_bad if self._burst_state(tick, s) else p_loss
-            ok = streams.uniform_one(m.seed, "radio/loss", tick, s, me) >= p_loss
-            if cut is not None and cut[i]:
-                ok = False
-            delivered.append(ok)
-            if not ok:
-                continue
-            delay, j = latency[i], jitters[i]
-            if j:
-                z = streams.hash64_one(m.seed, "radio/jitter", tick, s, me)
-                delay = max(delay + z % (2 * j + 1) - j, 0)
-            self._pending.append((tick + 1 + delay, tick, s, b))
-        return delivered
-
-    def _burst_state(self, tick: int, sender: int) -> bool:
-        """The Gilbert-Elliott state of the link from `sender` at `tick` (remembered)."""
-        burst = self.model.burst
-        assert burst is not None
-        pi = burst.p_bad_stationary
-        last = self._burst.get(sender)
-        if last is None:
-            p_bad = pi
-        else:
-            s0 = 1.0 if last[1] else 0.0
-            p_bad = pi + (s0 - pi) * int_power(burst.decay, tick - last[0])
-        bad = streams.uniform_one(self.model.seed, "radio/burst", tick, sender, self.slot) < p_bad
-        self._burst[sender] = (tick, bad)
-        return bad
-
-    def inbox(self, tick: int) -> list[tuple[float, ...]]:
-        """Release the beacons due at `tick`, forget stale ones (sent more than max_age
-        ticks ago), give the held ones in ascending sender slot."""
-        if self._pending:
-            due = [e for e in self._pending if e[0] <= tick]
-            if due:
-                self._pending = [e for e in self._pending if e[0] > tick]
-                self.heard += len(due)
-                held = self._held
-                for _, sent, s, b in due:
-                    old = held.get(s)
-                    if old is None or sent >= old[0]:
-                        held[s] = (sent, b)
-        oldest = tick - self.model.max_age
-        if any(sent < oldest for sent, _ in self._held.values()):
-            self._held = {s: e for s, e in self._held.items() if e[0] >= oldest}
-        return [self._held[s][1] for s in sorted(self._held)]

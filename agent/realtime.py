@@ -12,7 +12,7 @@ is driven by them: it waits for a state, and then
    wall time (latency_ms + keyed jitter_ms);
 3. takes E/|E| at the sensed x from its field tile or the field service
    (agent.fieldcache; a query waits one period at most; on failure it counts and keeps
-   the last direction), computes its control with agent.controller.control_one (the
+   the last direction), computes its control with agent.law.control_one (the
    same law as lock-step), publishes its beacon on the cell of its true position
    (agent.transport) with its true position and the state's tick, then its control
    (messages.RealtimeControl, with its cumulative counts).
@@ -35,9 +35,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from fluidswarm.agent.controller import control_one
 from fluidswarm.agent.fieldcache import FieldCache
-from fluidswarm.agent.sph import int_power
+from fluidswarm.agent.law import control_one, int_power
 from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages, streams
 from fluidswarm.common.robotconfig import RadioModel, RobotConfig

@@ -14,57 +14,31 @@ association depends on the array length.
 
 from __future__ import annotations
 
-import math
-from typing import Any
-
 import numpy as np
 
+from fluidswarm.agent.law import (
+    KERNEL_F_SCALE,
+    KERNEL_NORM_2D,
+    KERNEL_W_SCALE,
+    Q_FLOOR,
+    int_power,
+)
 from fluidswarm.common.robotconfig import SphParams
 
-__all__ = ["SphParams"]
-
-KERNEL_NORM_2D = 10.0 / (7.0 * math.pi)
-"""s h^2 of the 2-D cubic spline (3): the kernel integrates to 1 over the plane."""
-
-
-def int_power(x: Any, n: Any) -> Any:
-    """x**n for whole n >= 0 by binary exponentiation: the product of x^1, x^2, x^4, ...
-    over the set bits of n, low bit first. Elementwise over arrays x and n, and for plain
-    floats; every element sees the same product sequence whatever the others are (a
-    first factor 1.0 * x is exact), so a batch of one and of all give the same bits.
-    """
-    if np.ndim(n) == 0:
-        n = int(n)
-        result = None
-        base = x
-        while n:
-            if n & 1:
-                result = base if result is None else result * base
-            n >>= 1
-            if n:
-                base = base * base
-        if result is None:  # n == 0
-            return np.ones_like(x) if isinstance(x, np.ndarray) else 1.0
-        return result
-    n = np.asarray(n, dtype=np.int64)
-    result = np.ones(np.broadcast(x, n).shape)
-    square = x
-    for bit in range(int(n.max(initial=0)).bit_length()):
-        result = np.where((n >> bit) & 1 == 1, result * square, result)
-        square = square * square
-    return result
+__all__ = [
+    "KERNEL_F_SCALE",
+    "KERNEL_NORM_2D",
+    "KERNEL_W_SCALE",
+    "Q_FLOOR",
+    "SphParams",
+    "int_power",
+]
 
 
 def half_power(x: np.ndarray, e2: int) -> np.ndarray:
     """x**(e2/2) for a whole e2 >= 0: a product times sqrt(x) when e2 is odd."""
     whole = int_power(x, e2 // 2)
     return whole * np.sqrt(x) if e2 & 1 else whole
-
-
-def half_power_one(x: float, e2: int) -> float:
-    """`half_power` of one float (math.sqrt and numpy's sqrt are both correctly rounded)."""
-    whole = int_power(x, e2 // 2)
-    return whole * math.sqrt(x) if e2 & 1 else whole
 
 
 def kernel(r: np.ndarray, h: float) -> np.ndarray:
@@ -86,14 +60,6 @@ def kernel_and_gradient(r: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     """W(r, h) and F(r) = (dW/dr)(r, h) / r of the cubic spline (3)."""
     w, f = kernel_shape(r / h)
     return (KERNEL_W_SCALE / (h * h)) * w, (KERNEL_F_SCALE / (h * h * h * h)) * f
-
-
-KERNEL_W_SCALE = 0.25 * KERNEL_NORM_2D
-"""W = KERNEL_W_SCALE / h^2 * w for kernel_shape's w."""
-KERNEL_F_SCALE = 0.75 * KERNEL_NORM_2D
-"""F = KERNEL_F_SCALE / h^4 * f for kernel_shape's f."""
-Q_FLOOR = 1e-300
-"""Where kernel_shape's f divides by q, q is at least this (f is 0 at q = 0 anyway)."""
 
 
 def kernel_shape(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -187,11 +187,8 @@ class Transport:
 
     def field_point(self, x: float, y: float) -> tuple[float, float] | None:
         """E/|E| at (x, y) from a point query (float64 on the wire: the same bits)."""
-        answer = self._ask(wire.encode_field_request((x, y), batch=False), wire.decode_field_reply)
-        if answer is None:
-            return None
-        e = answer.E[0].tolist()
-        return e[0], e[1]
+        answer = self._ask(wire.encode_point_request(x, y), wire.decode_point_reply)
+        return None if answer is None else (answer[1], answer[2])
 
     def field_tile(self, x: float, y: float) -> fieldtile.Tile | None:
         """The field tile holding (x, y); a reply for another place is malformed."""

@@ -28,12 +28,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fluidswarm.common import streams
+from fluidswarm.common.channel import ChannelState, Rect, Segment, Zone
+
+__all__ = ["ChannelState", "Zone"]
 
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
-
-Segment = tuple[tuple[float, float], tuple[float, float]]
-Rect = tuple[tuple[float, float], tuple[float, float]]
 
 
 def tick_at(t: float, dt: float) -> int:
@@ -48,57 +48,31 @@ def pick(seed: int, index: int, n: int, fraction: float) -> list[int]:
     return sorted(np.argsort(draws, kind="stable")[:k].tolist())
 
 
-@dataclass(frozen=True)
-class Zone:
-    """A channel change for the links with an end in `rect` (None: every link)."""
-
-    rect: Rect | None
-    loss: float | None
-    latency: int | None
-    jitter: int | None
-
-
-@dataclass(frozen=True)
-class ChannelState:
-    """The channel for beacons sent at one tick: the [network] base values, then every
-    active zone in schedule order (a later one wins where zones overlap), and the
-    partition segments no beacon crosses."""
-
-    loss: float
-    latency: int
-    jitter: int
-    zones: tuple[Zone, ...] = ()
-    cuts: tuple[Segment, ...] = ()
-
-    @property
-    def plain(self) -> bool:
-        """No zone and no cut: every link sees the base values."""
-        return not self.zones and not self.cuts
-
-    def link_values(
-        self, sender_x: np.ndarray, receiver_x: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per link (M,): loss probability, latency, jitter (ticks) and whether a cut
-        separates its ends; true positions (M, 2) at the send tick, metres."""
-        m = len(sender_x)
-        loss = np.full(m, self.loss)
-        latency = np.full(m, self.latency, np.int64)
-        jitter = np.full(m, self.jitter, np.int64)
-        for z in self.zones:
-            if z.rect is None:
-                hit = np.ones(m, bool)
-            else:
-                hit = in_rect(sender_x, z.rect) | in_rect(receiver_x, z.rect)
-            if z.loss is not None:
-                loss[hit] = z.loss
-            if z.latency is not None:
-                latency[hit] = z.latency
-            if z.jitter is not None:
-                jitter[hit] = z.jitter
-        cut = np.zeros(m, bool)
-        for segment in self.cuts:
-            cut |= crosses(sender_x, receiver_x, segment)
-        return loss, latency, jitter, cut
+def link_values(
+    channel: ChannelState, sender_x: np.ndarray, receiver_x: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """ChannelState.link over arrays of links (M,): loss probability, latency, jitter
+    (ticks) and whether a cut separates the ends; true positions (M, 2) at the send
+    tick, metres."""
+    m = len(sender_x)
+    loss = np.full(m, channel.loss)
+    latency = np.full(m, channel.latency, np.int64)
+    jitter = np.full(m, channel.jitter, np.int64)
+    for z in channel.zones:
+        if z.rect is None:
+            hit = np.ones(m, bool)
+        else:
+            hit = in_rect(sender_x, z.rect) | in_rect(receiver_x, z.rect)
+        if z.loss is not None:
+            loss[hit] = z.loss
+        if z.latency is not None:
+            latency[hit] = z.latency
+        if z.jitter is not None:
+            jitter[hit] = z.jitter
+    cut = np.zeros(m, bool)
+    for segment in channel.cuts:
+        cut |= crosses(sender_x, receiver_x, segment)
+    return loss, latency, jitter, cut
 
 
 def in_rect(xy: np.ndarray, rect: Rect) -> np.ndarray:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fluidswarm.common import wire
-from fluidswarm.common.faults import ChannelState, Zone
+from fluidswarm.common.channel import ChannelState, Zone
 from fluidswarm.common.robotconfig import CONFIG_FORMAT, RobotConfig
 
 Vec = tuple[float, float]

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
 
 from fluidswarm.common import cells, wire
-from fluidswarm.common.faults import ChannelState
+from fluidswarm.common.channel import ChannelState
 
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario

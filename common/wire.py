@@ -16,10 +16,12 @@ import math
 import re
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgpack
-import numpy as np
+
+if TYPE_CHECKING:
+    import numpy as np
 
 PREFIX = "fluidswarm"
 # A run name is one key-expression chunk; the same alphabet as a scenario name.
@@ -78,8 +80,9 @@ def _run(run: str) -> str:
     return f"{PREFIX}/{run}"
 
 
-def _index(value: int | np.integer, name: str, signed: bool = False) -> int:
-    if type(value) is not int and not isinstance(value, np.integer):
+def _index(value: int, name: str, signed: bool = False) -> int:
+    # Python or numpy integers (anything with __index__), never a bool or a float.
+    if isinstance(value, bool) or not hasattr(type(value), "__index__"):
         raise ValueError(f"{name} must be an integer, not {type(value).__name__}")
     if not signed and value < 0:
         raise ValueError(f"{name} must be >= 0, not {value}")
@@ -240,6 +243,38 @@ def kind_of(value: Any) -> str:
 
 
 # ---------------------------------------------------------------- field service
+# Batch requests and replies are numpy arrays; numpy is imported when one is made, so
+# that a robot process (which asks for one point, or a tile: common/fieldtile.py) never
+# loads it.
+
+
+def _numpy() -> Any:
+    import numpy
+
+    return numpy
+
+
+def encode_point_request(x: float, y: float) -> bytes:
+    """A request for the field at one point (x, y), m: {"x", "y"}."""
+    return encode({"x": float(x), "y": float(y)})
+
+
+def decode_point_reply(payload: bytes | None) -> tuple[float, float, float, int]:
+    """A one-point field reply as (V, Ex, Ey, region) in plain Python numbers, as strictly
+    checked as `decode_field_reply`."""
+    message = decode_map(payload, MAX_REPLY_BYTES)
+    require_keys(message, {"V", "E", "region"})
+    e, region = message["E"], message["region"]
+    if type(e) is not list or len(e) != 2:
+        raise MalformedMessage("E must be an array of 2 numbers")
+    if type(region) is not int or region not in _REGIONS:
+        raise MalformedMessage(f"region codes must be integers {sorted(_REGIONS)}")
+    return (
+        finite_float(message["V"], "V"),
+        finite_float(e[0], "E[0]"),
+        finite_float(e[1], "E[1]"),
+        region,
+    )
 
 
 @dataclass(frozen=True)
@@ -261,6 +296,7 @@ class FieldAnswer:
 
 def encode_field_request(xy: np.ndarray | tuple[float, float], batch: bool) -> bytes:
     """A request for one point (batch False, xy of shape (2,)) or for rows of xy (n, 2)."""
+    np = _numpy()
     pts = np.asarray(xy, dtype=np.float64)
     if not batch:
         x, y = pts.reshape(2).tolist()
@@ -275,6 +311,7 @@ def decode_field_request(payload: bytes | None) -> FieldRequest:
 
 def field_request(message: dict[str, Any]) -> FieldRequest:
     """The point request in a decoded request map."""
+    np = _numpy()
     if "points" in message:
         require_keys(message, {"points"})
         points = message["points"]
@@ -288,6 +325,7 @@ def field_request(message: dict[str, Any]) -> FieldRequest:
 
 def encode_field_reply(answer: FieldAnswer, batch: bool) -> bytes:
     """`{"V", "E", "region"}` with scalars (single point) or arrays (batch)."""
+    np = _numpy()
     if not batch:
         return encode(
             {
@@ -307,6 +345,7 @@ def encode_field_reply(answer: FieldAnswer, batch: bool) -> bytes:
 
 def decode_field_reply(payload: bytes | None) -> FieldAnswer:
     """A field reply as arrays; a single-point reply gives arrays of one row."""
+    np = _numpy()
     message = decode_map(payload, MAX_REPLY_BYTES)
     require_keys(message, {"V", "E", "region"})
     v, e, region = message["V"], message["E"], message["region"]
@@ -326,6 +365,7 @@ _REGIONS = frozenset({REGION_FREE, REGION_BAND, REGION_OBSTACLE, REGION_OUTSIDE}
 
 def _pairs(rows: Any, name: str) -> np.ndarray:
     """An array of [a, b] number pairs as a finite (n, 2) float64 array."""
+    np = _numpy()
     if type(rows) is not list:
         raise MalformedMessage(f"{name} must be an array, got {kind_of(rows)}")
     # Set-of-types checks run at C speed; the scans only run to name a bad element.
@@ -347,6 +387,7 @@ def _pairs(rows: Any, name: str) -> np.ndarray:
 
 def _numbers(values: list[Any], name: str) -> np.ndarray:
     """A flat array of finite numbers as float64."""
+    np = _numpy()
     if set(map(type, values)) - NUMBER:
         i = next(i for i, c in enumerate(values) if type(c) not in NUMBER)
         raise MalformedMessage(f"{name}[{i}] must be a number, got {kind_of(values[i])}")

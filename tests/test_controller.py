@@ -16,8 +16,8 @@ from fluidswarm.agent.controller import (
     Neighbours,
     RobotState,
     control,
-    control_one,
 )
+from fluidswarm.agent.law import control_one
 from fluidswarm.common.robotconfig import SphParams
 
 BASE = SphParams(

@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 from standins import SQUARE_16, Toward
 
-from fluidswarm.common.faults import ChannelState, Schedule, Zone, crosses, pick, tick_at
+from fluidswarm.common import channel
+from fluidswarm.common.faults import (
+    ChannelState,
+    Schedule,
+    Zone,
+    crosses,
+    link_values,
+    pick,
+    tick_at,
+)
 from fluidswarm.common.scenario import ScenarioError, scenario_from_dict
 from fluidswarm.orchestrator.sim.engine import Engine, Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
@@ -42,12 +51,28 @@ def test_partition_test_is_a_segment_crossing() -> None:
     a = np.array([[-1.0, 5.0], [-1.0, 5.0], [-1.0, 11.0], [1.0, 5.0]])
     b = np.array([[1.0, 5.0], [-2.0, 5.0], [1.0, 11.0], [2.0, 1.0]])
     assert crosses(a, b, wall).tolist() == [True, False, False, False]
-    # The same links one at a time give the same answers (elementwise).
+    # The same links one at a time give the same answers (elementwise), in numpy and in
+    # plain floats (common.channel, what a robot process runs).
     assert [bool(crosses(a[i : i + 1], b[i : i + 1], wall)[0]) for i in range(4)] == [
         True,
         False,
         False,
         False,
+    ]
+    assert [channel.crosses(tuple(a[i]), tuple(b[i]), wall) for i in range(4)] == [
+        True,
+        False,
+        False,
+        False,
+    ]
+    rng = np.random.default_rng(4)
+    pa, pb = (
+        rng.integers(-3, 4, size=(500, 2)).astype(float),
+        rng.integers(-3, 4, size=(500, 2)).astype(float),
+    )
+    seg = ((0.0, -2.0), (0.0, 2.0))  # integer points: many touching and collinear cases
+    assert crosses(pa, pb, seg).tolist() == [
+        channel.crosses(tuple(p), tuple(q), seg) for p, q in zip(pa, pb, strict=True)
     ]
 
 
@@ -71,10 +96,16 @@ def test_channel_state_of_a_tick_has_the_active_zones_and_cuts() -> None:
     state = sched.channel_at(45)
     sx = np.array([[1.0, 1.0], [20.0, 1.0], [9.0, 1.0]])
     rx = np.array([[20.0, 1.0], [21.0, 1.0], [11.0, 1.0]])
-    loss, latency, _, cut = sched.channel_at(65).link_values(sx, rx)
+    loss, latency, _, cut = link_values(sched.channel_at(65), sx, rx)
     assert loss.tolist() == [1.0, 0.1, 0.1] and latency.tolist() == [0, 0, 0]
     assert cut.tolist() == [True, False, True]
-    assert state.link_values(sx, rx)[0].tolist() == [1.0, 0.5, 0.5]
+    assert link_values(state, sx, rx)[0].tolist() == [1.0, 0.5, 0.5]
+    # One link at a time in plain floats (a robot process): the same values.
+    for ch in (sched.channel_at(65), state):
+        arrays = [a.tolist() for a in link_values(ch, sx, rx)]
+        for i in range(3):
+            one = ch.link(tuple(sx[i]), tuple(rx[i]))
+            assert one == tuple(a[i] for a in arrays)
 
 
 def test_a_killed_robot_stops_and_falls_silent() -> None:

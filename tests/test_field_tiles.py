@@ -7,15 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from field_helpers import shipped_field
 
 from fluidswarm.common import fieldtile, wire
 from fluidswarm.fieldsvc.service import FieldService
 
 
 @pytest.fixture(scope="module", params=["fig3_circle_obstacle", "fig4_star"])
-def field(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
-    return shipped_field(tmp_path_factory, request.param)
+def field(request: pytest.FixtureRequest, shipped_field):
+    return shipped_field(request.param)
 
 
 def points_over(field, n: int, seed: int) -> np.ndarray:

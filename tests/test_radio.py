@@ -9,15 +9,16 @@ import itertools
 import numpy as np
 import pytest
 
+from fluidswarm.agent.law import int_power
 from fluidswarm.agent.radio import (
     Burst,
     Radio,
     RadioModel,
-    RobotRadio,
+    _powers,
     burst_bad_probability,
     in_range,
 )
-from fluidswarm.agent.sph import int_power
+from fluidswarm.agent.receiver import RobotRadio
 from fluidswarm.common import streams
 from fluidswarm.common.faults import ChannelState, Zone
 
@@ -126,15 +127,16 @@ def test_burst_probability_is_the_exact_k_step_transition() -> None:
 
 
 def test_int_power_by_squaring() -> None:
-    """One product sequence for array exponents, a scalar exponent and plain floats."""
-    n = np.arange(0, 40)
-    np.testing.assert_allclose(int_power(0.93, n), 0.93**n, rtol=1e-13)
-    np.testing.assert_array_equal(int_power(-0.5, np.array([0, 1, 2, 3])), [1, -0.5, 0.25, -0.125])
+    """One product sequence for floats and arrays of bases, and (the batch radio's burst
+    ages) arrays of exponents."""
+    for k in range(40):
+        assert int_power(0.93, k) == pytest.approx(0.93**k, rel=1e-13)
+    assert [int_power(-0.5, k) for k in range(4)] == [1.0, -0.5, 0.25, -0.125]
     x = np.random.default_rng(3).uniform(0.5, 1.5, size=50)
-    for k in range(12):
-        by_array = int_power(x, np.full(50, k))
-        assert int_power(x, k).tobytes() == by_array.tobytes()
-        assert [int_power(float(v), k) for v in x] == by_array.tolist()
+    for k in range(1, 12):
+        assert int_power(x, k).tolist() == [int_power(float(v), k) for v in x]
+    n = np.array([0, 3, 1, 3, 17, 0])
+    assert _powers(0.93, n).tolist() == [int_power(0.93, int(k)) for k in n]
 
 
 @pytest.mark.parametrize("latency, jitter", [(3, 2), (1, 3), (0, 0), (4, 0)])

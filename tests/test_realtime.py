@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 from procscan import live_children
 
-from fluidswarm.agent.controller import ControllerParams, control_one
-from fluidswarm.agent.radio import RadioModel, RobotRadio
+from fluidswarm.agent.controller import ControllerParams
+from fluidswarm.agent.law import control_one
+from fluidswarm.agent.radio import RadioModel
 from fluidswarm.agent.realtime import RealtimeRadio
+from fluidswarm.agent.receiver import RobotRadio
 from fluidswarm.common import messages, streams, wire
 from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import Scenario, load_scenario, parse_override

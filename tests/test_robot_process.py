@@ -25,6 +25,7 @@ HEAVY = ("scipy", "shapely", "pydantic", "skfem", "matplotlib", "triangle", "tom
 SCENARIO = shipped("fig3_circle_obstacle")
 
 
+@pytest.mark.processes
 def test_the_robot_entry_point_loads_nothing_heavy() -> None:
     """`fluidswarm agent` as its console script starts it: cli, then agent.process."""
     code = (

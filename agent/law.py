@@ -1,0 +1,119 @@
+"""The control law of one robot in plain Python floats: what a robot process computes.
+
+Eqs. (2)-(12) of docs/model.md for one robot and its neighbours' beacons, with the
+constants of the cubic spline kernel (3). agent/sph.py and agent/controller.py compute
+the same law for a batch of robots with numpy (the in-process engine); the operations
+here are theirs, one by one and in their order, so that both give the same bits
+(tests/test_controller.py). A robot process loads no numpy: at ~18 neighbours numpy's
+per-call cost is most of a batch-of-one evaluation, and numpy alone is ~7 MB of memory
+per process.
+
+Units: metres, seconds, kg/m^2 (densities), kg/s^2 (2-D pressures), m/s^2 (u).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from fluidswarm.common.robotconfig import ControllerParams
+
+BEACON_WIDTH = 6
+"""Columns of a beacon row: x, y, vx, vy, rho, P."""
+KERNEL_NORM_2D = 10.0 / (7.0 * math.pi)
+"""s h^2 of the 2-D cubic spline (3): the kernel integrates to 1 over the plane."""
+KERNEL_W_SCALE = 0.25 * KERNEL_NORM_2D
+"""W = KERNEL_W_SCALE / h^2 w for agent.sph.kernel_shape's w."""
+KERNEL_F_SCALE = 0.75 * KERNEL_NORM_2D
+"""F = KERNEL_F_SCALE / h^4 f for agent.sph.kernel_shape's f."""
+Q_FLOOR = 1e-300
+"""Where the kernel's f divides by q, q is at least this (f is 0 at q = 0 anyway)."""
+
+
+def int_power(x: Any, n: int) -> Any:
+    """x**n for a whole n >= 0 by binary exponentiation: the product of x^1, x^2, x^4,
+    ... over the set bits of n, low bit first. For floats and, elementwise, for numpy
+    arrays alike: every element sees the same product sequence, so a batch of one and of
+    all give the same bits (n = 0 gives 1.0)."""
+    result = None
+    base = x
+    while n:
+        if n & 1:
+            result = base if result is None else result * base
+        n >>= 1
+        if n:
+            base = base * base
+    return 1.0 if result is None else result
+
+
+def half_power_one(x: float, e2: int) -> float:
+    """x**(e2/2) for a whole e2 >= 0: a product times sqrt(x) when e2 is odd
+    (math.sqrt and numpy's sqrt are both correctly rounded)."""
+    whole = int_power(x, e2 // 2)
+    return whole * math.sqrt(x) if e2 & 1 else whole
+
+
+def control_one(
+    params: ControllerParams,
+    own: tuple[float, float, float, float],
+    rho_memory: float,
+    beacons: list[tuple[float, ...]],
+    direction: tuple[float, float],
+) -> tuple[tuple[float, float], tuple[float, ...], float]:
+    """`control` for one robot in plain Python floats: (u, beacon, rho_next).
+
+    own: the sensed (x, y, vx, vy); rho_memory: its density memory (A1, continuity form);
+    beacons: the rows (x, y, vx, vy, rho, P) it holds, in ascending sender slot; direction:
+    E/|E| at its sensed position. Every operation is the batch version's, in its order
+    (tests/test_controller.py compares the bits on random neighbourhoods): a robot process
+    computes its one robot without numpy's per-call cost, which at ~18 neighbours is most
+    of a batch-of-one evaluation. numpy's maximum(a, b) / minimum(a, b) return b when a
+    equals b, which matters only for signed zeros: `a if a > b else b` is the same.
+    """
+    p = params.sph
+    h, m, rho0, gamma = p.h, p.mass, p.rho0, p.gamma
+    x, y, vx, vy = own
+    near = []
+    w_sum = 4.0  # (2): the self term, w = 4 at q = 0 (A1)
+    for bx, by, bvx, bvy, rho_b, p_b in beacons:
+        dx, dy, dvx, dvy = x - bx, y - by, vx - bvx, vy - bvy
+        r2 = dx * dx + dy * dy
+        q = math.sqrt(r2) / h
+        # (3), branch-free as sph.kernel_shape: t = max(2 - q, 0), s = max(1 - q, 0).
+        t = 2.0 - q
+        t = t if t > 0.0 else 0.0
+        s = 1.0 - q
+        s = s if s > 0.0 else 0.0
+        tt, ss = t * t, s * s
+        w_sum = w_sum + (tt * t - 4.0 * (ss * s))
+        f = (4.0 * ss - tt) / (q if q > Q_FLOOR else Q_FLOOR)
+        near.append((dx, dy, dvx * dx + dvy * dy, r2, f, rho_b, p_b))
+    if p.summation_density:
+        rho = (m * KERNEL_W_SCALE / (h * h)) * w_sum
+    else:
+        rho = rho_memory
+    pr = p.b * (int_power(rho / rho0, gamma) - 1.0)  # (8)
+    if p.clip_negative_pressure:
+        pr = pr if pr > 0.0 else 0.0  # A3
+    ratio_a = half_power_one(rho / rho0, gamma - 1) if p.per_robot_sound_speed else 1.0
+    h_mu, eta2 = h, p.eta * p.eta
+    beta2, alpha_c0 = 2.0 * p.beta, p.alpha * p.c0
+    own_term = pr / (rho * rho)
+    sx = sy = sr = 0.0
+    for dx, dy, vdotx, r2, f, rho_b, p_b in near:
+        ratio_b = half_power_one(rho_b / rho0, gamma - 1) if p.per_robot_sound_speed else 1.0
+        mu = h_mu * (vdotx if vdotx < 0.0 else 0.0) / (r2 + eta2)  # (4)-(5)
+        pi = mu * (beta2 * mu - alpha_c0 * (ratio_a + ratio_b)) / (rho + rho_b)
+        coef = (own_term + p_b / (rho_b * rho_b) + pi) * f  # (11)
+        sx = sx + coef * dx
+        sy = sy + coef * dy
+        sr = sr + vdotx * f  # (2), continuity form
+    scale = m * KERNEL_F_SCALE / (h * h * h * h)
+    gain = -params.k * scale
+    # (10) u = k a_SPH + f, (12) f = c1 E/|E| - c2 v
+    u = (
+        gain * sx + (params.c1 * direction[0] - params.c2 * vx),
+        gain * sy + (params.c1 * direction[1] - params.c2 * vy),
+    )
+    rho_next = rho if p.summation_density else rho + params.dt * (scale * sr)
+    return u, (x, y, vx, vy, rho, pr), rho_next
