@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import secrets
 import sys
 import time
 
@@ -40,8 +39,10 @@ EXIT_REFUSED = 3
 def new_secret() -> bytes:
     """A fresh slot secret from the OS's cryptographic source: a credential, not a
     simulation draw (common/streams.py), so it must not be reproducible from the seed; it
-    never reaches the controller, so no trajectory depends on it."""
-    while (secret := secrets.token_bytes(messages.SECRET_BYTES)) == messages.NO_SECRET:
+    never reaches the controller, so no trajectory depends on it. (os.urandom is what
+    `secrets.token_bytes` calls; the `secrets` module itself would load hashlib and
+    random, ~0.6 MB, into every robot process.)"""
+    while (secret := os.urandom(messages.SECRET_BYTES)) == messages.NO_SECRET:
         pass
     return secret
 
@@ -90,6 +91,12 @@ def serve(session: zenoh.Session, run: str) -> int:
     if a is None:
         time.sleep(0.5)  # let the refusal reach the orchestrator before the token goes
         return EXIT_REFUSED
+    cpu = os.times()
+    print(
+        f"agent {a.slot}: joined after {cpu.user + cpu.system:.3f} s of cpu",
+        file=sys.stderr,
+        flush=True,
+    )
     dt = a.config.controller.dt  # the control period, s
     if a.mode == "realtime":
         period = dt / a.time_scale

@@ -220,7 +220,7 @@ class RealtimeRobot:
         assert s is not None
         own = (s.x[0], s.x[1], s.v[0], s.v[1])
         u, beacon, rho = control_one(
-            self.params, own, self.rho, self.radio.inbox(now), self.direction
+            self.params, own, self.rho, self.radio.inbox(now, s.tick), self.direction
         )
         self.rho = rho
         return u, beacon, rho

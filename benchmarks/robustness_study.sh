@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The shipped robustness study (docs/robustness.md): the paper's Fig. 3 scenario under
-# packet loss, latency, burst loss and robot failure, 5 seeds per value, in-process
-# engine, every run a normal run record. Resumable: run it again to finish or redo.
+# packet loss, latency, burst loss, robot failure and a longer control period, 5 seeds
+# per value (1 for the period: nothing is drawn), in-process engine, every run a normal
+# run record. Resumable: run it again to finish or redo.
 #
 #   bash benchmarks/robustness_study.sh [OUT_DIR]     # default runs/robustness
 #
@@ -25,5 +26,11 @@ fluidswarm sweep "$SCN" --seeds $SEEDS --out "$OUT/burst" \
 # A share of the swarm dies 20 s in, while it is still splitting at the obstacle.
 fluidswarm sweep "$SCN" --seeds $SEEDS --out "$OUT/failure" \
     --set failure.fraction=0,0.1,0.2,0.3 --set failure.at=20
+
+# The control period: robots compute every 1, 2, 5 and 10 ticks, the physics holds their
+# controls in between; max_beacon_age covers the longest period (a beacon must outlive
+# one control step). Deterministic: one seed.
+fluidswarm sweep "$SCN" --seeds 1 --out "$OUT/period" \
+    --set control.period=0.01,0.02,0.05,0.1 --set network.max_beacon_age=10
 
 echo "robustness study: $(( $(date +%s) - start )) s -> $OUT"

@@ -240,7 +240,7 @@ class UnknownFormat(wire.MalformedMessage):
 def decode_assignment(payload: bytes | None) -> Assignment:
     """An assignment; UnknownFormat (a MalformedMessage) if its format is not ours."""
     m = wire.decode_map(payload, MAX_ASSIGN_BYTES)
-    if m.get("format") != CONFIG_FORMAT:
+    if type(m.get("format")) is not int or m["format"] != CONFIG_FORMAT:
         raise UnknownFormat(
             f"assignment format {m.get('format')!r}, this robot knows format {CONFIG_FORMAT}"
         )
@@ -316,7 +316,9 @@ def encode_state(
 
 
 def encode_stop(reason: str) -> bytes:
-    return STOP + reason.encode()[:MAX_STOP_BYTES]
+    """A stop with its reason, cut to MAX_STOP_BYTES at a character boundary."""
+    cut = reason.encode()[:MAX_STOP_BYTES].decode(errors="ignore")
+    return STOP + cut.encode()
 
 
 def decode_state(payload: bytes | None) -> State | Stop:
@@ -438,12 +440,15 @@ def decode_control(payload: bytes | None) -> Control:
     size = _CONTROL.size + late * _LATE.size
     if len(payload) != size:
         raise wire.MalformedMessage(f"control of {len(payload)} bytes, expected {size}")
-    _finite(f[4:7], "control")
+    if not math.isfinite(f[4] + f[5] + f[6]):
+        _finite(f[4:7], "control")
     if f[1] < READY_TICK:
         raise wire.MalformedMessage(f"tick must be >= {READY_TICK}, got {f[1]}")
-    pairs = tuple(_LATE.iter_unpack(payload[_CONTROL.size :]))
-    if any(n < 1 for _, n in pairs) or any(a[0] >= b[0] for a, b in itertools.pairwise(pairs)):
-        raise wire.MalformedMessage("late_from: senders ascending and distinct, counts >= 1")
+    pairs: tuple[tuple[int, int], ...] = ()
+    if late:
+        pairs = tuple(_LATE.iter_unpack(payload[_CONTROL.size :]))
+        if any(n < 1 for _, n in pairs) or any(a[0] >= b[0] for a, b in itertools.pairwise(pairs)):
+            raise wire.MalformedMessage("late_from: senders ascending and distinct, counts >= 1")
     return Control(f[1], f[2], (f[4], f[5]), f[6], f[7], f[3], f[8], f[9], f[10], pairs)
 
 

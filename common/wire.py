@@ -89,6 +89,11 @@ def _index(value: int, name: str, signed: bool = False) -> int:
     return int(value)
 
 
+def is_key_chunk(text: str) -> bool:
+    """Whether `text` can be one chunk of a key: a run name or a zenoh id."""
+    return bool(_RUN_NAME.match(text))
+
+
 def _zid(zid: str) -> str:
     if not _RUN_NAME.match(zid):
         raise ValueError(f"zenoh id {zid!r} must match {_RUN_NAME.pattern}")

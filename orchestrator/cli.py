@@ -34,7 +34,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "agent": (
         "fluidswarm.agent.process",
-        "one robot process of a lock-step run (started by run --engine processes)",
+        "one robot process (run --engine processes starts them; or start them yourself)",
     ),
 }
 

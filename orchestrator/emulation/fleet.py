@@ -155,6 +155,9 @@ class Fleet:
         """Take the hellos that arrived: the first secret of a zid is its secret."""
         while (sample := self._hellos.handler.try_recv()) is not None:
             zid = str(sample.key_expr).rsplit("/", 1)[1]
+            if not wire.is_key_chunk(zid):
+                self.hello_counts.count_malformed(wire.MalformedMessage(f"zenoh id {zid!r}"))
+                continue  # no key can be made for it: it can never be assigned
             try:
                 hello = messages.decode_hello(sample.payload.to_bytes())
             except wire.MalformedMessage as err:
@@ -182,6 +185,8 @@ class Fleet:
         self._notice_hellos()
         while (sample := self._liveliness.handler.try_recv()) is not None:
             zid = str(sample.key_expr).rsplit("/", 1)[1]
+            if not wire.is_key_chunk(zid):
+                continue  # its hello was refused too (_notice_hellos)
             slot = self.zids.index(zid) if zid in self.zids else None
             if sample.kind != zenoh.SampleKind.DELETE:
                 self.joined.add(zid)
@@ -304,15 +309,18 @@ class Fleet:
     def _collect(
         self, tick: int, timeout: float, expect: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Controls of `tick` from the `expect`ed slots (default all): u, rho, got."""
-        u = np.zeros((self.n, 2))
-        rho = np.zeros(self.n)
-        got = np.zeros(self.n, bool)
-        waiting = np.ones(self.n, bool) if expect is None else expect.copy()
+        """Controls of `tick` from the `expect`ed slots (default all): u, rho, got.
+
+        Plain Python per control (a list of flags, the controls kept as they are) and
+        numpy once at the end: at 81 robots a numpy call per control costs more than the
+        control's decoding."""
+        waiting = [True] * self.n if expect is None else expect.tolist()
+        remaining = sum(waiting)
+        taken: list[messages.Control] = []
         deadline = time.monotonic() + timeout
         next_check = time.monotonic() + POLL_S
         idle = IDLE_S
-        while waiting.any():
+        while remaining:
             sample = self._controls.handler.try_recv()
             if sample is None:
                 if time.monotonic() < next_check:
@@ -322,10 +330,12 @@ class Fleet:
                 next_check = time.monotonic() + POLL_S
                 self._notice_departures()
                 if tick == messages.READY_TICK:
-                    self._refused(waiting)  # before check(): say why a robot left
+                    self._refused(np.array(waiting))  # before check(): say why a robot left
                 self.check()
-                waiting[list(self.gone)] = False
-                if time.monotonic() > deadline:
+                for slot in self.gone:
+                    remaining -= waiting[slot]
+                    waiting[slot] = False
+                if time.monotonic() > deadline and remaining:
                     late = np.flatnonzero(waiting)
                     if tick == messages.READY_TICK:
                         raise EmulationError(
@@ -350,14 +360,22 @@ class Fleet:
                 self.unexpected += 1
                 continue
             waiting[c.slot] = False
-            got[c.slot] = True
-            u[c.slot] = c.u
-            rho[c.slot] = c.rho
-            self.robot_malformed[c.slot] = c.malformed
-            self.pids[c.slot] = c.pid
-            self.field_failures[c.slot] = c.field_failures
-            self.late[c.slot] = c.late
-            self.late_from[c.slot] = c.late_from
+            remaining -= 1
+            taken.append(c)
+        u = np.zeros((self.n, 2))
+        rho = np.zeros(self.n)
+        got = np.zeros(self.n, bool)
+        if taken:
+            slots = [c.slot for c in taken]
+            got[slots] = True
+            u[slots] = [c.u for c in taken]
+            rho[slots] = [c.rho for c in taken]
+            self.robot_malformed[slots] = [c.malformed for c in taken]
+            self.pids[slots] = [c.pid for c in taken]
+            self.field_failures[slots] = [c.field_failures for c in taken]
+            self.late[slots] = [c.late for c in taken]
+            for c in taken:
+                self.late_from[c.slot] = c.late_from
         return u, rho, got
 
     def publish_newest(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:

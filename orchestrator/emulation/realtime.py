@@ -52,7 +52,8 @@ WARMUP_S = 3.0
 """Wall seconds of each `--time-scale auto` trial."""
 KEEP_UP_SKIPPED = 0.05
 """... and while they skip at most this share of the states (a robot that computes
-slower than the states come skips the older ones)."""
+slower than the states come skips the older ones), and overrun their period in at
+most this share of their control steps."""
 
 
 def check_faults(scn: Scenario, time_scale: float) -> None:
@@ -102,6 +103,7 @@ class RealtimeRobots:
         self.zero_held = 0  # robot-ticks integrated before the robot's first control
         self._next_poll = -math.inf  # the first tick polls
         self._skipped_before = 0  # states the robots skipped in warm-ups
+        self._overruns_before = 0  # and their overruns then
 
     def notice(self, tick: int, alive: np.ndarray) -> tuple[list[int], list[int]]:
         """Every POLL_S: robots whose token has been away REJOIN_GRACE_S (or whose
@@ -143,9 +145,10 @@ class RealtimeRobots:
             self.counts[i] = [c.counts[k] for k in messages.REALTIME_COUNTS]
 
     def _account(self, tick: int) -> None:
-        """The ages of the controls held at `tick`."""
-        held = self.state_tick >= 0
-        self.zero_held += int(self.n - held.sum())
+        """The ages of the controls held at `tick` by the robots alive (a dead robot's
+        motors stopped: its last control is not held)."""
+        held = (self.state_tick >= 0) & self.alive
+        self.zero_held += int(self.alive.sum() - held.sum())
         age = np.minimum(self.tick0 + tick - self.state_tick[held], AGE_BINS - 1)
         self.ages += np.bincount(np.maximum(age, 0), minlength=AGE_BINS)
 
@@ -194,8 +197,9 @@ class RealtimeRobots:
                 "tick, the tick minus the tick of the state the held control was computed "
                 "from (ticks; ms = wall ms; periods = control periods); zero_held = "
                 "robot-ticks before a robot's first control (u = 0). keeping_up: ok when "
-                "control age p95 <= 2 control periods and the robots skipped at most 5% of "
-                "their states; else reason says which. departed: robots whose liveliness "
+                "control age p95 <= 2 control periods, the robots skipped at most 5% of "
+                "their states and overran their period in at most 5% of their steps; else "
+                "reason says which. departed: robots whose liveliness "
                 "token vanished (their last control stays held). messages.controls_refused: "
                 "well-formed controls without their slot's secret, never held (per slot: "
                 "robots_controls_refused). robots: controls received, loops done (newest "
@@ -266,9 +270,9 @@ class RealtimeRobots:
         self.zero_held = 0
         self.controls[:] = 0
         self.superseded = 0
-        self._skipped_before = int(
-            self.counts[:, messages.REALTIME_COUNTS.index("skipped_states")].sum()
-        )
+        counts = dict(zip(messages.REALTIME_COUNTS, self.counts.sum(axis=0).tolist(), strict=True))
+        self._skipped_before = counts["skipped_states"]
+        self._overruns_before = counts["overruns"]
 
     def keeping_up(self, ages: dict[str, Any], totals: dict[str, Any]) -> dict[str, Any]:
         """Whether the robots kept up with the world, and the figures that say so."""
@@ -286,6 +290,10 @@ class RealtimeRobots:
             )
         if skipped > KEEP_UP_SKIPPED:
             problems.append(f"the robots skipped {skipped:.0%} of their states")
+        steps = int(self.controls.sum())
+        overran = (totals["overruns"] - self._overruns_before) / steps if steps else 0.0
+        if overran > KEEP_UP_SKIPPED:
+            problems.append(f"{overran:.0%} of the robots' control steps overran their period")
         return {
             "ok": not problems,
             "control_age_p95_periods": p95,

@@ -36,6 +36,7 @@ from typing import Any
 from tqdm import tqdm
 
 from fluidswarm.common.scenario import ScenarioError, load_scenario, parse_override
+from fluidswarm.orchestrator.engines import ENGINES, EngineSpec
 from fluidswarm.orchestrator.lab.layout import (
     CELL_OUTPUT,
     SWEEP_JSON,
@@ -52,7 +53,6 @@ from fluidswarm.orchestrator.supervision import (
     stop_requests,
 )
 
-ENGINES = ("inproc", "processes")
 POLL_S = 0.05  # how often running children are polled
 INTERRUPT_GRACE_S = 15.0  # after SIGINT: a processes-engine run stops its robots (<= 10 s)
 _BARE = re.compile(r"^[A-Za-z0-9_.+-]+$")
@@ -225,8 +225,7 @@ def cell_argv(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespa
         str(cell_dir),
         "--seed",
         str(cell.seed),
-        "--engine",
-        args.engine,
+        *EngineSpec(engine=args.engine).argv(),
         "--record-every",
         str(args.record_every),
         "--quiet",
