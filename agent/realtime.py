@@ -286,5 +286,7 @@ def serve_realtime(
         c = messages.RealtimeControl(loop, newest.tick, a.slot, u, rho, counts, secret)
         transport.send_control(messages.encode_realtime_control(c))
         loop += 1
-        if time.monotonic() - started > period:
+        # The first step fetches the robot's field tile and meets its neighbours: not
+        # what its period is for.
+        if loop > 1 and time.monotonic() - started > period:
             robot.overruns += 1

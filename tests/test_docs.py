@@ -355,6 +355,7 @@ def repository_files() -> list[Path]:
     return [f for f in files if f.is_file()]
 
 
+@pytest.mark.processes  # asks git which files are the repository's
 def test_no_file_points_outside_the_repository() -> None:
     hits = []
     for path in repository_files():

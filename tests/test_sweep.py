@@ -278,6 +278,7 @@ def test_a_cell_is_done_only_if_its_record_is_this_cells(grid_a: Path, tmp_path:
     assert not layout.cell_done(cell, toml, record_every=10)
 
 
+@pytest.mark.processes
 def test_the_report_reads_cells_by_the_same_rule(grid_a: Path, tmp_path: Path) -> None:
     out = tmp_path / "states"
     shutil.copytree(grid_a, out)
