@@ -53,6 +53,13 @@ def curve_length(scn: Scenario) -> float:
     return float(curve_geometry(scn).length)
 
 
+def band_capacity(scn: Scenario) -> float:
+    """The robots the band holds at rest spacing: 2 band L(C) / d0^2, d0 = sqrt(m / rho0)
+    (docs/scenarios.md, "Band capacity"; the shipped scenarios put 1.2-1.7 times as
+    many robots in it, 2 band L ~ 0.6-0.85 N d0^2)."""
+    return 2.0 * scn.pattern.band * curve_length(scn) / scn.rest_spacing**2
+
+
 def band_polygon(scn: Scenario) -> Polygon:
     """Points within `band` of the curve (A4): the target region, V = 0."""
     return curve_geometry(scn).buffer(scn.pattern.band, quad_segs=8)

@@ -8,17 +8,27 @@ Every default is the one in ../shared/design/equations.md. Defaults that depend 
 other keys (mass, max_depth, eta, comm_range, mesh_size) are filled in by the model
 validators, so a loaded `Scenario` is always fully resolved and `to_toml()` writes
 every value that was used.
+
+A scenario that cannot be used raises ScenarioError (common.errors), said in the
+file's words (common.scenario_errors) and located at its line (common.tomlkeys) or at
+the `--set` option that caused it.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from fluidswarm.common import tomlkeys
+from fluidswarm.common.errors import ScenarioError  # re-exported: the one error type
+from fluidswarm.common.scenario_errors import Problem, problems, shown
 
 Point = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -27,9 +37,11 @@ Probability = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 FinitePoint = tuple[FiniteFloat, FiniteFloat]
 
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used. The message names the key and the problem."""
+CFL_NUMBER = 0.25
+"""The time step's limit in units of h / c0 (docs/scenarios.md, [time])."""
+CFL_KEYS = ("time.dt", "sph.h", "sph.g", "sph.max_depth", "control.c1", "control.c2")
+"""The keys the CFL limit depends on (c0 derives from c1, c2 and g when max_depth is
+not given)."""
 
 
 class _Model(BaseModel):
@@ -80,7 +92,7 @@ class PolylinePattern(_Model):
     @model_validator(mode="after")
     def _closed_needs_three(self) -> PolylinePattern:
         if self.closed and len(self.points) < 3:
-            raise ValueError("a closed polyline needs at least 3 points")
+            raise ValueError("points: a closed polyline (closed = true) needs at least 3 points")
         return self
 
 
@@ -371,6 +383,17 @@ class Scenario(_Model):
         """c0 = sqrt(200 g H), eq. (6)-(7)."""
         return math.sqrt(200.0 * self.sph.g * self.sph.max_depth)
 
+    @property
+    def dt_limit(self) -> float:
+        """The CFL limit of the time step: 0.25 h / c0 (s)."""
+        return CFL_NUMBER * self.sph.h / self.sound_speed0
+
+    @property
+    def rest_spacing(self) -> float:
+        """d0 = sqrt(m / rho0): the lattice spacing at which the fluid is at rest
+        density (m), docs/scenarios.md "Band capacity"."""
+        return math.sqrt(self.sph.mass / self.sph.rho0)
+
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json", exclude_none=True)
 
@@ -378,67 +401,166 @@ class Scenario(_Model):
         return tomli_w.dumps(self.to_dict())
 
 
-def _format_errors(err: ValidationError) -> str:
-    lines = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"] if not _is_union_tag(p))
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif e["type"] == "missing":
-            msg = "required key is missing"
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, ") :]
-        lines.append(f"{loc}: {msg}" if loc else msg)
-    return "; ".join(lines)
-
-
-def _is_union_tag(p: Any) -> bool:
-    return isinstance(p, str) and p in {
-        *("circle", "star", "polyline", "grid", "points", "random"),
-        *FAULT_KINDS,
-    }
+def cfl_problem(scn: Scenario) -> str | None:
+    """What is wrong with a time step beyond the CFL limit, or None if it is within.
+    (Not a model check: the physics tests integrate single robots at large steps, and a
+    run may take one knowingly with --allow-unstable.)"""
+    limit = scn.dt_limit
+    if scn.time.dt <= limit * (1.0 + 1e-9):  # the documented limit itself is allowed
+        return None
+    return (
+        f"time.dt = {scn.time.dt:g} s exceeds the CFL limit {CFL_NUMBER:g} h / c0 = "
+        f"{limit:.4g} s (h = {scn.sph.h:g} m, c0 = sqrt(200 g max_depth) = "
+        f"{scn.sound_speed0:.4g} m/s): the SPH pressure waves outrun the step and the "
+        "fluid blows up"
+    )
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate a scenario given as a dict; errors are said at `source` (no lines)."""
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(f"{source}: {_format_errors(err)}") from None
+        found = problems(err.errors(), Scenario, data)
+        raise ScenarioError("\n".join(f"{source}: {p.text}" for p in found)) from None
 
 
-def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Read, apply dotted-key overrides (``{"network.loss": 0.2}``), validate."""
-    path = Path(path)
+def find_scenario(name: str | Path) -> Path:
+    """The scenario file `name` stands for: an existing path, else the shipped scenario
+    of that name (fluidswarm.scenarios, with or without .toml) if `name` is a bare
+    name; else ScenarioError listing the shipped ones."""
+    path = Path(name)
+    if path.exists():
+        return path
+    from fluidswarm import scenarios  # data only: the shipped files' folder
+
+    if len(path.parts) == 1:
+        shipped = scenarios.path(path.name)
+        if shipped is not None:
+            return shipped
+    raise ScenarioError(
+        f"{name}: no such scenario file, nor a shipped scenario of that name "
+        f"(shipped: {', '.join(scenarios.names())})"
+    )
+
+
+def load_scenario(
+    path: str | Path,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    blame: Mapping[str, str] | None = None,
+    check_cfl: bool = False,
+) -> Scenario:
+    """Read a scenario file (or a shipped one by name, `find_scenario`), apply dotted-key
+    overrides (``{"network.loss": 0.2}``) and validate.
+
+    Errors name the file and the key's line, or the override that caused them: `blame`
+    says what the user wrote for an override key (``{"seed": "--seed 7"}``; default
+    ``--set KEY=VALUE``). check_cfl refuses a time step beyond the CFL limit
+    (`cfl_problem`); without it the step is not checked, as the field service and the
+    robots, which never integrate it, load a run's resolved file."""
+    path = find_scenario(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
+        text = path.read_text()
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot read the scenario file: {err.strerror}") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{path}: not valid TOML: {err}") from None
-    for key, value in (overrides or {}).items():
-        apply_override(data, key, value)
-    return scenario_from_dict(data, str(path))
+        raise ScenarioError(f"{_decode_where(path, err)}: not valid TOML: {err}") from None
+    overrides = dict(overrides or {})
+    said = {key: (blame or {}).get(key) or _set_text(key, v) for key, v in overrides.items()}
+    for key, value in overrides.items():
+        apply_override(data, key, value, said[key])
+    where = _Where(str(path), tomlkeys.key_lines(text), said)
+    try:
+        scn = Scenario.model_validate(data)
+    except ValidationError as err:
+        found = problems(err.errors(), Scenario, data)
+        raise ScenarioError("\n".join(where.say(p) for p in found)) from None
+    problem = cfl_problem(scn) if check_cfl else None
+    if problem is not None:
+        keys = [tuple(k.split(".")) for k in CFL_KEYS]
+        advice = f"{problem}; use time.dt <= {scn.dt_limit:.4g} or pass --allow-unstable"
+        raise ScenarioError(where.say(Problem(("time", "dt"), advice), keys))
+    return scn
 
 
-def apply_override(data: dict[str, Any], key: str, value: Any) -> None:
-    """Set ``data[a][b][c] = value`` for key ``"a.b.c"``, creating tables as needed."""
+class _Where:
+    """Where a problem is, as its message starts: the override that set its key (or
+    a key above or below it), else the file and the key's line (when the scan found
+    it), noting the overrides that were applied."""
+
+    def __init__(self, file: str, lines: dict[tomlkeys.KeyPath, int], said: dict[str, str]):
+        self.file, self.lines, self.said = file, lines, said
+
+    def say(self, problem: Problem, related: list[tomlkeys.KeyPath] | None = None) -> str:
+        keys = related or [problem.path]
+        culprits = [
+            text
+            for key, text in self.said.items()
+            if any(_nested(tuple(key.split(".")), k) for k in keys)
+        ]
+        if culprits:
+            return f"{', '.join(culprits)}: {problem.text}"
+        line = tomlkeys.line_of(self.lines, problem.path)
+        where = f"{self.file}:{line}" if line is not None else self.file
+        if self.said:
+            where += f" (with {', '.join(self.said.values())})"
+        return f"{where}: {problem.text}"
+
+
+def _nested(a: tuple[str | int, ...], b: tuple[str | int, ...]) -> bool:
+    """Whether one key is the other or lies inside it."""
+    n = min(len(a), len(b))
+    return n > 0 and a[:n] == b[:n]
+
+
+def _decode_where(path: Path, err: tomllib.TOMLDecodeError) -> str:
+    """`path:line` from tomllib's "(at line L, column C)", else the path."""
+    m = re.search(r"\(at line (\d+), column \d+\)", str(err))
+    return f"{path}:{m.group(1)}" if m else str(path)
+
+
+def _set_text(key: str, value: Any) -> str:
+    """How `--set` would say an override: ``--set network.loss=0.2``."""
+    try:
+        inline = tomli_w.dumps({"v": value}).strip().removeprefix("v = ")
+    except (TypeError, ValueError):
+        inline = str(value)
+    return f"--set {key}={inline}" if "\n" not in inline else f"--set {key}={value!r}"
+
+
+def apply_override(data: dict[str, Any], key: str, value: Any, said: str | None = None) -> None:
+    """Set ``data[a][b][c] = value`` for key ``"a.b.c"``, creating tables as needed.
+    Errors name the override as `said` (default ``--set KEY=VALUE``)."""
+    said = said or _set_text(key, value)
     parts = key.split(".")
+    if not all(p.strip() for p in parts):
+        raise ScenarioError(f"{said}: {key!r} is not a key (table.key, e.g. network.loss)")
+    parts = [p.strip() for p in parts]
     node = data
-    for p in parts[:-1]:
+    for i, p in enumerate(parts[:-1]):
         nxt = node.setdefault(p, {})
         if not isinstance(nxt, dict):
-            raise ScenarioError(f"--set {key}: {p} is not a table")
+            held = "a list of tables" if isinstance(nxt, list) else shown(nxt)
+            raise ScenarioError(
+                f"{said}: {'.'.join(parts[: i + 1])} is not a table (it is {held}), "
+                f"so it has no key {parts[i + 1]}"
+            )
         node = nxt
     node[parts[-1]] = value
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """``"network.loss=0.2"`` -> ``("network.loss", 0.2)``; values are parsed as TOML."""
+    """``"network.loss=0.2"`` -> ``("network.loss", 0.2)``; values are parsed as TOML,
+    and one that is no TOML value is taken as a string (``sph.density=continuity``)."""
     if "=" not in text:
-        raise ScenarioError(f"--set {text!r}: expected key=value")
+        raise ScenarioError(f"--set {text}: expected KEY=VALUE, e.g. --set network.loss=0.2")
     key, raw = text.split("=", 1)
     key = key.strip()
+    if not key:
+        raise ScenarioError(f"--set {text}: no key before '='")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

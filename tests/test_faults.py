@@ -193,13 +193,13 @@ def test_channel_zone_and_partition_decide_what_is_heard() -> None:
         ({"kind": "kill", "at": 1.0}, "give exactly one of robots"),
         ({"kind": "kill", "at": 1.0, "robots": [1], "fraction": 0.5}, "give exactly one"),
         ({"kind": "kill", "at": 1.0, "robots": [16]}, "slot 16 does not exist"),
-        ({"kind": "freeze", "at": 1.0, "robots": [1]}, "faults.0.duration: required key"),
+        ({"kind": "freeze", "at": 1.0, "robots": [1]}, r"required key faults\[0\]\.duration"),
         ({"kind": "channel", "at": 1.0}, "sets at least one of loss"),
         ({"kind": "channel", "at": 1.0, "loss": 1.5}, "less than or equal to 1"),
         ({"kind": "partition", "at": 1.0, "line": [[1, 1], [1, 1]]}, "two different end points"),
-        ({"kind": "explode", "at": 1.0}, "does not match any of the expected tags"),
+        ({"kind": "explode", "at": 1.0}, r"faults\[0\]\.kind must be one of kill, restart, freeze"),
         ({"kind": "kill", "at": -1.0, "robots": [1]}, "greater than or equal to 0"),
-        ({"kind": "kill", "at": 1.0, "robots": [1], "when": 2}, "unknown key"),
+        ({"kind": "kill", "at": 1.0, "robots": [1], "when": 2}, r"unknown key faults\[0\]\.when"),
     ],
 )
 def test_bad_faults_are_refused_with_a_message(fault: dict, message: str) -> None:

@@ -1,5 +1,7 @@
 """Scenario files: every shipped one loads, defaults resolve, and every validation rule
-gives an error that names the key and the problem."""
+gives an error in the file's words: the key as written in TOML, the problem, the
+allowed values, the line, "did you mean" for a near miss; a --set is blamed for its
+own errors; a time step beyond the CFL limit is refused."""
 
 from __future__ import annotations
 
@@ -10,11 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fluidswarm import scenarios
 from fluidswarm.agent.radio import Radio, RadioModel
-from fluidswarm.common import geometry
+from fluidswarm.common import errors, geometry, tomlkeys
 from fluidswarm.common.scenario import (
     Network,
     ScenarioError,
+    cfl_problem,
+    find_scenario,
     load_scenario,
     parse_override,
     scenario_from_dict,
@@ -51,6 +56,23 @@ def error_of(data: dict) -> str:
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(data, "test.toml")
     return str(info.value)
+
+
+def file_error(tmp_path: Path, text: str, overrides: dict | None = None, **kw) -> str:
+    """The error of loading `text` as a scenario file (its lines say where)."""
+    path = tmp_path / "scen.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, overrides, **kw)
+    return str(info.value)
+
+
+FIG3 = Path(__file__).resolve().parent.parent / "scenarios" / "fig3_circle_obstacle.toml"
+
+
+def line_with(text: str, fragment: str) -> int:
+    """The 1-based number of the first line of `text` that holds `fragment`."""
+    return next(i for i, line in enumerate(text.splitlines(), 1) if fragment in line)
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
@@ -93,36 +115,361 @@ def test_override_sets_nested_key_and_is_validated(tmp_path: Path) -> None:
 
 def test_unknown_key() -> None:
     msg = error_of(with_change("sph.hh", 1.0))
-    assert "sph.hh" in msg and "unknown key" in msg
+    assert msg == "test.toml: unknown key sph.hh (did you mean sph.h?)"
+
+
+def test_unknown_key_far_from_any_lists_the_allowed_ones() -> None:
+    msg = error_of(with_change("sph.viscosity", 1.0))
+    assert msg.startswith("test.toml: unknown key sph.viscosity: [sph] takes h, mass, rho0,")
+    assert "did you mean" not in msg
+    msg = error_of(with_change("pattern.points", 5))  # a star's key on a circle
+    assert 'unknown key pattern.points: [pattern] with kind = "circle" takes kind,' in msg
 
 
 def test_unknown_top_level_table() -> None:
     msg = error_of(with_change("physics", {"x": 1}))
-    assert "physics" in msg and "unknown key" in msg
+    assert msg.startswith("test.toml: unknown key physics: the top level takes name, seed,")
 
 
 def test_wrong_type() -> None:
     msg = error_of(with_change("sph.h", "one"))
-    assert "sph.h" in msg and "number" in msg
+    assert msg == "test.toml: sph.h must be a number, got 'one'"
+    assert error_of(with_change("sph", 3)) == "test.toml: sph must be a table, got 3"
+    assert "swarm.count must be an integer, got 1.5" in error_of(with_change("swarm.count", 1.5))
 
 
 def test_wrong_range() -> None:
     msg = error_of(with_change("sph.h", -1.0))
-    assert "sph.h" in msg and "greater than 0" in msg
+    assert msg == "test.toml: sph.h must be greater than 0, got -1.0"
     msg = error_of(with_change("network.loss", 2.0))
-    assert "network.loss" in msg and "less than or equal to 1" in msg
+    assert msg == "test.toml: network.loss must be less than or equal to 1, got 2.0"
+    msg = error_of(with_change("sph.h", float("inf")))
+    assert msg == "test.toml: sph.h must be a finite number, got inf"
 
 
 def test_missing_required_key() -> None:
     data = copy.deepcopy(BASE)
     del data["pattern"]["radius"]
     msg = error_of(data)
-    assert "pattern.radius" in msg and "missing" in msg
+    assert msg == "test.toml: required key pattern.radius is missing"
 
 
 def test_bad_enum_names_choices() -> None:
     msg = error_of(with_change("sph.density", "magic"))
-    assert "sph.density" in msg and "summation" in msg
+    assert msg == "test.toml: sph.density must be one of summation, continuity, got 'magic'"
+    msg = error_of(with_change("field.order", 3))
+    assert msg == "test.toml: field.order must be one of 1, 2, got 3"
+
+
+def test_unknown_kind_says_the_kinds() -> None:
+    msg = error_of(with_change("pattern.kind", "square"))
+    assert msg == "test.toml: pattern.kind must be one of circle, star, polyline, got 'square'"
+    msg = error_of(with_change("swarm.start.kind", "gird"))
+    assert msg == (
+        "test.toml: swarm.start.kind must be one of grid, points, random, got 'gird' "
+        "(did you mean grid?)"
+    )
+
+
+def test_missing_kind_says_which_key_and_its_values() -> None:
+    start = {"origin": [2, 16], "rows": 9, "cols": 9}
+    msg = error_of(with_change("swarm.start", start))
+    assert msg == "test.toml: required key swarm.start.kind is missing: one of grid, points, random"
+    msg = error_of(with_change("swarm.start", 3))
+    assert msg == "test.toml: swarm.start must be a table, got 3"
+
+
+def test_errors_inside_one_element_are_one_message() -> None:
+    # Pydantic reports each of the four vertices (domain.obstacles.0.0 .. 0.3).
+    msg = error_of(with_change("domain.obstacles", [[1, 2, 3, 4]]))
+    assert msg == (
+        "test.toml: domain.obstacles[0] must be a list of at least 3 points [x, y], "
+        "got [1, 2, 3, 4]"
+    )
+    msg = error_of(with_change("domain.obstacles", [[[1, 2], [3, 4]]]))
+    assert msg.endswith(
+        "domain.obstacles[0] must be a list of at least 3 points [x, y], got [[1, 2], [3, 4]]"
+    )
+    msg = error_of(with_change("pattern.center", [1, "a"]))
+    assert msg == "test.toml: pattern.center must be a point [x, y] of finite numbers, got [1, 'a']"
+    start = {"kind": "random", "region": [[1, 2]]}
+    msg = error_of(with_change("swarm.start", start))
+    assert (
+        msg == "test.toml: swarm.start.region must be two points [[x0, y0], [x1, y1]], got [[1, 2]]"
+    )
+
+
+def test_fault_keys_are_written_as_in_toml() -> None:
+    """faults[i] everywhere (pydantic says faults.0 and faults.0.kill)."""
+    faults = [
+        {"kind": "kill", "at": 1.0, "robots": [1]},
+        {"kind": "kill", "at": 1.0, "robots": ["a", -1]},
+        {"kind": "freeze", "at": 1.0, "robots": [2]},
+    ]
+    msg = error_of(copy.deepcopy(BASE) | {"faults": faults})
+    assert msg.splitlines() == [
+        "test.toml: faults[1].robots must be a list of integers >= 0, got ['a', -1]",
+        "test.toml: required key faults[2].duration is missing",
+    ]
+    faults = [{"kind": "kill", "at": 1.0, "robots": [1], "fraction": 0.1}]
+    msg = error_of(copy.deepcopy(BASE) | {"faults": faults})
+    assert msg == "test.toml: faults[0]: give exactly one of robots = [slots] or fraction"
+    msg = error_of(copy.deepcopy(BASE) | {"faults": [{"kind": "kill", "at": 1.0, "robots": [81]}]})
+    assert msg.startswith("test.toml: faults[0].robots: slot 81 does not exist")
+
+
+def test_a_validator_message_gets_its_full_key() -> None:
+    star = {"kind": "star", "center": [30, 20], "outer_radius": 4, "inner_radius": 5}
+    msg = error_of(with_change("pattern", star))
+    assert msg == "test.toml: pattern.inner_radius must be smaller than outer_radius"
+    line = {"kind": "polyline", "points": [[26, 20], [34, 20]], "closed": True}
+    msg = error_of(with_change("pattern", line))
+    assert (
+        msg
+        == "test.toml: pattern.points: a closed polyline (closed = true) needs at least 3 points"
+    )
+
+
+def test_every_problem_is_one_line_naming_the_source() -> None:
+    data = with_change("sph.hh", 1, with_change("network.loss", 2.0))
+    data["pattern"]["kind"] = "square"
+    lines = error_of(data).splitlines()
+    assert len(lines) == 3
+    assert all(line.startswith("test.toml: ") for line in lines)
+
+
+def test_the_error_type_is_light_and_one() -> None:
+    assert ScenarioError is errors.ScenarioError
+    assert issubclass(ScenarioError, ValueError)
+
+
+# ------------------------------------------------------------ lines in the TOML file
+
+TRICKY = """\
+# a comment [not.a.table]
+name = "x"
+"quoted key" = 1
+sph.h = 1.0
+
+[domain]
+outer = [[0, 0], [40, 0], [40, 40], [0, 40]]
+obstacles = [
+    [[15.5, 16], [18.5, 16], [18.5, 24], [15.5, 24]],  # one, [[faults]] not a header
+    [[1, 2], [3, 4], [5, 6]],
+]
+note = \"\"\"
+[fake]
+x = 1
+\"\"\"
+tricky = "a # not a comment ["
+
+[[faults]]
+kind = "kill"
+
+[[faults]]
+kind = "freeze"
+robots = [1,
+  2]
+"""
+
+
+def test_key_lines_of_a_tricky_file() -> None:
+    lines = tomlkeys.key_lines(TRICKY)
+    assert tomllib.loads(TRICKY)  # it is valid TOML
+    assert lines[("name",)] == 2
+    assert lines[("quoted key",)] == 3
+    assert lines[("sph", "h")] == 4
+    assert lines[("domain",)] == 6
+    assert lines[("domain", "obstacles")] == 8
+    assert lines[("domain", "obstacles", 0)] == 9
+    assert lines[("domain", "obstacles", 1)] == 10
+    assert lines[("domain", "note")] == 12
+    assert lines[("domain", "tricky")] == 16
+    assert ("fake",) not in lines and ("domain", "x") not in lines
+    assert ("not", "a", "table") not in lines
+    assert lines[("faults", 0)] == 18 and lines[("faults", 0, "kind")] == 19
+    assert lines[("faults", 1)] == 21 and lines[("faults", 1, "robots")] == 23
+    assert lines[("faults", 1, "robots", 1)] == 24
+    assert not any(k[0] == "faults" and len(k) > 1 and k[1] == 2 for k in lines)
+
+
+def test_line_of_falls_back_to_the_enclosing_key_or_none() -> None:
+    lines = tomlkeys.key_lines(TRICKY)
+    assert tomlkeys.line_of(lines, ("domain", "safety_margin")) == 6  # missing: its table
+    assert tomlkeys.line_of(lines, ("faults", 1, "duration")) == 21
+    assert tomlkeys.line_of(lines, ("time", "dt")) is None  # no [time]: no guess
+
+
+def test_key_text() -> None:
+    assert tomlkeys.key_text(("faults", 1, "robots")) == "faults[1].robots"
+    assert tomlkeys.key_text(("domain", "obstacles", 0)) == "domain.obstacles[0]"
+    assert tomlkeys.key_text(("a b", "c")) == '"a b".c'
+    assert tomlkeys.split_key_text("faults[0].robots: slot 9") == (
+        ("faults", 0, "robots"),
+        ": slot 9",
+    )
+    assert tomlkeys.split_key_text("(x) y") is None
+
+
+def test_file_errors_give_the_line(tmp_path: Path) -> None:
+    text = FIG3.read_text()
+    text = text.replace('kind = "circle"', 'kind = "square"').replace("mass = ", "mas = ")
+    file = tmp_path / "scen.toml"
+    lines = file_error(tmp_path, text).splitlines()
+    assert lines == [
+        f"{file}:{line_with(text, 'square')}: pattern.kind must be one of circle, star, "
+        "polyline, got 'square'",
+        f"{file}:{line_with(text, 'mas =')}: unknown key sph.mas (did you mean sph.mass?)",
+    ]
+    # A missing key: the line of its table; inside an inline table: the table's line.
+    text = FIG3.read_text().replace("radius = 4.5\n", "")
+    msg = file_error(tmp_path, text)
+    assert msg == f"{file}:{line_with(text, '[pattern]')}: required key pattern.radius is missing"
+    text = FIG3.read_text().replace('kind = "grid", ', "")
+    assert file_error(tmp_path, text) == (
+        f"{file}:{line_with(text, 'start =')}: required key swarm.start.kind is missing: "
+        "one of grid, points, random"
+    )
+
+
+def test_geometry_errors_give_the_line(tmp_path: Path) -> None:
+    text = FIG3.read_text().replace("band = 1.5", "band = 9.0")
+    msg = file_error(tmp_path, text)
+    where = f"{tmp_path / 'scen.toml'}:{line_with(text, 'band = 9.0')}"
+    assert msg.startswith(f"{where}: pattern.band: the pattern band")
+
+
+def test_not_toml_gives_the_line(tmp_path: Path) -> None:
+    msg = file_error(tmp_path, 'name = "x"\n[domain\n')
+    assert msg.startswith(f"{tmp_path / 'scen.toml'}:2: not valid TOML: ")
+
+
+# ------------------------------------------------------------- --set: blame the option
+
+
+def test_a_set_typo_blames_the_option() -> None:
+    key, value = parse_override("network.los=0.1")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(FIG3, {key: value}, blame={key: "--set network.los=0.1"})
+    assert str(info.value) == (
+        "--set network.los=0.1: unknown key network.los (did you mean network.loss?)"
+    )
+
+
+def test_a_bad_set_value_blames_the_option() -> None:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(FIG3, {"network.loss": 1.5})  # no blame given: said as --set
+    assert str(info.value) == (
+        "--set network.loss=1.5: network.loss must be less than or equal to 1, got 1.5"
+    )
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(FIG3, {"seed": -1}, blame={"seed": "--seed -1"})
+    assert str(info.value) == "--seed -1: seed must be greater than or equal to 0, got -1"
+    with pytest.raises(ScenarioError) as info:  # a check across keys, on the --set key
+        load_scenario(FIG3, {"swarm.count": 100})
+    assert str(info.value).startswith("--set swarm.count=100: swarm.count: 100 robots but")
+
+
+def test_an_error_a_set_only_contributed_to_names_both(tmp_path: Path) -> None:
+    msg = file_error(tmp_path, FIG3.read_text(), {"pattern.radius": 15.0})
+    band = line_with(FIG3.read_text(), "band =")
+    assert msg.startswith(f"{tmp_path / 'scen.toml'}:{band} (with --set pattern.radius=15.0): ")
+    assert "pattern.band: the pattern band leaves the domain" in msg
+
+
+def test_set_syntax_errors_name_the_option() -> None:
+    with pytest.raises(ScenarioError, match=r"^--set network\.loss: expected KEY=VALUE"):
+        parse_override("network.loss")
+    with pytest.raises(ScenarioError, match=r"^--set =3: no key before '='"):
+        parse_override("=3")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(FIG3, {"swarm.count.x": 1})
+    assert str(info.value) == (
+        "--set swarm.count.x=1: swarm.count is not a table (it is 81), so it has no key x"
+    )
+    with pytest.raises(ScenarioError, match=r"^--set network\.\.loss=0\.1: 'network\.\.loss' is"):
+        load_scenario(FIG3, {"network..loss": 0.1})
+
+
+def test_a_value_that_is_no_toml_is_a_string() -> None:
+    assert parse_override("sph.density=continuity") == ("sph.density", "continuity")
+    assert parse_override("control.max_speed=2") == ("control.max_speed", 2)
+
+
+# ------------------------------------------------------------------- the time step
+
+
+def test_shipped_scenarios_are_within_the_cfl_limit() -> None:
+    for path in SCENARIOS:
+        scn = load_scenario(path, check_cfl=True)
+        assert cfl_problem(scn) is None, path.stem
+        assert scn.time.dt <= scn.dt_limit, path.stem
+
+
+def test_cfl_limit_is_a_quarter_h_over_c0() -> None:
+    scn = scenario_from_dict(BASE)
+    assert scn.sound_speed0 == pytest.approx(10.0)  # c0 = 10 v_max, v_max = 1
+    assert scn.dt_limit == pytest.approx(0.025)
+    slow = scenario_from_dict(with_change("control.c2", 0.5, with_change("sph.h", 0.8)))
+    assert slow.dt_limit == pytest.approx(0.25 * 0.8 / 20.0)
+
+
+def test_a_time_step_beyond_the_cfl_limit_is_an_error(tmp_path: Path) -> None:
+    text = FIG3.read_text().replace("dt = 0.01", "dt = 0.5")
+    msg = file_error(tmp_path, text, check_cfl=True)
+    assert msg.startswith(
+        f"{tmp_path / 'scen.toml'}:{line_with(text, 'dt = 0.5')}: time.dt = 0.5 s exceeds "
+        "the CFL limit 0.25 h / c0 = 0.025 s (h = 1 m, c0 = sqrt(200 g max_depth) = 10 m/s)"
+    )
+    assert msg.endswith("use time.dt <= 0.025 or pass --allow-unstable")
+    (tmp_path / "ok.toml").write_text(text)
+    assert load_scenario(tmp_path / "ok.toml").time.dt == 0.5  # unchecked when not asked
+    assert "exceeds the CFL limit" in str(cfl_problem(load_scenario(tmp_path / "ok.toml")))
+
+
+def test_the_cfl_error_blames_the_set_that_caused_it() -> None:
+    with pytest.raises(ScenarioError, match=r"^--set time\.dt=0\.03: time\.dt = 0\.03 s exceeds"):
+        load_scenario(FIG3, {"time.dt": 0.03}, check_cfl=True)
+    # c0 doubles with c1 / c2: the limit halves below dt = 0.01 for c2 = 0.2.
+    with pytest.raises(ScenarioError, match=r"^--set control\.c2=0\.2: time\.dt = 0\.01 s"):
+        load_scenario(FIG3, {"control.c2": 0.2}, check_cfl=True)
+
+
+def test_the_documented_limit_itself_is_allowed() -> None:
+    scn = load_scenario(FIG3, {"time.dt": 0.025}, check_cfl=True)
+    assert cfl_problem(scn) is None
+    assert cfl_problem(load_scenario(FIG3, {"time.dt": 0.0251})) is not None
+
+
+# ------------------------------------------------------------ shipped scenarios by name
+
+
+def test_a_shipped_scenario_is_found_by_name(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert find_scenario("fig3_circle_obstacle") == scenarios.path("fig3_circle_obstacle")
+    assert find_scenario("fig4_star.toml") == scenarios.path("fig4_star")
+    assert load_scenario("fig3_offset").name == "fig3_offset"
+    assert scenarios.names() == [p.stem for p in SCENARIOS]
+
+
+def test_an_existing_path_wins_over_a_shipped_name(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    mine = FIG3.read_text().replace('name = "fig3_circle_obstacle"', 'name = "mine"')
+    (tmp_path / "fig3_circle_obstacle").write_text(mine)
+    assert load_scenario("fig3_circle_obstacle").name == "mine"
+
+
+def test_an_unknown_name_lists_the_shipped_scenarios(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("fig3_circle")
+    assert str(info.value) == (
+        "fig3_circle: no such scenario file, nor a shipped scenario of that name (shipped: "
+        + ", ".join(p.stem for p in SCENARIOS)
+        + ")"
+    )
+    with pytest.raises(ScenarioError, match=r"^sub/fig3_circle_obstacle: no such scenario"):
+        load_scenario("sub/fig3_circle_obstacle")  # a path is never taken for a name
 
 
 def test_self_intersecting_outer_polygon() -> None:
@@ -220,7 +567,10 @@ def test_band_capacity_of_shipped_scenarios() -> None:
         d0_sq = scn.sph.mass / scn.sph.rho0
         if scn.swarm.start.kind == "grid":
             assert scn.swarm.start.spacing**2 == pytest.approx(d0_sq, rel=0.01), path.stem
-        cap = 2 * scn.pattern.band * geometry.curve_length(scn) / (scn.swarm.count * d0_sq)
+        assert scn.rest_spacing**2 == pytest.approx(d0_sq)
+        capacity = geometry.band_capacity(scn)
+        assert capacity == pytest.approx(2 * scn.pattern.band * geometry.curve_length(scn) / d0_sq)
+        cap = capacity / scn.swarm.count
         assert 0.6 <= cap <= 0.85, (path.stem, cap)
 
 
