@@ -156,7 +156,7 @@ def test_a_bad_value_fails_before_any_run(tmp_path: Path) -> None:
     done = fluidswarm(*sweep_args(out, "--set", "network.loss=0,0.5,1.5"))
     assert done.returncode == 2
     assert "network.loss=1.5" in done.stderr  # the cell
-    assert "network.loss: Input should be less than or equal to 1" in done.stderr  # the key
+    assert "network.loss must be less than or equal to 1, got 1.5" in done.stderr  # the key
     assert not out.exists()
 
 

@@ -1,16 +1,32 @@
-"""The scenario options that `fluidswarm run` and `fluidswarm deploy` share: `--set
-KEY=VALUE` (repeatable) and `--seed`, and the scenario they resolve to."""
+"""The scenario options of every command that runs or checks a scenario (`fluidswarm
+run`, `sweep`, `deploy`, `validate`): the scenario argument (a file, or the name of a
+shipped scenario), `--set KEY=VALUE` (repeatable), `--seed` and `--allow-unstable`, and
+the scenario they resolve to."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
-from fluidswarm.common.scenario import Scenario, load_scenario, parse_override
+from fluidswarm.common.scenario import Scenario, cfl_problem, load_scenario, parse_override
+
+SCENARIO_HELP = "scenario TOML file, or the name of a shipped scenario (e.g. fig3_circle_obstacle)"
+"""The scenario argument's help (load_scenario takes a shipped scenario's name too)."""
+
+
+def add_allow_unstable(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--allow-unstable",
+        action="store_true",
+        help="accept a time.dt beyond the CFL limit 0.25 h / c0 (a warning instead of an "
+        "error; the SPH integration is then unstable)",
+    )
 
 
 def add_scenario_options(parser: argparse.ArgumentParser, example: str) -> None:
-    """--seed and --set (into args.overrides); `example` shows a --set in the help."""
+    """--seed, --set (into args.overrides) and --allow-unstable; `example` shows a --set
+    in the help."""
     parser.add_argument("--seed", type=int, help="run seed (overrides the scenario's)")
     parser.add_argument(
         "--set",
@@ -20,12 +36,27 @@ def add_scenario_options(parser: argparse.ArgumentParser, example: str) -> None:
         metavar="KEY=VALUE",
         help=f"override a scenario key, e.g. --set {example} (repeatable)",
     )
+    add_allow_unstable(parser)
 
 
 def resolve(args: argparse.Namespace, **fixed: Any) -> Scenario:
     """args.scenario with the --set overrides, --seed and the `fixed` dotted keys
-    (which the command sets itself, e.g. swarm.count), validated."""
-    overrides = dict(parse_override(text) for text in args.overrides)
+    (which the command sets itself, e.g. swarm.count), validated. An error names the
+    option it comes from; a time step beyond the CFL limit is one, unless
+    --allow-unstable, which prints a warning instead."""
+    command = f"fluidswarm {getattr(args, 'command', None) or 'run'}"
+    overrides: dict[str, Any] = {}
+    blame: dict[str, str] = {}
+    for text in args.overrides:
+        key, value = parse_override(text)
+        overrides[key], blame[key] = value, f"--set {text}"
     if args.seed is not None:
-        overrides["seed"] = args.seed
-    return load_scenario(args.scenario, overrides | fixed)
+        overrides["seed"], blame["seed"] = args.seed, f"--seed {args.seed}"
+    for key, value in fixed.items():
+        overrides[key], blame[key] = value, f"{key} = {value!r} (set by {command})"
+    allow = bool(getattr(args, "allow_unstable", False))
+    scn = load_scenario(args.scenario, overrides, blame=blame, check_cfl=not allow)
+    problem = cfl_problem(scn)
+    if problem is not None:
+        print(f"{command}: warning: {problem} (--allow-unstable)", file=sys.stderr)
+    return scn

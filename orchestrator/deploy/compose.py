@@ -214,6 +214,8 @@ def run_options(args: argparse.Namespace) -> str:
         options.append(f"--deadline {args.deadline:g}")
     if args.time_scale is not None:
         options.append(f"--time-scale {args.time_scale:g}")
+    if args.allow_unstable:  # the orchestrator checks the resolved scenario again
+        options.append("--allow-unstable")
     return " ".join(options)
 
 

@@ -41,7 +41,14 @@ from typing import Any
 
 from tqdm import tqdm
 
-from fluidswarm.common.scenario import ScenarioError, load_scenario, parse_override
+from fluidswarm.common.scenario import (
+    ScenarioError,
+    cfl_problem,
+    find_scenario,
+    load_scenario,
+    parse_override,
+)
+from fluidswarm.orchestrator.commands.options import SCENARIO_HELP, add_allow_unstable
 from fluidswarm.orchestrator.lab.record import read_status, write_json
 
 ENGINES = ("inproc", "processes")
@@ -223,12 +230,13 @@ def expand(axes: list[Axis], seeds: list[int]) -> list[Cell]:
     return cells
 
 
-def resolved_toml(scenario: Path, cell: Cell) -> str:
+def resolved_toml(scenario: Path, cell: Cell, check_cfl: bool = False) -> str:
     """The cell's resolved scenario as `fluidswarm run` will write it (ScenarioError
-    naming the cell and the key if a value is not valid)."""
+    naming the cell, the --set and the key if a value is not valid)."""
     overrides = dict(parse_override(o) for o in cell.overrides) | {"seed": cell.seed}
+    blame = {parse_override(o)[0]: f"--set {o}" for o in cell.overrides}
     try:
-        return load_scenario(scenario, overrides).to_toml()
+        return load_scenario(scenario, overrides, blame=blame, check_cfl=check_cfl).to_toml()
     except ScenarioError as err:
         raise ScenarioError(f"cell {cell.name}: {err}") from None
 
@@ -271,6 +279,7 @@ def cell_argv(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespa
         "--record-every",
         str(args.record_every),
         "--quiet",
+        *(["--allow-unstable"] if args.allow_unstable else []),
         *sets,
     ]
 
@@ -381,7 +390,7 @@ def run_cells(
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "scenario", type=Path, nargs="?", help="scenario TOML file (not with --report-only)"
+        "scenario", type=Path, nargs="?", help=f"{SCENARIO_HELP} (not with --report-only)"
     )
     parser.add_argument("--out", type=Path, required=True, help="sweep directory")
     parser.add_argument(
@@ -420,6 +429,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="only rewrite summary.csv and report.md from the cells in --out",
     )
+    add_allow_unstable(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -443,16 +453,21 @@ def main(args: argparse.Namespace) -> int:
     if jobs < 1:
         raise ScenarioError(f"--jobs must be >= 1, got {jobs}")
 
-    scenario = args.scenario.resolve()
+    scenario = find_scenario(args.scenario).resolve()  # a shipped one by name, too
     axes = parse_axes(args.axes)
-    try:  # the scenario's name and seed (the first value of each axis, as a sample)
-        base = load_scenario(scenario, {a.key: a.values[0] for a in axes})
-    except ScenarioError as err:
-        first = " ".join(f"--set {a.key}={a.raw[0]}" for a in axes)
-        raise ScenarioError(f"{first}: {err}" if first else str(err)) from None
+    # The scenario's name and seed (the first value of each axis, as a sample).
+    base = load_scenario(
+        scenario,
+        {a.key: a.values[0] for a in axes},
+        blame={a.key: f"--set {a.key}={','.join(a.raw)}" for a in axes},
+        check_cfl=not args.allow_unstable,
+    )
+    if (problem := cfl_problem(base)) is not None:
+        print(f"fluidswarm sweep: warning: {problem} (--allow-unstable)", file=sys.stderr)
     seed_base = args.seed_base if args.seed_base is not None else base.seed
     cells = expand(axes, seed_list(seed_base, args.seeds))
-    expected = {c.name: resolved_toml(scenario, c) for c in cells}  # fails before any run
+    check = not args.allow_unstable
+    expected = {c.name: resolved_toml(scenario, c, check) for c in cells}  # fails before any run
 
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / SWEEP_JSON, sweep_description(args, base.name, axes, seed_base, cells, jobs))
