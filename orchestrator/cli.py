@@ -1,7 +1,9 @@
 """The `fluidswarm` command: one subcommand per role or task.
 
 Subcommand modules are imported only when chosen, so `fluidswarm agent` never loads
-plotting or meshing code and `fluidswarm --help` stays fast.
+plotting or meshing code and `fluidswarm --help` stays fast. This module itself is the
+entry point of every robot process: it imports nothing heavy (no pydantic, shapely or
+scipy; tests/test_validate.py checks).
 """
 
 from __future__ import annotations
@@ -10,11 +12,15 @@ import argparse
 import importlib
 import sys
 
-from fluidswarm.common.scenario import ScenarioError
+from fluidswarm.common.errors import ScenarioError
 
 # name -> (module with configure(parser) and main(args), one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("fluidswarm.orchestrator.commands.run", "run a scenario and write a run record"),
+    "validate": (
+        "fluidswarm.orchestrator.commands.validate",
+        "check a scenario; print it resolved, with its derived quantities",
+    ),
     "sweep": (
         "fluidswarm.orchestrator.lab.sweep",
         "run a grid of runs over scenario keys and seeds, and report",
@@ -46,8 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
             "Decentralised swarm emulator: robots as SPH particles steered by the "
             "normalised electric field of a FEM Laplace solution (Pimenta et al. 2007)."
         ),
-        epilog="Run 'fluidswarm COMMAND --help' for the options of one command.",
+        epilog="Run 'fluidswarm COMMAND --help' for the options of one command. A "
+        "SCENARIO is a TOML file or the name of a shipped scenario (fig3_circle_obstacle).",
     )
+    parser.add_argument("--version", action=_Version, nargs=0, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     chosen = _chosen(sys.argv[1:])
     for name, (module, helptext) in SUBCOMMANDS.items():
@@ -56,6 +64,21 @@ def build_parser() -> argparse.ArgumentParser:
             importlib.import_module(module).configure(p)
         p.set_defaults(_module=module)
     return parser
+
+
+class _Version(argparse.Action):
+    """--version, read from the installed package's metadata only when asked for
+    (importlib.metadata is not worth loading in every robot process)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            text = version("fluidswarm")
+        except PackageNotFoundError:  # run from a source tree that was never installed
+            text = "unknown (not installed)"
+        print(f"fluidswarm {text}")
+        parser.exit()
 
 
 def _chosen(argv: list[str]) -> str | None:
@@ -74,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(module.main(args) or 0)
     except ScenarioError as err:
-        print(f"fluidswarm {args.command}: {err}", file=sys.stderr)
+        for line in str(err).splitlines():  # one problem a line, each named by command
+            print(f"fluidswarm {args.command}: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"fluidswarm {args.command}: interrupted", file=sys.stderr)

@@ -1,0 +1,70 @@
+"""`fluidswarm validate`: check a scenario and show what it resolves to.
+
+    fluidswarm validate fig3_circle_obstacle
+    fluidswarm validate my.toml --set network.latency=3 --seed 7
+
+Prints the resolved scenario (TOML, every default filled in) and, as TOML comments
+after it, the quantities derived from it: the rest spacing, the band's capacity, the
+CFL limit and its margin, the radio range in h, the beacon age against the latency,
+the tick count. The output is itself a valid scenario file. Exit status 0 if the
+scenario is valid, 2 with the error otherwise (as every command).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fluidswarm.common.scenario import Scenario, cfl_problem
+from fluidswarm.orchestrator.commands.options import (
+    SCENARIO_HELP,
+    add_scenario_options,
+    resolve,
+)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", type=Path, help=SCENARIO_HELP)
+    add_scenario_options(parser, "network.latency=3")
+
+
+def main(args: argparse.Namespace) -> int:
+    print(report(resolve(args)))
+    return 0
+
+
+def report(scn: Scenario) -> str:
+    """The resolved scenario as TOML, then its derived quantities as comments."""
+    lines = ["# the resolved scenario: every default filled in", scn.to_toml().rstrip(), ""]
+    lines.append("# derived quantities")
+    lines.extend(f"# {line}" for line in derived(scn))
+    return "\n".join(lines)
+
+
+def derived(scn: Scenario) -> list[str]:
+    """What the keys imply, one line each (docs/scenarios.md)."""
+    from fluidswarm.common.geometry import band_capacity  # shapely: only once validated
+
+    h, dt = scn.sph.h, scn.time.dt
+    d0 = scn.rest_spacing
+    capacity = band_capacity(scn)
+    margin = scn.dt_limit / dt
+    network = scn.network
+    beacons = (
+        "; ".join(f"warning: {w}" for w in network.warnings())
+        or "every beacon is released before it is forgotten"
+    )
+    return [
+        f"rest spacing   d0 = sqrt(mass / rho0) = {d0:.4g} m = {d0 / h:.4g} h",
+        f"band capacity  2 band L / d0^2 = {capacity:.1f} robots for swarm.count = "
+        f"{scn.swarm.count} (capacity / count = {capacity / scn.swarm.count:.2f}; the shipped "
+        'scenarios use 0.6-0.85, docs/scenarios.md "Band capacity")',
+        f"CFL limit      0.25 h / c0 = {scn.dt_limit:.4g} s (c0 = {scn.sound_speed0:.4g} m/s); "
+        f"time.dt = {dt:g} s: margin {margin:.3g}"
+        + ("" if cfl_problem(scn) is None else " (below 1: unstable, --allow-unstable)"),
+        f"comm_range     {scn.control.comm_range:g} m = {scn.control.comm_range / h:.4g} h "
+        "(the SPH kernel reaches 2 h)",
+        f"beacons        max_beacon_age {network.max_beacon_age} ticks, latency + jitter "
+        f"{network.latency + network.jitter} ticks: {beacons}",
+        f"ticks          {scn.ticks} (duration {scn.time.duration:g} s / dt {dt:g} s)",
+    ]

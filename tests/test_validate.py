@@ -1,0 +1,268 @@
+"""`fluidswarm validate` and the scenario surface of every command: the resolved scenario
+and its derived quantities, errors in the user's words with exit status 2, --set
+blamed, the CFL limit and --allow-unstable, shipped scenarios by name, --version, and
+an entry point light enough for every robot process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tomllib
+from importlib.metadata import version
+from pathlib import Path
+
+import pytest
+
+from fluidswarm import scenarios
+from fluidswarm.common import geometry
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.commands import validate
+from fluidswarm.orchestrator.deploy import compose
+from fluidswarm.orchestrator.lab import sweep
+
+SHIPPED = ", ".join(scenarios.names())
+
+
+def fluidswarm(cwd: Path, *argv: str) -> subprocess.CompletedProcess:
+    """The command as a user runs it, from `cwd` (not the checkout)."""
+    return subprocess.run(
+        [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def main(monkeypatch: pytest.MonkeyPatch, *argv: str) -> int:
+    """cli.main in this process (it rewrites sys.argv, which is put back after)."""
+    monkeypatch.setattr(sys, "argv", ["fluidswarm"])
+    return cli.main(list(argv))
+
+
+def unstable_file(tmp_path: Path) -> Path:
+    path = tmp_path / "unstable.toml"
+    path.write_text(scenarios.path("fig3_circle_obstacle").read_text().replace("0.01", "0.5"))
+    return path
+
+
+# ----------------------------------------------------------------------- validate
+
+
+def test_validate_by_name_prints_the_resolved_scenario_and_derived_quantities(
+    tmp_path: Path,
+) -> None:
+    done = fluidswarm(tmp_path, "validate", "fig3_circle_obstacle")
+    assert done.returncode == 0, done.stderr
+    scn = load_scenario(scenarios.path("fig3_circle_obstacle"))
+    assert tomllib.loads(done.stdout) == scn.to_dict()  # valid TOML, every default in it
+    assert "mass = 1500.0" in done.stdout and "eta = 0.1" in done.stdout
+    derived = [line for line in done.stdout.splitlines() if line.startswith("# ")]
+    text = "\n".join(derived)
+    assert "d0 = sqrt(mass / rho0) = 1.225 m = 1.225 h" in text
+    capacity = geometry.band_capacity(scn)
+    assert f"2 band L / d0^2 = {capacity:.1f} robots for swarm.count = 81" in text
+    assert "0.25 h / c0 = 0.025 s (c0 = 10 m/s); time.dt = 0.01 s: margin 2.5" in text
+    assert "comm_range     2 m = 2 h" in text
+    assert "max_beacon_age 5 ticks, latency + jitter 0 ticks" in text
+    assert "ticks          10000 " in text
+
+
+def test_derived_quantities_follow_the_keys() -> None:
+    scn = load_scenario(
+        scenarios.path("fig4_star"),
+        {"network.latency": 5, "control.comm_range": 3.0, "time.duration": 1.0},
+    )
+    lines = validate.derived(scn)
+    cfl = next(line for line in lines if line.startswith("CFL"))
+    assert "0.25 h / c0 = 0.0125 s (c0 = 20 m/s)" in cfl and "margin 1.25" in cfl
+    assert "unstable" not in cfl
+    assert any("comm_range     3 m = 3 h" in line for line in lines)
+    beacons = next(line for line in lines if line.startswith("beacons"))
+    assert "warning: " in beacons and "hear nothing" in beacons  # Network.warnings()
+    assert any(line.startswith("ticks          100 ") for line in lines)
+    band = next(line for line in lines if line.startswith("band capacity"))
+    want = 2 * scn.pattern.band * geometry.curve_length(scn) / (scn.sph.mass / scn.sph.rho0)
+    assert f"= {want:.1f} robots" in band
+    assert math.isclose(scn.rest_spacing, math.sqrt(1.5))
+
+
+def test_validate_refuses_a_bad_file_with_status_2_and_one_line_per_problem(
+    tmp_path: Path,
+) -> None:
+    bad = tmp_path / "bad.toml"
+    text = scenarios.path("fig3_circle_obstacle").read_text()
+    bad.write_text(text.replace('"circle"', '"square"').replace("mass =", "mas ="))
+    done = fluidswarm(tmp_path, "validate", str(bad))
+    assert done.returncode == 2
+    assert done.stdout == ""
+    lines = done.stderr.splitlines()
+    assert len(lines) == 2
+    assert lines[0].startswith(f"fluidswarm validate: {bad}:")
+    assert lines[0].endswith(": pattern.kind must be one of circle, star, polyline, got 'square'")
+    assert lines[1].endswith(": unknown key sph.mas (did you mean sph.mass?)")
+
+
+def test_a_set_typo_is_blamed_on_the_option(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(monkeypatch, "validate", "fig3_circle_obstacle", "--set", "network.los=0.1")
+    assert rc == 2
+    assert capsys.readouterr().err == (
+        "fluidswarm validate: --set network.los=0.1: unknown key network.los "
+        "(did you mean network.loss?)\n"
+    )
+    rc = main(monkeypatch, "validate", "fig3_circle_obstacle", "--set", "network.loss=2")
+    assert rc == 2
+    assert capsys.readouterr().err == (
+        "fluidswarm validate: --set network.loss=2: network.loss must be less than or equal "
+        "to 1, got 2\n"
+    )
+    rc = main(monkeypatch, "validate", "fig3_circle_obstacle", "--seed", "-3")
+    assert rc == 2
+    assert "--seed -3: seed must be greater than or equal to 0" in capsys.readouterr().err
+
+
+def test_a_time_step_beyond_the_cfl_limit_is_an_error_unless_allowed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = unstable_file(tmp_path)
+    assert main(monkeypatch, "validate", str(path)) == 2
+    out = capsys.readouterr()
+    assert out.out == ""
+    assert f"fluidswarm validate: {path}:" in out.err
+    assert "time.dt = 0.5 s exceeds the CFL limit 0.25 h / c0 = 0.025 s" in out.err
+    assert out.err.rstrip().endswith("or pass --allow-unstable")
+
+    assert main(monkeypatch, "validate", str(path), "--allow-unstable") == 0
+    out = capsys.readouterr()
+    assert out.err.startswith("fluidswarm validate: warning: time.dt = 0.5 s exceeds the CFL")
+    assert tomllib.loads(out.out)["time"]["dt"] == 0.5
+    assert "margin 0.05 (below 1: unstable, --allow-unstable)" in out.out
+
+
+def test_a_set_that_breaks_the_cfl_limit_is_blamed(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(monkeypatch, "validate", "fig4_star", "--set", "time.dt=0.02")
+    assert rc == 2
+    assert capsys.readouterr().err.startswith(
+        "fluidswarm validate: --set time.dt=0.02: time.dt = 0.02 s exceeds the CFL limit "
+        "0.25 h / c0 = 0.0125 s"
+    )
+
+
+# -------------------------------------------------- every command that takes a scenario
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "deploy", "validate"])
+def test_allow_unstable_is_an_option_of(
+    command: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(monkeypatch, command, "--help")
+    assert info.value.code == 0
+    assert "--allow-unstable" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "fig3_circle", "--out", "o"],
+        ["sweep", "fig3_circle", "--out", "o"],
+        ["deploy", "fig3_circle", "--robots", "2"],
+        ["validate", "fig3_circle"],
+        ["field", "fig3_circle", "--sample", "in.csv", "--out", "o.csv"],
+        ["fieldsvc", "fig3_circle"],
+    ],
+    ids=lambda a: a[0],
+)
+def test_an_unknown_scenario_name_lists_the_shipped_ones(
+    argv: list[str],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(monkeypatch, *argv) == 2
+    assert capsys.readouterr().err == (
+        f"fluidswarm {argv[0]}: fig3_circle: no such scenario file, nor a shipped scenario "
+        f"of that name (shipped: {SHIPPED})\n"
+    )
+    assert not (tmp_path / "o").exists()
+
+
+def test_run_takes_a_shipped_scenario_by_name(tmp_path: Path) -> None:
+    tiny = ["--set", "swarm.count=4", "--set", "time.duration=0.05", "--quiet"]
+    done = fluidswarm(tmp_path, "run", "fig3_circle_obstacle", "--out", "rec", *tiny)
+    assert done.returncode == 0, done.stderr
+    resolved = tomllib.loads((tmp_path / "rec" / "scenario.toml").read_text())
+    assert (resolved["name"], resolved["swarm"]["count"]) == ("fig3_circle_obstacle", 4)
+
+
+def test_field_takes_a_shipped_scenario_by_name(tmp_path: Path) -> None:
+    (tmp_path / "in.csv").write_text("x,y\n30,20\n5,20\n")
+    done = fluidswarm(tmp_path, "field", "fig2_field", "--sample", "in.csv", "--out", "out.csv")
+    assert done.returncode == 0, done.stderr
+    assert len((tmp_path / "out.csv").read_text().splitlines()) == 3  # header and 2 points
+
+
+def test_sweep_refuses_an_unstable_cell_before_any_run(tmp_path: Path) -> None:
+    out = tmp_path / "sw"
+    argv = ["sweep", "fig3_circle_obstacle", "--set", "time.dt=0.01,0.5", "--out", str(out)]
+    done = fluidswarm(tmp_path, *argv)
+    assert done.returncode == 2
+    assert "--set time.dt=0.5: time.dt = 0.5 s exceeds the CFL limit" in done.stderr
+    assert not out.exists()
+
+
+def test_sweep_and_deploy_pass_allow_unstable_on_to_their_runs(tmp_path: Path) -> None:
+    cell = sweep.expand(sweep.parse_axes(["time.dt=0.5"]), [1])[0]
+    args = argparse.Namespace(engine="inproc", record_every=10, allow_unstable=True)
+    assert "--allow-unstable" in sweep.cell_argv(tmp_path / "s.toml", cell, tmp_path, args)
+    args.allow_unstable = False
+    assert "--allow-unstable" not in sweep.cell_argv(tmp_path / "s.toml", cell, tmp_path, args)
+    args = argparse.Namespace(deadline=None, time_scale=None, allow_unstable=True)
+    assert compose.run_options(args).split() == ["--quiet", "--allow-unstable"]
+    args.allow_unstable = False
+    assert compose.run_options(args).split() == ["--quiet"]
+
+
+# ------------------------------------------------------------------ the entry point
+
+
+def test_version(tmp_path: Path) -> None:
+    done = fluidswarm(tmp_path, "--version")
+    assert done.returncode == 0
+    assert done.stdout == f"fluidswarm {version('fluidswarm')}\n"
+
+
+HEAVY = ("pydantic", "shapely", "scipy")
+
+
+@pytest.mark.parametrize(
+    "code",
+    [
+        "import fluidswarm.orchestrator.cli",
+        "from fluidswarm.orchestrator import cli\ntry:\n    cli.main(['--version'])\n"
+        "except SystemExit:\n    pass",
+    ],
+    ids=["import", "--version"],
+)
+def test_the_entry_point_loads_no_pydantic_shapely_or_scipy(code: str, tmp_path: Path) -> None:
+    """Every robot process starts in orchestrator/cli.py: it must stay light."""
+    done = subprocess.run(
+        [sys.executable, "-c", f"{code}\nimport json, sys\nprint(json.dumps(sorted(sys.modules)))"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    loaded = json.loads(done.stdout.strip().splitlines()[-1])
+    assert "fluidswarm.orchestrator.cli" in loaded
+    assert "fluidswarm.common.errors" in loaded  # ScenarioError, from its light module
+    assert not [m for m in loaded if m.split(".")[0] in HEAVY]
