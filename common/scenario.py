@@ -472,7 +472,7 @@ def load_scenario(
     said = {key: (blame or {}).get(key) or _set_text(key, v) for key, v in overrides.items()}
     for key, value in overrides.items():
         apply_override(data, key, value, said[key])
-    where = _Where(str(path), tomlkeys.key_lines(text), said)
+    where = _Where(str(path), text, said)
     try:
         scn = Scenario.model_validate(data)
     except ValidationError as err:
@@ -491,8 +491,8 @@ class _Where:
     a key above or below it), else the file and the key's line (when the scan found
     it), noting the overrides that were applied."""
 
-    def __init__(self, file: str, lines: dict[tomlkeys.KeyPath, int], said: dict[str, str]):
-        self.file, self.lines, self.said = file, lines, said
+    def __init__(self, file: str, source: str, said: dict[str, str]):
+        self.file, self.source, self.said = file, source, said
 
     def say(self, problem: Problem, related: list[tomlkeys.KeyPath] | None = None) -> str:
         keys = related or [problem.path]
@@ -503,7 +503,8 @@ class _Where:
         ]
         if culprits:
             return f"{', '.join(culprits)}: {problem.text}"
-        line = tomlkeys.line_of(self.lines, problem.path)
+        # The source is scanned only when there is an error to place.
+        line = tomlkeys.line_of(tomlkeys.key_lines(self.source), problem.path)
         where = f"{self.file}:{line}" if line is not None else self.file
         if self.said:
             where += f" (with {', '.join(self.said.values())})"

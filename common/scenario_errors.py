@@ -46,7 +46,7 @@ _BOUND_WORDS = {
     "less_than": ("lt", "less than"),
     "less_than_equal": ("le", "less than or equal to"),
 }
-_SHAPE_ERRORS = {"list_type", "tuple_type", "too_short", "too_long", "missing"}
+_SHAPE_ERRORS = {"list_type", "tuple_type", "too_short", "too_long"}
 
 
 @dataclass(frozen=True)
@@ -209,7 +209,7 @@ def _problem(error: dict[str, Any], root: type, data: Any) -> Problem:
     value = error.get("input")
     # An error inside the element's value (a vertex, a slot, a missing tuple item) is
     # said about the whole value: all such errors of one element give one message.
-    if _parts(inner) or (kind == "missing" and loc and isinstance(loc[-1], int)):
+    if _parts(inner):
         return Problem(path, f"{key} must be {_describe(node)}, got {shown(_lookup(data, path))}")
     if kind == "extra_forbidden":
         return Problem(path, _unknown_key(element, root))
@@ -236,7 +236,9 @@ def _problem(error: dict[str, Any], root: type, data: Any) -> Problem:
     if kind in _SHAPE_ERRORS and node is not None:
         return Problem(path, f"{key} must be {_describe(node)}, got {shown(value)}")
     if kind == "string_too_short":
-        return Problem(path, f"{key} must not be empty")
+        least = error.get("ctx", {}).get("min_length", 1)
+        words = "must not be empty" if least == 1 else f"must have at least {least} characters"
+        return Problem(path, f"{key} {words}")
     if kind == "string_pattern_mismatch":
         pattern = error.get("ctx", {}).get("pattern")
         words = (

@@ -293,6 +293,22 @@ def test_key_lines_of_a_tricky_file() -> None:
     assert not any(k[0] == "faults" and len(k) > 1 and k[1] == 2 for k in lines)
 
 
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_every_line_the_scan_gives_holds_its_key(path: Path) -> None:
+    """No guessed line: each recorded key is written on its line, and every table and
+    key of the file is found."""
+    text = path.read_text()
+    lines = tomlkeys.key_lines(text)
+    source = text.splitlines()
+    for key, line in lines.items():
+        name = next(p for p in reversed(key) if isinstance(p, str))
+        assert name in source[line - 1], (key, line)
+    data = tomllib.loads(text)
+    written = {(t, k) for t, v in data.items() if isinstance(v, dict) for k in v}
+    written |= {(t,) for t, v in data.items() if not isinstance(v, dict)}
+    assert written <= set(lines)
+
+
 def test_line_of_falls_back_to_the_enclosing_key_or_none() -> None:
     lines = tomlkeys.key_lines(TRICKY)
     assert tomlkeys.line_of(lines, ("domain", "safety_margin")) == 6  # missing: its table
