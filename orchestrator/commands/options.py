@@ -1,7 +1,7 @@
 """The scenario options of every command that runs or checks a scenario (`fluidswarm
-run`, `sweep`, `deploy`, `validate`): the scenario argument (a file, or the name of a
-shipped scenario), `--set KEY=VALUE` (repeatable), `--seed` and `--allow-unstable`, and
-the scenario they resolve to."""
+run`, `sweep`, `deploy`, `validate`): `--set KEY=VALUE` (repeatable), `--seed` and
+`--allow-unstable`, the help of the scenario argument (a file, or the name of a shipped
+scenario), and the scenario they resolve to."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ SCENARIO_HELP = "scenario TOML file, or the name of a shipped scenario (e.g. fig
 
 
 def add_allow_unstable(parser: argparse.ArgumentParser) -> None:
+    """--allow-unstable alone, for sweep, whose --set takes lists of values."""
     parser.add_argument(
         "--allow-unstable",
         action="store_true",
