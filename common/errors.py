@@ -1,15 +1,17 @@
-"""The errors a fluidswarm command reports to its user as a message, not a traceback.
-
-Light on purpose: every process imports this module (the robot processes included),
-so it imports nothing.
-"""
+"""The errors a fluidswarm command reports to its user as a message, not a traceback,
+kept apart from the scenario model and the emulation so that the `fluidswarm` entry
+point (which every robot process runs) can catch them without loading pydantic,
+shapely or zenoh."""
 
 from __future__ import annotations
 
 
 class ScenarioError(ValueError):
-    """A scenario or a command line that cannot be used. The message names the key (or
-    the option) and the problem."""
+    """A scenario (file, --set option or assignment) that cannot be used.
+
+    The message starts with where the problem is (the file and, where known, its line:
+    `scen.toml:12: ...`; or the option: `--set network.los=0.1: ...`), then names the key
+    as written in TOML and the problem; one line per problem."""
 
 
 class EmulationError(RuntimeError):
