@@ -29,8 +29,9 @@ fluidswarm sweep "$SCN" --seeds $SEEDS --out "$OUT/failure" \
 
 # The control period: robots compute every 1, 2, 5 and 10 ticks, the physics holds their
 # controls in between; max_beacon_age covers the longest period (a beacon must outlive
-# one control step). Deterministic: one seed.
+# one control step). Periods above 0.025 s are beyond the CFL limit (--allow-unstable):
+# that is the question. Deterministic: one seed.
 fluidswarm sweep "$SCN" --seeds 1 --out "$OUT/period" \
-    --set control.period=0.01,0.02,0.05,0.1 --set network.max_beacon_age=10
+    --set control.period=0.01,0.02,0.05,0.1 --set network.max_beacon_age=10 --allow-unstable
 
 echo "robustness study: $(( $(date +%s) - start )) s -> $OUT"

@@ -41,7 +41,15 @@ FinitePoint = tuple[FiniteFloat, FiniteFloat]
 
 CFL_NUMBER = 0.25
 """The time step's limit in units of h / c0 (docs/scenarios.md, [time])."""
-CFL_KEYS = ("time.dt", "sph.h", "sph.g", "sph.max_depth", "control.c1", "control.c2")
+CFL_KEYS = (
+    "time.dt",
+    "control.period",
+    "sph.h",
+    "sph.g",
+    "sph.max_depth",
+    "control.c1",
+    "control.c2",
+)
 """The keys the CFL limit depends on (c0 derives from c1, c2 and g when max_depth is
 not given)."""
 
@@ -428,16 +436,20 @@ class Scenario(_Model):
 
 def cfl_problem(scn: Scenario) -> str | None:
     """What is wrong with a time step beyond the CFL limit, or None if it is within.
-    (Not a model check: the physics tests integrate single robots at large steps, and a
-    run may take one knowingly with --allow-unstable.)"""
+    The step that matters is the control period (the robots' forces change only that
+    often; it is dt by default). (Not a model check: the physics tests integrate single
+    robots at large steps, and a run may take one knowingly with --allow-unstable.)"""
     limit = scn.dt_limit
-    if scn.time.dt <= limit * (1.0 + 1e-9):  # the documented limit itself is allowed
+    period = scn.control.period or scn.time.dt
+    step = max(scn.time.dt, period)
+    if step <= limit * (1.0 + 1e-9):  # the documented limit itself is allowed
         return None
+    key = "time.dt" if step == scn.time.dt else "control.period"
     return (
-        f"time.dt = {scn.time.dt:g} s exceeds the CFL limit {CFL_NUMBER:g} h / c0 = "
+        f"{key} = {step:g} s exceeds the CFL limit {CFL_NUMBER:g} h / c0 = "
         f"{limit:.4g} s (h = {scn.sph.h:g} m, c0 = sqrt(200 g max_depth) = "
         f"{scn.sound_speed0:.4g} m/s): the SPH pressure waves outrun the step and the "
-        "fluid blows up"
+        "fluid rings or blows up"
     )
 
 
@@ -506,8 +518,9 @@ def load_scenario(
     problem = cfl_problem(scn) if check_cfl else None
     if problem is not None:
         keys = [tuple(k.split(".")) for k in CFL_KEYS]
-        advice = f"{problem}; use time.dt <= {scn.dt_limit:.4g} or pass --allow-unstable"
-        raise ScenarioError(where.say(Problem(("time", "dt"), advice), keys))
+        key = problem.split(" ", 1)[0]
+        advice = f"{problem}; use {key} <= {scn.dt_limit:.4g} or pass --allow-unstable"
+        raise ScenarioError(where.say(Problem(tuple(key.split(".")), advice), keys))
     return scn
 
 

@@ -48,7 +48,9 @@ def derived(scn: Scenario) -> list[str]:
     h, dt = scn.sph.h, scn.time.dt
     d0 = scn.rest_spacing
     capacity = band_capacity(scn)
-    margin = scn.dt_limit / dt
+    period = scn.control.period or dt
+    step = max(dt, period)  # what the robots' forces change at
+    margin = scn.dt_limit / step
     network = scn.network
     beacons = (
         "; ".join(f"warning: {w}" for w in network.warnings())
@@ -60,7 +62,8 @@ def derived(scn: Scenario) -> list[str]:
         f"{scn.swarm.count} (capacity / count = {capacity / scn.swarm.count:.2f}; the shipped "
         'scenarios use 0.6-0.85, docs/scenarios.md "Band capacity")',
         f"CFL limit      0.25 h / c0 = {scn.dt_limit:.4g} s (c0 = {scn.sound_speed0:.4g} m/s); "
-        f"time.dt = {dt:g} s: margin {margin:.3g}"
+        + (f"time.dt = {dt:g} s" if step == dt else f"control.period = {period:g} s")
+        + f": margin {margin:.3g}"
         + ("" if cfl_problem(scn) is None else " (below 1: unstable, --allow-unstable)"),
         f"comm_range     {scn.control.comm_range:g} m = {scn.control.comm_range / h:.4g} h "
         "(the SPH kernel reaches 2 h)",
