@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from fluidswarm.agent import profile
 from fluidswarm.agent.controller import ControllerParams, ControlOutput, RobotState, control
 from fluidswarm.agent.radio import Radio, RadioModel, squared_distance, within_range
 from fluidswarm.common import messages, wire, zenohconf
@@ -65,6 +66,9 @@ BLOCK = {
     "reliability": zenoh.Reliability.RELIABLE,
 }
 """Publisher options of the lock-step keys: nothing may be silently dropped."""
+PROFILE = profile.from_env()
+"""Per-part CPU of the lock-step loop (agent/profile.py): None unless FLUIDSWARM_PROFILE
+is set. Its call sites below are marked `# profile`."""
 
 
 def cell_size(comm_range: float) -> float:
@@ -163,8 +167,12 @@ class RobotNode:
         else:
             self.direction = direction
         nbrs = self.radio.inbox(state.tick)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("radio")
         own = RobotState(state.x[None], state.v[None], self.rho)
         out = control(self.params, own, nbrs, self.direction[None])
+        if PROFILE is not None:  # profile
+            PROFILE.lap("controller")
         self.rho = out.rho
         return out
 
@@ -349,16 +357,32 @@ def serve(session: zenoh.Session, run: str) -> int:
     link = Link(session, run, node, secret)
     link.subscribe_around(a.x0)
     link.report(messages.READY_TICK, np.zeros(2), float(node.rho[0]))
+    if PROFILE is not None:  # profile
+        PROFILE.start()
     while True:
         message = link.next_state()
+        if PROFILE is not None:  # profile
+            PROFILE.lap("state")
         if isinstance(message, messages.Stop):
             if message.reason == messages.KILLED:
                 os._exit(137)  # die as abruptly as SIGKILL: no goodbye, no cleanup
             break
         link.drain_beacons()
-        out = node.step(message, link.direction(message.x))
+        if PROFILE is not None:  # profile
+            PROFILE.lap("beacons")
+        direction = link.direction(message.x)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("field")
+        out = node.step(message, direction)
         link.subscribe_around(message.true_x)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("other")
         link.send(message.tick, out, message.true_x)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("publish")
+            PROFILE.tick()
+    if PROFILE is not None:  # profile
+        PROFILE.write(slot=a.slot, pid=os.getpid())
     c, cpu = link.counts, os.times()
     print(
         f"agent {a.slot}: stopped ({message.reason}); payloads ok {c.ok}, malformed "

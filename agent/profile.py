@@ -1,0 +1,96 @@
+"""Where a robot's lock-step tick goes: CPU time of its Python thread per part, on request.
+
+Off unless the environment variable FLUIDSWARM_PROFILE is set when the robot process
+starts. Off, `from_env()` gives None and every call site is one `is not None` test: no
+clock is read. On, each call site `lap(part)` charges the time since the previous lap to
+`part`: CPU time of the calling thread (`time.thread_time_ns`, so the zenoh runtime's own
+threads are not in it) and wall time (`time.perf_counter_ns`; a part that waits, the
+state's arrival or the field's round trip, shows it there). The parts partition the loop:
+their sum is the loop's whole time on that thread.
+
+At stop the robot writes one JSON line (`Profile.report`): to its stderr (its log in the
+run's processes/ folder) when the variable is "1" or "stderr", else appended to the file
+the variable names (one write per robot, so many robots can share a file).
+benchmarks/robot_tick_bench.py reads it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+ENV = "FLUIDSWARM_PROFILE"
+PARTS = ("state", "beacons", "radio", "controller", "field", "publish", "other")
+"""state: receive and decode the state; beacons: drain and decode the beacon cells; radio:
+the radio layer (hear, inbox); controller: agent.controller.control; field: the field
+query (a round trip); publish: encode and publish the beacon and the control; other: the
+rest of the loop (beacon-cell subscriptions, bookkeeping)."""
+
+Clock = Callable[[], int]
+
+
+class Profile:
+    """Per-part CPU and wall nanoseconds and a tick count, accumulated by `lap` calls."""
+
+    def __init__(
+        self,
+        target: str = "stderr",
+        cpu_clock: Clock = time.thread_time_ns,
+        wall_clock: Clock = time.perf_counter_ns,
+    ) -> None:
+        self.target = target  # where `write` goes: "1" or "stderr", else a file path
+        self._cpu_clock = cpu_clock
+        self._wall_clock = wall_clock
+        self.cpu_ns = dict.fromkeys(PARTS, 0)
+        self.wall_ns = dict.fromkeys(PARTS, 0)
+        self.ticks = 0
+        self._cpu = cpu_clock()
+        self._wall = wall_clock()
+
+    def start(self) -> None:
+        """Begin a lap here without charging anything (e.g. at the top of the loop)."""
+        self._cpu = self._cpu_clock()
+        self._wall = self._wall_clock()
+
+    def lap(self, part: str) -> None:
+        """Charge the time since the previous lap (or start) to `part` (one of PARTS)."""
+        cpu, wall = self._cpu_clock(), self._wall_clock()
+        self.cpu_ns[part] += cpu - self._cpu
+        self.wall_ns[part] += wall - self._wall
+        self._cpu, self._wall = cpu, wall
+
+    def tick(self) -> None:
+        self.ticks += 1
+
+    def report(self, **extra: Any) -> dict[str, Any]:
+        """The totals as plain data, with `extra` fields (e.g. the robot's slot)."""
+        return {
+            **extra,
+            "ticks": self.ticks,
+            "cpu_ns": dict(self.cpu_ns),
+            "wall_ns": dict(self.wall_ns),
+        }
+
+    def write(self, **extra: Any) -> None:
+        """The report as one JSON line to stderr ("1", "stderr") or appended to the file
+        `target` in one write."""
+        line = json.dumps(self.report(**extra), sort_keys=True) + "\n"
+        if self.target in ("1", "stderr"):
+            print(f"profile {line}", end="", file=sys.stderr, flush=True)
+            return
+        fd = os.open(self.target, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, line.encode())
+        finally:
+            os.close(fd)
+
+
+def from_env(environ: Mapping[str, str] = os.environ, **clocks: Clock) -> Profile | None:
+    """A Profile writing to ENV's value if ENV is set (non-empty) in `environ`, else None
+    (nothing is created and no clock is read)."""
+    value = environ.get(ENV, "")
+    return Profile(value, **clocks) if value else None
