@@ -4,16 +4,17 @@
                                           [--out result.json]
 
 Runs, one after the other on the same machine:
-1. the naive baseline (`--naive` or $FLUIDSWARM_NAIVE_BASELINE: a `run.sh N TICKS [PORT]`
-   that prints `ticks/s=...`, run with PYTHON set to this interpreter), if given;
-2. `fluidswarm run --engine processes` (fig3 up to 81 robots, fig4's star above, as
-   benchmarks/emulation_bench.py) with FLUIDSWARM_PROFILE set, so that every robot
-   reports the CPU of its Python thread per part of its lock-step loop at stop
-   (agent/profile.py);
-3. the floor (benchmarks/floor_robot.py): robots that send and receive the same zenoh
-   messages and do nothing else, replaying the real run's positions, without and with
-   one field query per robot-tick (the real field service);
-4. the naive baseline again.
+- "real": `fluidswarm run --engine processes` (fig3 up to 81 robots, fig4's star above,
+  as benchmarks/emulation_bench.py) with FLUIDSWARM_PROFILE set, so that every robot
+  reports the CPU of its Python thread per part of its lock-step loop at stop
+  (agent/profile.py);
+- "floor", "floor+field": benchmarks/floor_robot.py, robots that send and receive the
+  same zenoh messages and do nothing else, replaying the real run's positions, without
+  and with one field query per robot-tick (to the real field service);
+- the naive baseline (`--naive` or $FLUIDSWARM_NAIVE_BASELINE: a `run.sh N TICKS [PORT]`
+  that prints `ticks/s=...`, run with PYTHON set to this interpreter), if given, before
+  each of those runs and after the last: a run's ratio is to the mean of the naive runs
+  just before and just after it, minutes apart at most.
 
 For runs 2 and 3 the script reads /proc twice mid-run, after --warmup ticks and --tail
 ticks before the end (start-up and shut-down left out), and reports per process kind
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import json
 import os
 import re
@@ -44,7 +46,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,9 +82,22 @@ def _on_sigterm(signum: int, frame: object) -> None:
 CHILDREN: list[subprocess.Popen] = []
 
 
+def _sigterm_with_parent() -> None:
+    """In a child before exec: SIGTERM when this script dies, even by SIGKILL
+    (PR_SET_PDEATHSIG = 1): a run and the floor driver then stop their own children."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
+
+
 def spawn(argv: list[str], **kwargs: Any) -> subprocess.Popen:
     """Start a child in its own process group (session), remembered for `stop_children`."""
-    p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True, **kwargs)
+    p = subprocess.Popen(
+        argv,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+        preexec_fn=_sigterm_with_parent,
+        **kwargs,
+    )
     CHILDREN.append(p)
     return p
 
@@ -322,6 +337,7 @@ class Measured:
     pss_mb_median: float | None = None
     run_ticks_per_s: float | None = None  # what the run itself says, start-up excluded
     profile: dict[str, Any] | None = None
+    naive_ticks_per_s: float | None = None  # the naive baseline just before and after
     load_avg: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -459,7 +475,7 @@ def floor_run(args: argparse.Namespace, work: Path, real: Path | None, field: bo
 
 
 def naive_run(script: Path, n: int, ticks: int) -> dict[str, float]:
-    """ticks/s printed by the naive baseline (its own measure: after its 6th tick)."""
+    """ticks/s printed by the naive baseline (its own measure: from its 6th tick on)."""
     load = os.getloadavg()[0]
     env = os.environ | {"PYTHON": sys.executable}
     argv = ["bash", str(script), str(n), str(ticks), str(free_port())]
@@ -506,9 +522,8 @@ def _fmt(v: float | None, digits: int = 1) -> str:
 
 
 def table(runs: list[Measured], naive: list[dict[str, float]]) -> Iterator[str]:
-    base = statistics.fmean(r["ticks_per_s"] for r in naive) if naive else None
     if naive:
-        yield "naive baseline: " + ", ".join(
+        yield "naive baseline, in order (one before each run, one after the last): " + ", ".join(
             f"{r['ticks_per_s']:.1f} ticks/s (load {r['load_avg']:.1f})" for r in naive
         )
     else:
@@ -528,16 +543,23 @@ def table(runs: list[Measured], naive: list[dict[str, float]]) -> Iterator[str]:
             yield f"  {'total':<12}{p['cpu_us_total']:>10.0f}{'':>8}{p['wall_us_total']:>10.0f}"
     yield ""
     head = (
-        f"  {'run':<12}{'ticks/s':>9}{'x naive':>8}{'run t/s':>9}{'load':>6}{'busy':>6}"
-        f"{'PSS MB':>8}"
+        f"  {'run':<12}{'ticks/s':>9}{'naive':>7}{'x naive':>8}{'run t/s':>9}{'load':>6}"
+        f"{'busy':>6}{'others':>7}{'PSS MB':>8}"
     )
-    yield "Runs (window from /proc; 'busy': whole machine's cores in use; 'run t/s': the run's own)"
+    yield (
+        "Runs (over the window; naive: mean of the naive runs around it; run t/s: the run's own "
+        "figure;\n  busy: cores the machine used, others: of which not this run's; PSS: median "
+        "robot process)"
+    )
     yield head
     for m in runs:
+        base = m.naive_ticks_per_s
         ratio = _fmt(m.ticks_per_s / base, 2) if base else "-"
+        others = m.machine_busy_cores - sum(r["cores"] for r in m.kinds.values())
         yield (
-            f"  {m.name:<12}{m.ticks_per_s:>9.1f}{ratio:>8}{_fmt(m.run_ticks_per_s):>9}"
-            f"{m.load_avg:>6.1f}{m.machine_busy_cores:>6.2f}{_fmt(m.pss_mb_median):>8}"
+            f"  {m.name:<12}{m.ticks_per_s:>9.1f}{_fmt(base):>7}{ratio:>8}"
+            f"{_fmt(m.run_ticks_per_s):>9}{m.load_avg:>6.1f}{m.machine_busy_cores:>6.2f}"
+            f"{others:>7.2f}{_fmt(m.pss_mb_median):>8}"
             + (f"  ({'; '.join(m.notes)})" if m.notes else "")
         )
     yield ""
@@ -585,7 +607,11 @@ def main() -> int:
         type=Path,
         default=os.environ.get(NAIVE_ENV) or None,
         metavar="RUN_SH",
-        help=f"the naive baseline's run.sh, run before and after (default ${NAIVE_ENV})",
+        help=f"the naive baseline's run.sh, run before each run and after the last "
+        f"(default ${NAIVE_ENV})",
+    )
+    parser.add_argument(
+        "--naive-ticks", type=int, default=200, help="ticks per naive run (default 200)"
     )
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the runs' files in DIR")
     parser.add_argument("--out", type=Path, metavar="FILE", help="write the results as JSON")
@@ -606,26 +632,34 @@ def main() -> int:
                 work.mkdir(parents=True, exist_ok=True)
             else:
                 work = Path(stack.enter_context(tempfile.TemporaryDirectory()))
-            say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
-            if args.naive:
-                say("naive baseline ...")
-                naive.append(naive_run(args.naive, args.robots, args.ticks))
-                say(f"  {naive[-1]['ticks_per_s']} ticks/s")
+
+            def say(text: str) -> None:
+                print(text, file=sys.stderr, flush=True)
+
+            def baseline() -> None:
+                if args.naive:
+                    say("naive baseline ...")
+                    naive.append(naive_run(args.naive, args.robots, args.naive_ticks))
+                    say(f"  {naive[-1]['ticks_per_s']} ticks/s")
+
             real = None
-            if "real" in args.runs:
-                say(f"fluidswarm run, {args.robots} robot processes, profile on ...")
-                m, real = real_run(args, work)
+            for kind in ("real", "floor", "floor+field"):
+                if kind not in args.runs:
+                    continue
+                baseline()
+                say(f"{kind}: {args.robots} robot processes, {args.ticks} ticks ...")
+                if kind == "real":
+                    m, real = real_run(args, work)
+                else:
+                    m = floor_run(args, work, real, kind == "floor+field")
                 runs.append(m)
                 say(f"  {m.ticks_per_s:.1f} ticks/s")
-            for kind in ("floor", "floor+field"):
-                if kind in args.runs:
-                    say(f"{kind} ...")
-                    runs.append(floor_run(args, work, real, kind == "floor+field"))
-                    say(f"  {runs[-1].ticks_per_s:.1f} ticks/s")
-            if args.naive:
-                say("naive baseline ...")
-                naive.append(naive_run(args.naive, args.robots, args.ticks))
-                say(f"  {naive[-1]['ticks_per_s']} ticks/s")
+            baseline()
+            for i, m in enumerate(runs):
+                if naive:
+                    m.naive_ticks_per_s = statistics.fmean(
+                        r["ticks_per_s"] for r in naive[i : i + 2]
+                    )
     except (KeyboardInterrupt, Stopped):
         print("interrupted: children stopped", file=sys.stderr)
         return 130
