@@ -201,19 +201,31 @@ def descendants(root: int) -> list[int]:
     return out
 
 
-def kind_of(pid: int, root: int) -> str | None:
-    """robots, fieldsvc or orchestrator (the root: the orchestrator or floor driver)."""
-    if pid == root:
-        return "orchestrator"
+NAIVE_KINDS = {b"agent.py": "robots", b"field.py": "fieldsvc"}
+NAIVE_KINDS |= {b"router.py": "orchestrator", b"orch.py": "orchestrator"}
+"""The naive baseline's scripts (`python SCRIPT ...`): its router is a process of its own."""
+
+
+def _argv(pid: int) -> list[bytes]:
     try:
-        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        return Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
     except OSError:
+        return []
+
+
+def kind_of(pid: int, root: int) -> str | None:
+    """robots, fieldsvc or orchestrator (the root: the orchestrator or the floor driver,
+    unless it is a shell), or None (a shell, `timeout`, a process already gone)."""
+    argv = _argv(pid)
+    if not argv:
         return None
+    if pid == root:
+        return None if argv[0].endswith(b"bash") else "orchestrator"
     if b"agent" in argv or b"robot" in argv:
         return "robots"
     if b"fieldsvc" in argv:
         return "fieldsvc"
-    return None  # e.g. a shell
+    return NAIVE_KINDS.get(argv[1].rsplit(b"/", 1)[-1]) if len(argv) > 1 else None
 
 
 def sample_procs(root: int) -> dict[int, ProcSample]:
@@ -338,6 +350,7 @@ class Measured:
     run_ticks_per_s: float | None = None  # what the run itself says, start-up excluded
     profile: dict[str, Any] | None = None
     naive_ticks_per_s: float | None = None  # the naive baseline just before and after
+    naive_cpu_ms_per_tick: float | None = None  # the same, their CPU per tick
     load_avg: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -474,19 +487,75 @@ def floor_run(args: argparse.Namespace, work: Path, real: Path | None, field: bo
     return m
 
 
-def naive_run(script: Path, n: int, ticks: int) -> dict[str, float]:
-    """ticks/s printed by the naive baseline (its own measure: from its 6th tick on)."""
+NAIVE_SAMPLE_S = 2.0
+"""How often /proc is read while the naive baseline ticks."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return text[text.rindex(")") + 2] != "Z"
+
+
+def naive_run(script: Path, n: int, ticks: int, timeout: float = 600.0) -> Measured:
+    """The naive baseline's ticks/s (its own figure: from its 6th tick to its last) and,
+    from /proc read every NAIVE_SAMPLE_S while its orchestrator ticks (from 5 s after
+    that process starts: it sleeps 3 s, then ticks), the per-kind figures of the other
+    runs; the window's ticks are estimated from its ticks/s, as it prints nothing per
+    tick. PSS: right after the first sample."""
     load = os.getloadavg()[0]
     env = os.environ | {"PYTHON": sys.executable}
     argv = ["bash", str(script), str(n), str(ticks), str(free_port())]
     proc = spawn(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    out, _ = proc.communicate(timeout=600)
+    out = bytearray()
+    reader = threading.Thread(target=lambda: out.extend(proc.stdout.read()), daemon=True)
+    reader.start()
+    orch, since, ended = 0, 0.0, 0.0
+    snaps: list[Snapshot] = []
+    pss: list[float] = []
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < deadline:
+        now = time.monotonic()
+        if not orch:
+            is_orch = [p for p in descendants(proc.pid) if _argv(p)[1:2] == [b"orch.py"]]
+            orch, since = (is_orch[0] if is_orch else 0), now
+        elif not ended and not _alive(orch):
+            ended = now
+        elif (
+            not ended and now >= since + 5.0 and (not snaps or now >= snaps[-1].t + NAIVE_SAMPLE_S)
+        ):
+            snaps.append(snapshot(proc.pid))
+            if len(snaps) == 1:
+                pss = [
+                    v
+                    for pid, s in snaps[0].procs.items()
+                    if s.kind == "robots" and (v := pss_mb(pid)) is not None
+                ]
+        time.sleep(0.25)
+    if proc.poll() is None:
+        stop_child(proc)
+        raise SystemExit(f"naive baseline: not done in {timeout:g} s: {bytes(out[-1000:])!r}")
+    reader.join(5.0)
     CHILDREN.remove(proc)
     stop_child(proc, wait=2.0)  # anything of its group still running
     found = re.search(rb"ticks/s=([\d.]+)", out)
     if not found:
-        raise SystemExit(f"naive baseline printed no ticks/s: {out[-1000:]!r}")
-    return {"ticks_per_s": float(found.group(1)), "load_avg": load, "at": time.time()}
+        raise SystemExit(f"naive baseline printed no ticks/s: {bytes(out[-1000:])!r}")
+    rate = float(found.group(1))
+    usable = [s for s in snaps if ended and s.t <= ended - 1.0]  # its last tick came before
+    if len(usable) >= 2:
+        a, b = usable[0], usable[-1]
+        a.ticks, b.ticks = 0.0, rate * (b.t - a.t)
+        m = window("naive", n, a, b)
+        m.notes.append("window ticks from its ticks/s")
+    else:
+        m = Measured("naive", n, rate, 0.0, 0.0)
+        m.notes.append("too short for a /proc window")
+    m.run_ticks_per_s, m.load_avg = rate, load
+    m.pss_mb_median = statistics.median(pss) if pss else None
+    return m
 
 
 def read_profile(path: Path, n: int) -> dict[str, Any] | None:
@@ -521,10 +590,15 @@ def _fmt(v: float | None, digits: int = 1) -> str:
     return "-" if v is None else f"{v:,.{digits}f}"
 
 
-def table(runs: list[Measured], naive: list[dict[str, float]]) -> Iterator[str]:
+def cpu_ms_per_tick(m: Measured) -> float | None:
+    """CPU of every process of the run per tick (ms), None without a /proc window."""
+    return sum(r["cpu_ms_per_tick"] for r in m.kinds.values()) if m.kinds else None
+
+
+def table(runs: list[Measured], naive: list[Measured]) -> Iterator[str]:
     if naive:
         yield "naive baseline, in order (one before each run, one after the last): " + ", ".join(
-            f"{r['ticks_per_s']:.1f} ticks/s (load {r['load_avg']:.1f})" for r in naive
+            f"{r.ticks_per_s:.1f} ticks/s (load {r.load_avg:.0f})" for r in naive
         )
     else:
         yield f"naive baseline: skipped (give --naive PATH/run.sh or ${NAIVE_ENV})"
@@ -542,33 +616,33 @@ def table(runs: list[Measured], naive: list[dict[str, float]]) -> Iterator[str]:
                 yield f"  {part:<12}{c:>10.0f}{c / p['cpu_us_total']:>8.0%}{w:>10.0f}"
             yield f"  {'total':<12}{p['cpu_us_total']:>10.0f}{'':>8}{p['wall_us_total']:>10.0f}"
     yield ""
-    head = (
-        f"  {'run':<12}{'ticks/s':>9}{'naive':>7}{'x naive':>8}{'run t/s':>9}{'load':>6}"
-        f"{'busy':>6}{'others':>7}{'PSS MB':>8}"
+    yield (
+        "Runs over the window. naive: mean of the naive runs just before and after; CPU: ms per "
+        "tick,\n  all processes of the run; busy: cores the machine used, others: of them not "
+        "this run's; PSS: median robot process"
     )
     yield (
-        "Runs (over the window; naive: mean of the naive runs around it; run t/s: the run's own "
-        "figure;\n  busy: cores the machine used, others: of which not this run's; PSS: median "
-        "robot process)"
+        f"  {'run':<12}{'ticks/s':>8}{'naive':>7}{'x naive':>8}{'CPU':>7}{'naive':>7}"
+        f"{'x naive':>8}{'load':>6}{'busy':>6}{'others':>7}{'PSS MB':>7}"
     )
-    yield head
-    for m in runs:
+    for m in [*runs, *naive]:
         base = m.naive_ticks_per_s
-        ratio = _fmt(m.ticks_per_s / base, 2) if base else "-"
+        cpu, ncpu = cpu_ms_per_tick(m), m.naive_cpu_ms_per_tick
         others = m.machine_busy_cores - sum(r["cores"] for r in m.kinds.values())
         yield (
-            f"  {m.name:<12}{m.ticks_per_s:>9.1f}{_fmt(base):>7}{ratio:>8}"
-            f"{_fmt(m.run_ticks_per_s):>9}{m.load_avg:>6.1f}{m.machine_busy_cores:>6.2f}"
-            f"{others:>7.2f}{_fmt(m.pss_mb_median):>8}"
-            + (f"  ({'; '.join(m.notes)})" if m.notes else "")
+            f"  {m.name:<12}{m.ticks_per_s:>8.1f}{_fmt(base):>7}"
+            f"{_fmt(m.ticks_per_s / base if base else None, 2):>8}{_fmt(cpu, 0):>7}"
+            f"{_fmt(ncpu, 0):>7}{_fmt(cpu / ncpu if cpu and ncpu else None, 2):>8}"
+            f"{m.load_avg:>6.0f}{m.machine_busy_cores:>6.2f}{others:>7.2f}"
+            f"{_fmt(m.pss_mb_median):>7}" + (f"  ({'; '.join(m.notes)})" if m.notes else "")
         )
     yield ""
-    yield "Per process kind over the window"
+    yield "Per process kind over the window (main: the main thread's share of the CPU)"
     yield (
         f"  {'run':<12}{'kind':<13}{'procs':>6}{'cores':>7}{'ms/tick':>9}{'main':>6}"
         f"{'us/robot-tick':>15}{'wake/tick':>10}{'wake/robot-tick':>16}{'invol/tick':>11}"
     )
-    for m in runs:
+    for m in [*runs, *naive]:
         for kind, r in m.kinds.items():
             yield (
                 f"  {m.name:<12}{kind:<13}{r['processes']:>6}{r['cores']:>7.2f}"
@@ -624,7 +698,7 @@ def main() -> int:
     signal.signal(signal.SIGTERM, _on_sigterm)
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     runs: list[Measured] = []
-    naive: list[dict[str, float]] = []
+    naive: list[Measured] = []
     try:
         with contextlib.ExitStack() as stack:
             if args.keep:
@@ -640,7 +714,8 @@ def main() -> int:
                 if args.naive:
                     say("naive baseline ...")
                     naive.append(naive_run(args.naive, args.robots, args.naive_ticks))
-                    say(f"  {naive[-1]['ticks_per_s']} ticks/s")
+                    naive[-1].name = f"naive #{len(naive)}"
+                    say(f"  {naive[-1].ticks_per_s} ticks/s")
 
             real = None
             for kind in ("real", "floor", "floor+field"):
@@ -656,10 +731,12 @@ def main() -> int:
                 say(f"  {m.ticks_per_s:.1f} ticks/s")
             baseline()
             for i, m in enumerate(runs):
-                if naive:
-                    m.naive_ticks_per_s = statistics.fmean(
-                        r["ticks_per_s"] for r in naive[i : i + 2]
-                    )
+                around = naive[i : i + 2]
+                if around:
+                    m.naive_ticks_per_s = statistics.fmean(r.ticks_per_s for r in around)
+                cpu = [c for r in around if (c := cpu_ms_per_tick(r)) is not None]
+                if cpu:
+                    m.naive_cpu_ms_per_tick = statistics.fmean(cpu)
     except (KeyboardInterrupt, Stopped):
         print("interrupted: children stopped", file=sys.stderr)
         return 130
@@ -673,7 +750,7 @@ def main() -> int:
             "ticks": args.ticks,
             "window": [args.warmup, args.ticks - args.tail],
             "cpus": os.cpu_count(),
-            "naive": naive or None,
+            "naive": [m.__dict__ for m in naive] or None,
             "runs": [m.__dict__ for m in runs],
         }
         args.out.write_text(json.dumps(result, indent=1))
