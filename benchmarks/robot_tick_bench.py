@@ -533,7 +533,8 @@ def naive_run(script: Path, n: int, ticks: int, timeout: float = 600.0) -> Measu
                     for pid, s in snaps[0].procs.items()
                     if s.kind == "robots" and (v := pss_mb(pid)) is not None
                 ]
-        time.sleep(0.25)
+        time.sleep(0.1)
+    ended = ended or time.monotonic()  # the shell may end before orch was seen gone
     if proc.poll() is None:
         stop_child(proc)
         raise SystemExit(f"naive baseline: not done in {timeout:g} s: {bytes(out[-1000:])!r}")
@@ -544,7 +545,8 @@ def naive_run(script: Path, n: int, ticks: int, timeout: float = 600.0) -> Measu
     if not found:
         raise SystemExit(f"naive baseline printed no ticks/s: {bytes(out[-1000:])!r}")
     rate = float(found.group(1))
-    usable = [s for s in snaps if ended and s.t <= ended - 1.0]  # its last tick came before
+    # Its last tick came >= 0.5 s before it ended (it sleeps, then closes its session).
+    usable = [s for s in snaps if s.t <= ended - 1.5]
     if len(usable) >= 2:
         a, b = usable[0], usable[-1]
         a.ticks, b.ticks = 0.0, rate * (b.t - a.t)
