@@ -16,6 +16,9 @@ recorded every tick; tick k uses frame k, the last one after its end) or stay at
 scenario's start slots. It prints `tick K` after each tick, and at the end
 `floor: T ticks in S s (R ticks/s)`.
 
+With FLUIDSWARM_PROFILE set, each robot reports its loop's CPU per part as agent/node.py
+does (agent/profile.py; radio and controller stay 0).
+
 `robot` does what a lock-step robot does to the network and only that: block for its
 state (msgpack-decoded for the true position: nothing else is read), take every sample
 waiting in its beacon cells (bytes only: no decoding), ask the field service once when
@@ -43,6 +46,7 @@ import msgpack
 import numpy as np
 import zenoh
 
+from fluidswarm.agent import profile
 from fluidswarm.common import messages, wire, zenohconf
 
 # A robot imports only zenoh, numpy, msgpack and common/wire+messages (~0.25 s of CPU, not
@@ -132,8 +136,13 @@ def robot(args: argparse.Namespace) -> int:
         subscribe_around(list(args.x0))
         send_control(READY)
         beacons = 0
+        prof = profile.from_env()  # the same parts as agent/node.py's (radio, controller: 0)
+        if prof is not None:
+            prof.start()
         while True:
             m = msgpack.unpackb(states.handler.recv().payload.to_bytes())
+            if prof is not None:
+                prof.lap("state")
             if "stop" in m:
                 break
             tick, true_x = m["tick"], m["true_x"]
@@ -141,12 +150,18 @@ def robot(args: argparse.Namespace) -> int:
                 while (sample := sub.handler.try_recv()) is not None:
                     sample.payload.to_bytes()
                     beacons += 1
+            if prof is not None:
+                prof.lap("beacons")
             if querier is not None:
                 request = wire.encode({"x": m["x"][0], "y": m["x"][1]})  # as the robot's
                 for reply in querier.get(payload=request):
                     if reply.ok is not None:
                         reply.ok.payload.to_bytes()
+                if prof is not None:
+                    prof.lap("field")
             subscribe_around(true_x)
+            if prof is not None:
+                prof.lap("other")
             cell = math.floor(true_x[0] / size), math.floor(true_x[1] / size)
             pub = pubs.get(cell)
             if pub is None:
@@ -155,6 +170,11 @@ def robot(args: argparse.Namespace) -> int:
             b = {"tick": tick, "sender": slot, "beacon": [0.0] * 6, "true_x": true_x}
             pub.put(msgpack.packb(b, use_bin_type=True))
             send_control(tick)
+            if prof is not None:
+                prof.lap("publish")
+                prof.tick()
+        if prof is not None:
+            prof.write(slot=slot, pid=os.getpid())
     cpu = os.times()
     print(f"floor robot {slot}: {beacons} beacons; cpu {cpu.user + cpu.system:.2f} s", flush=True)
     return 0

@@ -479,9 +479,13 @@ def floor_run(args: argparse.Namespace, work: Path, real: Path | None, field: bo
         ]
     argv += ["--logs", str(work / name), *(["--field"] if field else [])]
     log = work / f"{name}.err"
+    profile = work / f"{name}.profile.jsonl"
+    profile.unlink(missing_ok=True)
+    env = os.environ | {PROFILE_ENV: str(profile)}
     m, text = measured_run(
-        name, argv, args.robots, args.ticks, args.warmup, args.tail, "stdout", FLOOR_TICK, log
+        name, argv, args.robots, args.ticks, args.warmup, args.tail, "stdout", FLOOR_TICK, log, env
     )
+    m.profile = read_profile(profile, args.robots)
     if found := re.search(r"\(([\d.]+) ticks/s\)", text):
         m.run_ticks_per_s = float(found.group(1))
     return m
@@ -604,19 +608,24 @@ def table(runs: list[Measured], naive: list[Measured]) -> Iterator[str]:
         )
     else:
         yield f"naive baseline: skipped (give --naive PATH/run.sh or ${NAIVE_ENV})"
-    for m in runs:
-        if (p := m.profile) is not None:
-            yield ""
-            yield (
-                f"{m.name}: CPU of a robot's Python thread per robot-tick, by part "
-                f"(agent/profile.py; mean over {p['robots_reporting']} robots, "
-                f"{p['ticks']:.0f} ticks each)"
-            )
-            yield f"  {'part':<12}{'cpu us':>10}{'share':>8}{'wall us':>10}"
-            for part in PARTS:
-                c, w = p["cpu_us"][part], p["wall_us"][part]
-                yield f"  {part:<12}{c:>10.0f}{c / p['cpu_us_total']:>8.0%}{w:>10.0f}"
-            yield f"  {'total':<12}{p['cpu_us_total']:>10.0f}{'':>8}{p['wall_us_total']:>10.0f}"
+    profiled = [m for m in runs if m.profile is not None]
+    if profiled:
+        yield ""
+        yield (
+            "CPU (and wall) time of a robot's Python thread per robot-tick, by part, us "
+            "(agent/profile.py; mean over the robots, every tick of the run)"
+        )
+        yield f"  {'part':<12}" + "".join(f"{m.name + ' cpu':>17}{'wall':>9}" for m in profiled)
+        for part in [*PARTS, "total"]:
+            row = f"  {part:<12}"
+            for m in profiled:
+                p = m.profile
+                assert p is not None
+                c = p["cpu_us_total"] if part == "total" else p["cpu_us"][part]
+                w = p["wall_us_total"] if part == "total" else p["wall_us"][part]
+                share = "" if part == "total" else f" ({c / p['cpu_us_total']:.0%})"
+                row += f"{c:>11.0f}{share:>6}{w:>9.0f}"
+            yield row
     yield ""
     yield (
         "Runs over the window. naive: mean of the naive runs just before and after; CPU: ms per "
