@@ -320,10 +320,11 @@ class Progress:
 
 @dataclass
 class Snapshot:
-    t: float
+    t: float  # the middle of the reading
     ticks: float
     procs: dict[int, ProcSample]
     machine: tuple[float, float]
+    took_s: float  # how long the reading took (~1 ms per process)
 
 
 def snapshot(root: int) -> Snapshot:
@@ -331,8 +332,7 @@ def snapshot(root: int) -> Snapshot:
     machine = machine_busy_s()
     procs = sample_procs(root)
     t1 = time.monotonic()
-    t = 0.5 * (t0 + t1)
-    return Snapshot(t, 0.0, procs, machine)
+    return Snapshot(0.5 * (t0 + t1), 0.0, procs, machine, t1 - t0)
 
 
 @dataclass
@@ -352,12 +352,13 @@ class Measured:
     naive_ticks_per_s: float | None = None  # the naive baseline just before and after
     naive_cpu_ms_per_tick: float | None = None  # the same, their CPU per tick
     load_avg: float = 0.0
+    snapshot_s: list[float] = field(default_factory=list)  # how long each /proc reading took
     notes: list[str] = field(default_factory=list)
 
 
 def window(name: str, n: int, a: Snapshot, b: Snapshot) -> Measured:
     dt, dk = b.t - a.t, b.ticks - a.ticks
-    m = Measured(name, n, dk / dt, dk, dt)
+    m = Measured(name, n, dk / dt, dk, dt, snapshot_s=[a.took_s, b.took_s])
     m.machine_busy_cores = (
         (b.machine[0] - a.machine[0]) / (b.machine[1] - a.machine[1]) * (os.cpu_count() or 1)
     )
