@@ -10,13 +10,14 @@ Runs, one after the other on the same machine:
   (agent/profile.py);
 - "floor", "floor+field": benchmarks/floor_robot.py, robots that send and receive the
   same zenoh messages and do nothing else, replaying the real run's positions, without
-  and with one field query per robot-tick (to the real field service);
+  and with one field query per robot-tick (to the real field service); they profile the
+  same parts of their loop;
 - the naive baseline (`--naive` or $FLUIDSWARM_NAIVE_BASELINE: a `run.sh N TICKS [PORT]`
   that prints `ticks/s=...`, run with PYTHON set to this interpreter), if given, before
   each of those runs and after the last: a run's ratio is to the mean of the naive runs
   just before and just after it, minutes apart at most.
 
-For runs 2 and 3 the script reads /proc twice mid-run, after --warmup ticks and --tail
+For each of them the script reads /proc twice mid-run, after --warmup ticks and --tail
 ticks before the end (start-up and shut-down left out), and reports per process kind
 (robots; the orchestrator with its in-process zenoh router; the field service): cores
 used and CPU per tick (utime + stime of all threads, /proc/PID/stat), the share of the
@@ -25,7 +26,9 @@ thread's /proc/PID/task/TID/status) per tick and per robot-tick, and the ticks p
 of that window (the tick count from the orchestrator's progress output, interpolated to
 the moments /proc was read). Memory: the median PSS of a robot process
 (/proc/PID/smaps_rollup), read right after the window. The whole machine's busy cores
-over the window (/proc/stat) show how much other jobs took.
+over the window (/proc/stat) show how much other jobs took. The naive runs are read
+the same way every few seconds while they tick (their window's ticks estimated from the
+ticks/s they print), and each run's CPU per tick is also given against theirs.
 
 Output: a table on stdout; with --out, the same numbers as JSON.
 """
