@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 
+from fluidswarm.agent import profile
 from fluidswarm.agent.fieldcache import FieldCache
 from fluidswarm.agent.law import control_one
 from fluidswarm.agent.receiver import RobotRadio
@@ -26,6 +27,11 @@ from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages
 from fluidswarm.common.channel import ChannelState
 from fluidswarm.common.robotconfig import RobotConfig
+
+
+PROFILE = profile.from_env()
+"""Per-part CPU of the lock-step loop (agent/profile.py): None unless FLUIDSWARM_PROFILE
+is set. Its call sites below are marked `# profile`."""
 
 
 class LockstepRobot:
@@ -91,9 +97,12 @@ class LockstepRobot:
         else:
             self.direction = direction
         own = (state.x[0], state.x[1], state.v[0], state.v[1])
-        u, beacon, rho = control_one(
-            self.params, own, self.rho, self.radio.inbox(state.tick), self.direction
-        )
+        nbrs = self.radio.inbox(state.tick)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("radio")
+        u, beacon, rho = control_one(self.params, own, self.rho, nbrs, self.direction)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("controller")
         self.rho = rho
         return u, beacon, rho
 
@@ -124,16 +133,32 @@ def serve_lockstep(
 
     transport.subscribe_around(*a.x0)
     transport.send_control(control(messages.READY_TICK, (0.0, 0.0), robot.rho))
+    if PROFILE is not None:  # profile
+        PROFILE.start()
     while True:
         state = transport.next_state()
+        if PROFILE is not None:  # profile
+            PROFILE.lap("state")
         if isinstance(state, messages.Stop):
+            if PROFILE is not None:  # profile
+                PROFILE.write(slot=a.slot, pid=pid)
             return state.reason, robot, field
         for b in transport.drain_beacons():
             robot.buffer(b)
-        u, beacon, rho = robot.step(state, field.direction(*state.x))
+        if PROFILE is not None:  # profile
+            PROFILE.lap("beacons")
+        direction = field.direction(*state.x)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("field")
+        u, beacon, rho = robot.step(state, direction)
         # Cells chosen now are in place for the beacons of the next step: declared
         # before this control, on the same FIFO link (docs/architecture.md).
         for b in transport.subscribe_around(*state.true_x):
             robot.buffer(b)
+        if PROFILE is not None:  # profile
+            PROFILE.lap("other")
         transport.publish_beacon(state.tick, beacon, state.true_x)
         transport.send_control(control(state.tick, u, rho))
+        if PROFILE is not None:  # profile
+            PROFILE.lap("publish")
+            PROFILE.tick()
