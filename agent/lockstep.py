@@ -28,7 +28,6 @@ from fluidswarm.common import messages
 from fluidswarm.common.channel import ChannelState
 from fluidswarm.common.robotconfig import RobotConfig
 
-
 PROFILE = profile.from_env()
 """Per-part CPU of the lock-step loop (agent/profile.py): None unless FLUIDSWARM_PROFILE
 is set. Its call sites below are marked `# profile`."""

@@ -32,8 +32,8 @@ import contextlib
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from fluidswarm.agent.fieldcache import FieldCache
 from fluidswarm.agent.law import control_one, int_power
@@ -59,8 +59,7 @@ Beacons still in flight are the rest: received - out_of_range - reordered - lost
 - expired."""
 
 
-@dataclass(frozen=True)
-class _Flight:
+class _Flight(NamedTuple):
     """A delivered beacon waiting for its release wall time (s); seq: the tick of the
     sender's state it was computed from."""
 

@@ -15,8 +15,7 @@ thread: every subscription is a channel that the robot's one thread drains.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import zenoh
 
@@ -31,8 +30,7 @@ STATE_RING = 8
 stop message is the last one the orchestrator sends."""
 
 
-@dataclass(frozen=True)
-class Timing:
+class Timing(NamedTuple):
     """How the transport waits: states kept in order (lock-step) or newest only; a field
     query may take `query_timeout` s and is tried `query_attempts` times."""
 

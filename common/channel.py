@@ -11,14 +11,13 @@ Units: metres (world frame), loss probabilities, latency and jitter in ticks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 Segment = tuple[tuple[float, float], tuple[float, float]]
 Rect = tuple[tuple[float, float], tuple[float, float]]
 
 
-@dataclass(frozen=True)
-class Zone:
+class Zone(NamedTuple):
     """A channel change for the links with an end in `rect` (None: every link)."""
 
     rect: Rect | None
@@ -27,8 +26,7 @@ class Zone:
     jitter: int | None
 
 
-@dataclass(frozen=True)
-class ChannelState:
+class ChannelState(NamedTuple):
     """The channel for beacons sent at one tick: the [network] base values, then every
     active zone in schedule order (a later one wins where zones overlap), and the
     partition segments no beacon crosses."""

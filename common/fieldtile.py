@@ -26,8 +26,7 @@ from __future__ import annotations
 import math
 import sys
 from array import array
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from fluidswarm.common import wire
 
@@ -43,8 +42,7 @@ CODES = frozenset({UNSURE, wire.REGION_FREE, wire.REGION_BAND, wire.REGION_OBSTA
 MAX_TILE_BYTES = 1 << 20
 
 
-@dataclass(frozen=True)
-class GridFrame:
+class GridFrame(NamedTuple):
     """The sampler grid: node (i, j) at (x0 + i spacing, y0 + j spacing), nx x ny nodes."""
 
     x0: float
@@ -107,8 +105,7 @@ def unit_direction(code: int, ex: float, ey: float, threshold: float) -> tuple[f
     return 0.0, 0.0
 
 
-@dataclass(frozen=True)
-class Tile:
+class Tile(NamedTuple):
     """Tile (tx, ty) of `frame`: cells i0 <= i < i0 + ci, j0 <= j < j0 + cj with their
     region codes (cj * ci, row-major), and the (V, Ex, Ey) of their nodes ((cj + 1) *
     (ci + 1) * 3, row-major); threshold: the |E| below which the field has no direction."""

@@ -21,8 +21,7 @@ from __future__ import annotations
 import itertools
 import math
 import struct
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from fluidswarm.common import wire
 from fluidswarm.common.channel import ChannelState, Zone
@@ -85,8 +84,7 @@ _REALTIME = struct.Struct(f"<cqqI3d{len(REALTIME_COUNTS)}I16s")
 """kind, loop, state_tick, slot, ux, uy, rho, the counts, secret."""
 
 
-@dataclass(frozen=True)
-class Hello:
+class Hello(NamedTuple):
     """Robot process -> orchestrator on hello/<zid>, before its join token: the secret
     (SECRET_BYTES) that every control of the slot this process is given must carry. Robots
     cannot subscribe to hello or control keys (common/security.py), so only this process
@@ -95,16 +93,14 @@ class Hello:
     secret: bytes
 
 
-@dataclass(frozen=True)
-class Refusal:
+class Refusal(NamedTuple):
     """Robot process -> orchestrator on hello/<zid>: why it cannot take its assignment
     (e.g. a format version it does not know); it exits after sending it."""
 
     reason: str
 
 
-@dataclass(frozen=True)
-class Assignment:
+class Assignment(NamedTuple):
     """Orchestrator -> robot process: its slot among n, its true start position x0 (m),
     so it can subscribe to its beacon cells before its first tick, the time mode
     ("lockstep" or "realtime"), for "realtime" the time scale (simulated seconds per wall
@@ -121,8 +117,7 @@ class Assignment:
     period: int = 1
 
 
-@dataclass(frozen=True)
-class State:
+class State(NamedTuple):
     """Orchestrator -> robot at tick k: sensed x, v for the controller; for the radio
     layer only, the true x now, the tick of the previous control step (heard_tick), the
     true x then and the channel of that step: the radio layer hears the beacons sent at
@@ -138,15 +133,13 @@ class State:
     channel: ChannelState
 
 
-@dataclass(frozen=True)
-class Stop:
+class Stop(NamedTuple):
     """Orchestrator -> robot, on the state key: the run is over."""
 
     reason: str
 
 
-@dataclass(frozen=True)
-class Beacon:
+class Beacon(NamedTuple):
     """Robot -> robots: the beacon (x, y, vx, vy, rho, P) of `sender` at `tick`, and the
     true position its radio layer attached (only the receiving radio layer reads it)."""
 
@@ -156,8 +149,7 @@ class Beacon:
     true_x: Vec
 
 
-@dataclass(frozen=True)
-class Control:
+class Control(NamedTuple):
     """Robot -> orchestrator: u of `tick` (READY_TICK: ready, u unused), the robot's
     density rho for the record, and its process's counters so far: its pid (so the
     orchestrator can kill it for real), payloads dropped as malformed, field queries that
@@ -178,8 +170,7 @@ class Control:
     late_from: tuple[tuple[int, int], ...] = ()
 
 
-@dataclass(frozen=True)
-class RealtimeControl:
+class RealtimeControl(NamedTuple):
     """Robot -> orchestrator in real-time mode: u from the robot's loop iteration `loop`
     (also the sequence number of the beacon sent with it), computed from the newest state
     it had, of tick `state_tick`; its density rho for the record; its cumulative counts

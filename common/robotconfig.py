@@ -12,8 +12,7 @@ Units: metres, seconds, kg/m^2 (2-D densities), m/s^2 (controls).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from fluidswarm.common import cells, wire
 from fluidswarm.common.channel import ChannelState
@@ -27,8 +26,7 @@ not know (docs/protocol.md). Raised whenever a field is added, removed or change
 FIELD_QUERIES = ("tile", "point")
 
 
-@dataclass(frozen=True)
-class SphParams:
+class SphParams(NamedTuple):
     """The SPH constants of a scenario, resolved (eqs. (2)-(8), choices A1-A3;
     docs/model.md). b is the Tait stiffness B = 200 rho0 g H / gamma (6), kg/s^2;
     c0 = sqrt(200 g H) (7), m/s."""
@@ -70,8 +68,7 @@ class SphParams:
         )
 
 
-@dataclass(frozen=True)
-class ControllerParams:
+class ControllerParams(NamedTuple):
     """Everything the control law needs besides the robot's state: SPH constants, the
     gains of (10)-(12) (A6) and the control period dt (s), the step of the continuity
     form's density integration (A1)."""
@@ -90,8 +87,7 @@ class ControllerParams:
         return cls(SphParams.from_scenario(scn), c.k, c.c1, c.c2, dt)
 
 
-@dataclass(frozen=True)
-class Burst:
+class Burst(NamedTuple):
     """Gilbert-Elliott chain of a link: per-tick transition probabilities, bad-state loss."""
 
     p_good_to_bad: float
@@ -110,8 +106,7 @@ class Burst:
         return 1.0 - self.p_good_to_bad - self.p_bad_to_good
 
 
-@dataclass(frozen=True)
-class RadioModel:
+class RadioModel(NamedTuple):
     """The [network] table plus the run seed and the communication range (m); latency,
     jitter and max_age in ticks (lock-step), latency_ms and jitter_ms in wall ms (real
     time)."""
@@ -148,8 +143,7 @@ class RadioModel:
         return ChannelState(self.loss, self.latency, self.jitter)
 
 
-@dataclass(frozen=True)
-class RobotConfig:
+class RobotConfig(NamedTuple):
     """The whole of what a robot process is told about the run (besides its slot, the
     swarm size, its start position and the time mode, which the assignment carries).
 
@@ -175,7 +169,14 @@ class RobotConfig:
         )
 
     def to_wire(self) -> dict[str, Any]:
-        return asdict(self)
+        c, r = self.controller, self.radio
+        return {
+            "controller": c._asdict() | {"sph": c.sph._asdict()},
+            "radio": r._asdict() | {"burst": None if r.burst is None else r.burst._asdict()},
+            "cell_size": self.cell_size,
+            "reach": self.reach,
+            "field_query": self.field_query,
+        }
 
     @classmethod
     def from_wire(cls, m: Any) -> RobotConfig:
@@ -233,11 +234,11 @@ class RobotConfig:
 def _table(m: Any, name: str, kind: type) -> dict[str, Any]:
     if type(m) is not dict:
         raise wire.MalformedMessage(f"{name} must be a map, got {wire.kind_of(m)}")
-    keys = {f.name for f in fields(kind)}
+    keys = set(kind._fields)
     missing, extra = sorted(keys - m.keys()), sorted(m.keys() - keys)
     if missing or extra:
         what = (f"missing {', '.join(missing)}" if missing else "") + (
             f"{'; ' if missing else ''}unknown {', '.join(map(str, extra))}" if extra else ""
         )
         raise wire.MalformedMessage(f"{name}: {what}")
-    return {f.name: m[f.name] for f in fields(kind)}
+    return {f: m[f] for f in kind._fields}

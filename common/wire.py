@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
 from itertools import chain
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import msgpack
 
@@ -45,16 +44,16 @@ class MalformedMessage(ValueError):
     """A payload that breaks the protocol. The message says what is wrong."""
 
 
-@dataclass
 class MessageCounts:
     """Accounting of one receiver: payloads used, payloads dropped as malformed, and
     well-formed payloads refused as not authentic (a wrong per-slot secret), counted by
     the slot they claim to come from."""
 
-    ok: int = 0
-    malformed: int = 0
-    last_error: str = ""
-    refused: dict[int, int] = field(default_factory=dict)
+    def __init__(self) -> None:
+        self.ok = 0
+        self.malformed = 0
+        self.last_error = ""
+        self.refused: dict[int, int] = {}
 
     def count_ok(self) -> None:
         self.ok += 1
@@ -282,16 +281,14 @@ def decode_point_reply(payload: bytes | None) -> tuple[float, float, float, int]
     )
 
 
-@dataclass(frozen=True)
-class FieldRequest:
+class FieldRequest(NamedTuple):
     """Where the field is wanted: `xy` (n, 2) float64 metres; `batch` False for {x, y}."""
 
     xy: np.ndarray
     batch: bool
 
 
-@dataclass(frozen=True)
-class FieldAnswer:
+class FieldAnswer(NamedTuple):
     """Field values: V (n,), E (n, 2) unit direction (zero in the band), region (n,) int."""
 
     V: np.ndarray

@@ -5,7 +5,6 @@ SPH choice (A1-A3) and on neighbourhoods with coincident, touching and far robot
 from __future__ import annotations
 
 import itertools
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -55,8 +54,7 @@ def neighbourhood(rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndar
     "summation, per_robot, clip", list(itertools.product([True, False], repeat=3))
 )
 def test_control_one_equals_the_batch(summation: bool, per_robot: bool, clip: bool) -> None:
-    sph = replace(
-        BASE,
+    sph = BASE._replace(
         summation_density=summation,
         per_robot_sound_speed=per_robot,
         clip_negative_pressure=clip,

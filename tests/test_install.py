@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.processes  # builds and installs a wheel in a new virtualenv
+
 ROOT = Path(__file__).resolve().parent.parent
 SOURCES = ("common", "agent", "fieldsvc", "orchestrator", "scenarios", "docker")
 """What the wheel is built from, besides pyproject.toml and README.md."""

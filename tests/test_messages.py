@@ -4,7 +4,6 @@ is a MalformedMessage naming the problem, never another exception."""
 
 from __future__ import annotations
 
-import dataclasses
 import struct
 
 import numpy as np
@@ -35,7 +34,7 @@ def state(channel: ChannelState = ZONED) -> bytes:
 
 def control(**changes: object) -> messages.Control:
     c = messages.Control(4, 2, (0.5, -1.0), 1000.5, 3, 99, 1, 2, SECRET, ((1, 2), (7, 1)))
-    return dataclasses.replace(c, **changes)
+    return c._replace(**changes)
 
 
 def test_every_message_round_trips_exactly() -> None:

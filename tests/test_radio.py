@@ -3,7 +3,6 @@ the beacon store, and independence from the order and grouping of the work."""
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 
 import numpy as np
@@ -26,7 +25,7 @@ PERFECT = RadioModel(seed=11, comm_range=2.0, loss=0.0, burst=None, latency=0, j
 
 
 def model(**changes: object) -> RadioModel:
-    return dataclasses.replace(PERFECT, **changes)
+    return PERFECT._replace(**changes)
 
 
 def beacons_of(senders: np.ndarray, tick: int) -> np.ndarray:

@@ -4,7 +4,6 @@ of a batch of one robot and a batch of all robots."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -114,7 +113,7 @@ def test_rest_density_on_a_lattice() -> None:
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_pair_forces_sum_to_zero(seed: int) -> None:
-    p = dataclasses.replace(params(), c1=0.0, c2=0.0)
+    p = params()._replace(c1=0.0, c2=0.0)
     rng = np.random.default_rng(seed)
     x, v = random_swarm(rng, 40, 5.0)
     state, nbrs = settled(p, x, v)
@@ -124,7 +123,7 @@ def test_pair_forces_sum_to_zero(seed: int) -> None:
 
 
 def test_pair_force_balance_fails_for_an_asymmetric_exchange() -> None:
-    p = dataclasses.replace(params(), c1=0.0, c2=0.0)
+    p = params()._replace(c1=0.0, c2=0.0)
     rng = np.random.default_rng(4)
     x, v = random_swarm(rng, 40, 5.0)
     state, nbrs = settled(p, x, v)
@@ -143,13 +142,13 @@ def test_viscosity_only_for_approaching_pairs() -> None:
 
 
 def test_viscosity_brakes_an_approaching_pair_and_spares_a_separating_one() -> None:
-    p = dataclasses.replace(params(), c1=0.0, c2=0.0)
+    p = params()._replace(c1=0.0, c2=0.0)
     x = np.array([[0.0, 0.0], [0.8, 0.0]])
     for sign in (-1.0, 1.0):
         v = np.array([[-sign, 0.0], [sign, 0.0]])  # sign -1: approaching
         state, nbrs = settled(p, x, v)
         u = control(p, state, nbrs, np.zeros_like(x)).u
-        inviscid = dataclasses.replace(p, sph=dataclasses.replace(p.sph, alpha=0.0, beta=0.0))
+        inviscid = p._replace(sph=p.sph._replace(alpha=0.0, beta=0.0))
         u0 = control(inviscid, state, nbrs, np.zeros_like(x)).u
         if sign > 0:
             assert np.array_equal(u, u0)
@@ -158,7 +157,7 @@ def test_viscosity_brakes_an_approaching_pair_and_spares_a_separating_one() -> N
 
 
 def test_pressure_pushes_a_compressed_pair_apart() -> None:
-    p = dataclasses.replace(params(), c1=0.0, c2=0.0)
+    p = params()._replace(c1=0.0, c2=0.0)
     x = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.3], [0.3, 0.3]])
     state, nbrs = settled(p, x, np.zeros_like(x))
     out = control(p, state, nbrs, np.zeros_like(x))

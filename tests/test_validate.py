@@ -53,6 +53,7 @@ def unstable_file(tmp_path: Path) -> Path:
 # ----------------------------------------------------------------------- validate
 
 
+@pytest.mark.processes
 def test_validate_by_name_prints_the_resolved_scenario_and_derived_quantities(
     tmp_path: Path,
 ) -> None:
@@ -91,6 +92,7 @@ def test_derived_quantities_follow_the_keys() -> None:
     assert math.isclose(scn.rest_spacing, math.sqrt(1.5))
 
 
+@pytest.mark.processes
 def test_validate_refuses_a_bad_file_with_status_2_and_one_line_per_problem(
     tmp_path: Path,
 ) -> None:
@@ -196,6 +198,7 @@ def test_an_unknown_scenario_name_lists_the_shipped_ones(
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.processes
 def test_run_takes_a_shipped_scenario_by_name(tmp_path: Path) -> None:
     tiny = ["--set", "swarm.count=4", "--set", "time.duration=0.05", "--quiet"]
     done = fluidswarm(tmp_path, "run", "fig3_circle_obstacle", "--out", "rec", *tiny)
@@ -204,6 +207,7 @@ def test_run_takes_a_shipped_scenario_by_name(tmp_path: Path) -> None:
     assert (resolved["name"], resolved["swarm"]["count"]) == ("fig3_circle_obstacle", 4)
 
 
+@pytest.mark.processes
 def test_field_takes_a_shipped_scenario_by_name(tmp_path: Path) -> None:
     (tmp_path / "in.csv").write_text("x,y\n30,20\n5,20\n")
     done = fluidswarm(tmp_path, "field", "fig2_field", "--sample", "in.csv", "--out", "out.csv")
@@ -211,6 +215,7 @@ def test_field_takes_a_shipped_scenario_by_name(tmp_path: Path) -> None:
     assert len((tmp_path / "out.csv").read_text().splitlines()) == 3  # header and 2 points
 
 
+@pytest.mark.processes
 def test_sweep_refuses_an_unstable_cell_before_any_run(tmp_path: Path) -> None:
     out = tmp_path / "sw"
     argv = ["sweep", "fig3_circle_obstacle", "--set", "time.dt=0.01,0.5", "--out", str(out)]
@@ -235,6 +240,7 @@ def test_sweep_and_deploy_pass_allow_unstable_on_to_their_runs(tmp_path: Path) -
 # ------------------------------------------------------------------ the entry point
 
 
+@pytest.mark.processes
 def test_version(tmp_path: Path) -> None:
     done = fluidswarm(tmp_path, "--version")
     assert done.returncode == 0
@@ -244,6 +250,7 @@ def test_version(tmp_path: Path) -> None:
 HEAVY = ("pydantic", "shapely", "scipy")
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize(
     "code",
     [
