@@ -36,7 +36,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 from fluidswarm.agent.fieldcache import FieldCache
-from fluidswarm.agent.law import control_one, int_power
+from fluidswarm.agent.law import control_one
+from fluidswarm.agent.receiver import LinkBursts
 from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages, streams
 from fluidswarm.common.robotconfig import RadioModel, RobotConfig
@@ -94,7 +95,7 @@ class RealtimeRadio:
         self._newest: dict[int, int] = {}  # sender -> newest sequence number received
         self._flight: list[_Flight] = []
         self._held: dict[int, _Flight] = {}  # sender -> latest released beacon
-        self._burst: dict[int, tuple[int, bool]] = {}  # sender -> (seq observed, bad)
+        self._bursts = LinkBursts(model, slot) if model.burst is not None else None
 
     @property
     def in_flight(self) -> int:
@@ -121,8 +122,9 @@ class RealtimeRadio:
             if dx * dx + dy * dy > reach2:
                 self.counts["out_of_range"] += 1
                 continue
-            if m.loss > 0.0 or m.burst is not None:
-                p_loss = m.burst.loss_bad if m.burst is not None and self._bad(s, q) else m.loss
+            if m.loss > 0.0 or self._bursts is not None:
+                bad = self._bursts is not None and self._bursts.bad(s, q)
+                p_loss = self._bursts.burst.loss_bad if bad else m.loss
                 if streams.uniform_one(m.seed, "radio/loss", q, s, self.slot) < p_loss:
                     self.counts["lost"] += 1
                     continue
@@ -131,22 +133,6 @@ class RealtimeRadio:
                 u = streams.uniform_one(m.seed, "radio/jitter_ms", q, s, self.slot)
                 delay = max(delay + (2.0 * u - 1.0) * self.jitter, 0.0)
             self._flight.append(_Flight(now + delay, s, q, b.beacon))
-
-    def _bad(self, sender: int, seq: int) -> bool:
-        """The Gilbert-Elliott state of the link at this sequence number, stepping each
-        sender's chain in sequence order (the exact dk-step rule of agent.radio)."""
-        burst = self.model.burst
-        assert burst is not None
-        pi = burst.p_bad_stationary
-        last = self._burst.get(sender)
-        if last is None:
-            p_bad = pi
-        else:
-            s0 = 1.0 if last[1] else 0.0
-            p_bad = pi + (s0 - pi) * int_power(burst.decay, seq - last[0])
-        bad = streams.uniform_one(self.model.seed, "radio/burst", seq, sender, self.slot) < p_bad
-        self._burst[sender] = (seq, bad)
-        return bad
 
     def inbox(self, now: float, tick: int) -> list[tuple[float, ...]]:
         """Release what is due at wall time `now`, forget what is older than max_age

@@ -18,6 +18,34 @@ _PERFECT = ChannelState(0.0, 0, 0)
 """Every beacon in range is heard at the next tick: no draws needed (with no burst)."""
 
 
+class LinkBursts:
+    """The Gilbert-Elliott chains of one receiver's links, one per sender: each step draws
+    the link's state at a beacon from the exact dk-step transition since the link's last
+    beacon (agent.radio.burst_bad_probability, in plain floats). `index` is the send
+    tick in lock-step, the tick of the sender's state in real time."""
+
+    def __init__(self, model: RadioModel, slot: int) -> None:
+        assert model.burst is not None
+        self.burst = model.burst
+        self.seed = model.seed
+        self.slot = slot
+        self._last: dict[int, tuple[int, bool]] = {}  # sender -> index last seen, bad then
+
+    def bad(self, sender: int, index: int) -> bool:
+        """The link's state at this beacon (remembered for the next one)."""
+        burst = self.burst
+        pi = burst.p_bad_stationary
+        last = self._last.get(sender)
+        if last is None:
+            p_bad = pi
+        else:
+            s0 = 1.0 if last[1] else 0.0
+            p_bad = pi + (s0 - pi) * int_power(burst.decay, index - last[0])
+        bad = streams.uniform_one(self.seed, "radio/burst", index, sender, self.slot) < p_bad
+        self._last[sender] = (index, bad)
+        return bad
+
+
 class RobotRadio:
     """The receiving radio of one robot (slot `slot`) in plain Python: what a lock-step
     robot process runs. The same decisions as `Radio` serving that robot as one row of a
@@ -35,7 +63,7 @@ class RobotRadio:
         self.heard = 0  # beacons released so far
         self._pending: list[tuple[int, int, int, tuple[float, ...]]] = []  # release, sent, sender
         self._held: dict[int, tuple[int, tuple[float, ...]]] = {}  # sender -> sent, beacon
-        self._burst: dict[int, tuple[int, bool]] = {}  # sender -> tick last seen, bad then
+        self._bursts = LinkBursts(model, slot) if model.burst is not None else None
 
     def hear(
         self,
@@ -59,8 +87,8 @@ class RobotRadio:
         delivered = []
         for s, b, at in zip(senders, beacons, sender_x, strict=True):
             p_loss, delay, j, cut = base if plain else channel.link(at, receiver_x)
-            if m.burst is not None:
-                p_loss = m.burst.loss_bad if self._burst_state(tick, s) else p_loss
+            if self._bursts is not None and self._bursts.bad(s, tick):
+                p_loss = self._bursts.burst.loss_bad
             ok = streams.uniform_one(m.seed, "radio/loss", tick, s, me) >= p_loss and not cut
             delivered.append(ok)
             if not ok:
@@ -70,21 +98,6 @@ class RobotRadio:
                 delay = max(delay + z % (2 * j + 1) - j, 0)
             self._pending.append((tick + 1 + delay, tick, s, b))
         return delivered
-
-    def _burst_state(self, tick: int, sender: int) -> bool:
-        """The Gilbert-Elliott state of the link from `sender` at `tick` (remembered)."""
-        burst = self.model.burst
-        assert burst is not None
-        pi = burst.p_bad_stationary
-        last = self._burst.get(sender)
-        if last is None:
-            p_bad = pi
-        else:
-            s0 = 1.0 if last[1] else 0.0
-            p_bad = pi + (s0 - pi) * int_power(burst.decay, tick - last[0])
-        bad = streams.uniform_one(self.model.seed, "radio/burst", tick, sender, self.slot) < p_bad
-        self._burst[sender] = (tick, bad)
-        return bad
 
     def inbox(self, tick: int) -> list[tuple[float, ...]]:
         """Release the beacons due at `tick`, forget stale ones (sent more than max_age

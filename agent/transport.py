@@ -100,12 +100,9 @@ class Transport:
     def _drain(self, sub: zenoh.Subscriber) -> list[messages.Beacon]:
         out = []
         while (sample := sub.handler.try_recv()) is not None:
-            try:
-                out.append(messages.decode_beacon(sample.payload.to_bytes()))
-            except wire.MalformedMessage as err:
-                self.counts.count_malformed(err)
-                continue
-            self.counts.count_ok()
+            beacon = self.counts.take(messages.decode_beacon, sample.payload.to_bytes())
+            if beacon is not None:
+                out.append(beacon)
         return out
 
     def drain_beacons(self) -> list[messages.Beacon]:
@@ -132,13 +129,9 @@ class Transport:
         """Block until a well-formed state or stop arrives (lock-step)."""
         while True:
             sample = self._states.handler.recv()
-            try:
-                message = messages.decode_state(sample.payload.to_bytes())
-            except wire.MalformedMessage as err:
-                self.counts.count_malformed(err)
-                continue
-            self.counts.count_ok()
-            return message
+            message = self.counts.take(messages.decode_state, sample.payload.to_bytes())
+            if message is not None:
+                return message
 
     def newest_state(self) -> messages.State | messages.Stop:
         """Block until a well-formed state or stop arrives, then take whatever else has
@@ -148,12 +141,9 @@ class Transport:
             sample = self._states.handler.try_recv()
             if sample is None:
                 break
-            try:
-                message = messages.decode_state(sample.payload.to_bytes())
-            except wire.MalformedMessage as err:
-                self.counts.count_malformed(err)
+            message = self.counts.take(messages.decode_state, sample.payload.to_bytes())
+            if message is None:
                 continue
-            self.counts.count_ok()
             if isinstance(message, messages.Stop) or message.tick > newest.tick:
                 newest = message
         return newest

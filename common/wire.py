@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from itertools import chain
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
 import msgpack
 
@@ -40,6 +41,9 @@ REGION_OBSTACLE = 2
 REGION_OUTSIDE = 3
 
 
+T = TypeVar("T")
+
+
 class MalformedMessage(ValueError):
     """A payload that breaks the protocol. The message says what is wrong."""
 
@@ -54,6 +58,17 @@ class MessageCounts:
         self.malformed = 0
         self.last_error = ""
         self.refused: dict[int, int] = {}
+
+    def take(self, decode: Callable[[bytes], T], payload: bytes) -> T | None:
+        """decode(payload), counted as used; None, counted as malformed, if it is not
+        one (the receiver drops it and carries on)."""
+        try:
+            message = decode(payload)
+        except MalformedMessage as err:
+            self.count_malformed(err)
+            return None
+        self.ok += 1
+        return message
 
     def count_ok(self) -> None:
         self.ok += 1

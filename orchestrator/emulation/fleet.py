@@ -14,7 +14,7 @@ import hmac
 import math
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import zenoh
@@ -27,6 +27,8 @@ from fluidswarm.common.scenario import Scenario
 from fluidswarm.common.zenohconf import BLOCK
 from fluidswarm.orchestrator.sim.engine import TickView
 from fluidswarm.orchestrator.supervision import Children, EmulationError
+
+C = TypeVar("C", messages.Control, messages.RealtimeControl)
 
 JOIN_TIMEOUT_S = 120.0
 """Starting Python, numpy and zenoh in N processes on 2 cores takes a while."""
@@ -170,6 +172,21 @@ class Fleet:
             known = self.secrets.setdefault(zid, hello.secret)
             if not hmac.compare_digest(known, hello.secret):
                 self.hellos_refused += 1
+
+    def _control(self, sample: zenoh.Sample, decode: Callable[[bytes], C]) -> C | None:
+        """The control in `sample` if it is well-formed, of a slot of this run and
+        carries that slot's secret; else None, counted as malformed or refused."""
+        try:
+            c = decode(sample.payload.to_bytes())
+            if c.slot >= self.n:
+                raise wire.MalformedMessage(f"slot {c.slot} out of range")
+        except wire.MalformedMessage as err:
+            self.counts.count_malformed(err)
+            return None
+        if not self.authentic(c.slot, c.secret):
+            return None
+        self.counts.count_ok()
+        return c
 
     def authentic(self, slot: int, secret: bytes) -> bool:
         """True if `secret` is the slot's; else the control is refused and counted."""
@@ -346,16 +363,9 @@ class Fleet:
                     break
                 continue
             idle = IDLE_S
-            try:
-                c = messages.decode_control(sample.payload.to_bytes())
-                if c.slot >= self.n:
-                    raise wire.MalformedMessage(f"slot {c.slot} out of range")
-            except wire.MalformedMessage as err:
-                self.counts.count_malformed(err)
-                continue
-            if not self.authentic(c.slot, c.secret):
+            c = self._control(sample, messages.decode_control)
+            if c is None:
                 continue  # never this robot's control: the wait for the real one goes on
-            self.counts.count_ok()
             if c.tick != tick or not waiting[c.slot]:
                 self.unexpected += 1
                 continue
@@ -391,17 +401,9 @@ class Fleet:
         (malformed and refused ones are counted)."""
         out = []
         while (sample := self._controls.handler.try_recv()) is not None:
-            try:
-                c = messages.decode_realtime_control(sample.payload.to_bytes())
-                if c.slot >= self.n:
-                    raise wire.MalformedMessage(f"slot {c.slot} out of range")
-            except wire.MalformedMessage as err:
-                self.counts.count_malformed(err)
-                continue
-            if not self.authentic(c.slot, c.secret):
-                continue  # not the slot's robot: never held, never counted as its control
-            self.counts.count_ok()
-            out.append(c)
+            c = self._control(sample, messages.decode_realtime_control)
+            if c is not None:  # not the slot's robot: never held, never counted as its own
+                out.append(c)
         return out
 
     def poll(self) -> None:
