@@ -39,6 +39,7 @@ import argparse
 import contextlib
 import ctypes
 import json
+import math
 import os
 import re
 import signal
@@ -54,13 +55,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fluidswarm import scenarios
+from fluidswarm.agent.profile import ENV as PROFILE_ENV
+from fluidswarm.agent.profile import PARTS
+
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
 
-from emulation_bench import scenario_for, settings  # noqa: E402
 
-from fluidswarm.agent.profile import ENV as PROFILE_ENV  # noqa: E402
-from fluidswarm.agent.profile import PARTS  # noqa: E402
+def scenario_for(n: int) -> Path:
+    """fig3 (room for 81 in front of its obstacle) up to 81 robots, fig4's star above."""
+    return scenarios.path("fig3_circle_obstacle" if n <= 81 else "fig4_star")
+
+
+def settings(n: int, ticks: int) -> list[str]:
+    """The scenario with n robots on a grid of rows x cols >= n (spacing as shipped)."""
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    out = [f"swarm.count={n}", f"swarm.start.rows={rows}", f"swarm.start.cols={cols}"]
+    return [*out, f"time.duration={ticks * 0.01:.6g}"]
 
 NAIVE_ENV = "FLUIDSWARM_NAIVE_BASELINE"
 CLK_TCK = os.sysconf("SC_CLK_TCK")
