@@ -189,7 +189,8 @@ def loaded_after(code: str) -> set[str]:
 @pytest.mark.processes
 @pytest.mark.parametrize("package", ["common", "agent", "fieldsvc"])
 def test_runtime_import_loads_nothing_above(package: str) -> None:
-    mods = [n for n in project_modules() if package_of(n) == package]
+    # A __main__ module runs its program when imported (a robot would start and wait).
+    mods = [n for n in project_modules() if package_of(n) == package and not n.endswith("__main__")]
     loaded = loaded_after(
         "import importlib, json, sys\n" + "".join(f"importlib.import_module({m!r})\n" for m in mods)
     )
