@@ -74,6 +74,7 @@ def settings(n: int, ticks: int) -> list[str]:
     out = [f"swarm.count={n}", f"swarm.start.rows={rows}", f"swarm.start.cols={cols}"]
     return [*out, f"time.duration={ticks * 0.01:.6g}"]
 
+
 NAIVE_ENV = "FLUIDSWARM_NAIVE_BASELINE"
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 KINDS = ("robots", "orchestrator", "fieldsvc")

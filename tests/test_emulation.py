@@ -255,9 +255,14 @@ def test_faults_act_on_real_processes_and_keep_the_bits(
     # Only the processes of robots alive at the end said goodbye; the killed ones died.
     stopped = [p for p in logs.glob("agent-*.log") if "stopped (run over)" in p.read_text()]
     assert len(stopped) == b["faults"]["totals"]["alive_at_end"] == 18
-    # Every live robot got no field answer during the 30 outage ticks, unless frozen.
+    # During the 30 outage ticks a robot fails only where its field tile cannot answer
+    # (it left its tile, or stands where only the exact geometry can say): what the robot
+    # processes report is what the engine's model of their tile caches says, robot by
+    # robot, and their tiles spared most of them (with point queries every live robot
+    # that was not frozen would have failed 30 times).
     failures = b["messages"]["robots_field_failures"]
-    assert sorted(set(failures)) == [0, 30]
+    assert failures == b["faults"]["robots"]["field_failures"]
+    assert max(failures) <= 30 and sum(failures) < 30 * 10
 
 
 @pytest.mark.processes

@@ -257,7 +257,7 @@ def test_sigterm_stops_it_cleanly_with_counts(service: Service) -> None:
     out, _ = service.proc.communicate(timeout=30)
     assert service.proc.returncode == 0, out
     assert f"serving {KEY}" in out
-    assert f"served {service.values}, malformed {service.errors}, failed 0" in out
+    assert f"served {service.values} (0 tiles), malformed {service.errors}, failed 0" in out
 
 
 class _BrokenField:

@@ -80,7 +80,8 @@ def test_lockstep_robots_compute_once_per_period_with_the_inproc_bits(tmp_path: 
     for engine in ("inproc", "processes"):
         out = tmp_path / engine
         argv = ["run", str(SCENARIO), "--out", str(out), "--engine", engine, "--quiet"]
-        argv += ["--record-every", "1", *[a for s in PERIOD for a in ("--set", s)]]
+        argv += ["--record-every", "1", "--allow-unstable"]  # 0.05 s: twice the CFL limit
+        argv += [a for s in PERIOD for a in ("--set", s)]
         assert cli.main(argv) == 0
         runs[engine] = out
     a, b = load_trajectory(runs["inproc"]), load_trajectory(runs["processes"])

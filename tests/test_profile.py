@@ -29,11 +29,11 @@ def test_off_without_the_variable_and_reads_no_clock() -> None:
 
 
 def test_the_robot_loop_is_off_unless_asked() -> None:
-    from fluidswarm.agent import node
+    from fluidswarm.agent import lockstep
 
     if os.environ.get(profile.ENV):
         pytest.skip(f"{profile.ENV} is set in this environment")
-    assert node.PROFILE is None
+    assert lockstep.PROFILE is None
 
 
 def test_laps_charge_each_part_and_sum_to_the_loop() -> None:

@@ -22,6 +22,7 @@ from fluidswarm.orchestrator.supervision import free_endpoint
 from fluidswarm.scenarios import path as shipped
 
 HEAVY = ("scipy", "shapely", "pydantic", "skfem", "matplotlib", "triangle", "tomli_w", "tqdm")
+"""What a robot process must never load: the scenario model, geometry, FEM, plotting."""
 SCENARIO = shipped("fig3_circle_obstacle")
 
 
@@ -41,8 +42,9 @@ def test_the_robot_entry_point_loads_nothing_heavy() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     loaded = {m.split(".")[0] for m in json.loads(out.stdout.strip().splitlines()[-1])}
-    assert "zenoh" in loaded and "numpy" in loaded and "msgpack" in loaded
-    assert not loaded & set(HEAVY), sorted(loaded & set(HEAVY))
+    assert "zenoh" in loaded and "msgpack" in loaded
+    # Not even numpy: ~7 MB and ~60 ms of CPU per robot process (agent/law.py).
+    assert not loaded & {*HEAVY, "numpy"}, sorted(loaded & {*HEAVY, "numpy"})
 
 
 @pytest.mark.processes
