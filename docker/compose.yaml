@@ -4,6 +4,8 @@
 # locally: nothing is ever pulled. `fluidswarm deploy` drives this file; by hand:
 #
 #   FS_SCENARIO_DIR=$PWD/scenarios FS_SCENARIO=fig3_circle_obstacle.toml FS_ROBOTS=81 \
+#   FS_CREDENTIALS=DIR FS_ARGS="--engine processes --connect tcp/router:7447 \
+#     --external-robots --external-fieldsvc" \
 #     docker-compose -f docker/compose.yaml -p fs1 up --scale agent=81 --abort-on-container-exit
 #
 # Environment (docs/deploy.md):
@@ -12,8 +14,11 @@
 #   FS_SCENARIO      scenario file name inside it
 #   FS_ROBOTS        robots the orchestrator waits for (scale `agent` to the same number)
 #   FS_RUN           run name: the zenoh keys fluidswarm/FS_RUN/... (default: fluidswarm)
-#   FS_MODE          lockstep (the in-process trajectory bits) or realtime
-#   FS_ARGS          extra `fluidswarm run` options for the orchestrator, e.g. --deadline 20
+#   FS_ARGS          the orchestrator's engine options, more `fluidswarm run` options
+#                    after them (split on spaces; required): `fluidswarm deploy` makes them
+#                    with orchestrator/engines.py EngineSpec(...).argv(); for lock-step
+#                    "--engine processes --connect tcp/router:7447 --external-robots
+#                    --external-fieldsvc", for real time with "--realtime --time-scale S"
 #   FS_CREDENTIALS   host directory from docker/make-credentials.sh: users.txt for the
 #                    router, {orchestrator,fieldsvc,robot}.env for the clients (required:
 #                    the router authenticates every session and enforces the run's ACL)
@@ -66,19 +71,12 @@ services:
       - record:/record
     entrypoint: ["sh", "-c", "exec fluidswarm \"$$@\" $$FS_ARGS", "fluidswarm"]
     environment:
-      FS_ARGS: ${FS_ARGS:-}
+      FS_ARGS: "${FS_ARGS:?set FS_ARGS to the orchestrator's engine options (docs/deploy.md)}"
     command:
       - run
       - /scenario/${FS_SCENARIO:?set FS_SCENARIO}
       - --out
       - /record/run
-      - --engine
-      - processes
-      - --${FS_MODE:-lockstep}
-      - --connect
-      - tcp/router:7447
-      - --external-robots
-      - --external-fieldsvc
       - --set
       - swarm.count=${FS_ROBOTS:-81}
       - --set

@@ -5,7 +5,14 @@ stack runs its router with per-deploy credentials and the run's ACL: a client wi
 them is refused. A robot container killed mid-run is noticed (liveliness) and the run
 completes; so does a run whose router is restarted mid-run. Two routers linked
 router-to-router with 20 robot containers split between them converge; the impairment
-override really drops packets inside the robot containers.
+override really drops packets inside the robot containers. Deploy works from a wheel
+installed in a fresh virtualenv, run from a folder that is neither the checkout nor the
+installation, and writes into neither.
+
+Without docker (the fast and processes tiers): `--mode` is engines.TIMINGS and the
+orchestrator's options are EngineSpec's; the default --out is relative to the current
+folder; the cache folder; the image's fingerprint follows a checkout's files and the
+installed versions; a wheel packed from an installed wheel is that wheel, file for file.
 
 The docker tier (tests/conftest.py): skipped where no docker daemon answers, and never
 installs one; `sudo bash docker/setup-host.sh` does (.ci/run calls it first, and fails if
@@ -16,19 +23,31 @@ are unchanged.
 
 from __future__ import annotations
 
+import argparse
+import base64
+import hashlib
+import importlib.metadata
 import json
+import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
 import threading
 import time
+import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.orchestrator.commands import run as run_command
+from fluidswarm.orchestrator.deploy import compose, image
 from fluidswarm.orchestrator.deploy.compose import PROJECT_LABEL, leftovers
+from fluidswarm.orchestrator.engines import TIMINGS, spec_from_args
 from fluidswarm.orchestrator.lab.record import load_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -44,7 +63,10 @@ FIG3_20 = [
 ROBOTS = 20
 DEPLOY_TIMEOUT_S = 1500
 
-pytestmark = [pytest.mark.docker, pytest.mark.processes]
+
+def docker_tier(test: Callable[..., None]) -> Callable[..., None]:
+    """A test of the docker tier: it needs a daemon and starts processes."""
+    return pytest.mark.docker(pytest.mark.processes(test))
 
 
 def deploy_argv(out: Path, robots: int, overrides: list[str]) -> list[str]:
@@ -181,6 +203,7 @@ SMALL = ["swarm.start.rows=2", "swarm.start.cols=3", "time.duration=40"]
 """6 robots, 4,000 ticks: long enough for what a test does to the stack mid-run."""
 
 
+@docker_tier
 def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
     done = subprocess.run(
@@ -226,6 +249,7 @@ def assert_same_as_inproc(out: Path, ref: Path) -> None:
     assert np.array_equal(a["x"], b["x"])
 
 
+@docker_tier
 def test_ctrl_c_brings_everything_down_and_keeps_a_partial_record(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
     small = ["swarm.start.rows=2", "swarm.start.cols=3", "time.duration=300"]
@@ -257,6 +281,7 @@ def test_ctrl_c_brings_everything_down_and_keeps_a_partial_record(tmp_path: Path
     assert not partial["complete"] and 0 < len(partial["t"]) < 30000
 
 
+@docker_tier
 def test_anonymous_client_is_refused_and_a_killed_robot_container_is_noticed(
     tmp_path: Path,
 ) -> None:
@@ -297,6 +322,7 @@ def test_anonymous_client_is_refused_and_a_killed_robot_container_is_noticed(
     assert messages["robots_controls_refused"][2] >= 20, messages
 
 
+@docker_tier
 def test_router_restart_mid_run_is_survived(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
     run = Deploying(deploy_argv(out, 6, SMALL))
@@ -320,6 +346,7 @@ def test_router_restart_mid_run_is_survived(tmp_path: Path) -> None:
     assert metrics["obstacle_penetrations"] == 0
 
 
+@docker_tier
 def test_two_linked_routers_with_20_robot_containers_converge(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
     done = subprocess.run(
@@ -343,6 +370,7 @@ def test_two_linked_routers_with_20_robot_containers_converge(tmp_path: Path) ->
     assert_same_as_inproc(out, tmp_path / "inproc")
 
 
+@docker_tier
 def test_impairment_drops_packets_inside_the_robot_containers(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
     small = ["swarm.start.rows=2", "swarm.start.cols=2", "time.duration=10"]
@@ -369,6 +397,7 @@ def test_impairment_drops_packets_inside_the_robot_containers(tmp_path: Path) ->
     assert record(out)[1]["state"] == "complete"
 
 
+@docker_tier
 def test_realtime_mode_runs_the_containers_on_the_wall_clock(tmp_path: Path) -> None:
     """--mode realtime: 6 anonymous robot containers get their slots and steer on their
     own loops; the physics keeps its schedule at time scale 0.5 (10 s in ~20 s)."""
@@ -386,3 +415,257 @@ def test_realtime_mode_runs_the_containers_on_the_wall_clock(tmp_path: Path) -> 
     traj = load_trajectory(out)
     assert np.abs(traj["x"][-1] - traj["x"][0]).max() > 1.0  # the robots steered themselves
     assert metrics["obstacle_penetrations"] == 0
+
+
+# ------------------------------------------------------------------ from what is installed
+
+
+def test_deploy_modes_are_the_engine_timings() -> None:
+    parser = argparse.ArgumentParser()
+    compose.configure(parser)
+    (mode,) = [a for a in parser._actions if a.dest == "mode"]
+    assert tuple(mode.choices) == TIMINGS
+    assert parser.parse_args(["s.toml", "--robots", "3"]).mode == "lockstep"
+
+
+@pytest.mark.parametrize(
+    "given",
+    [
+        [],
+        ["--deadline", "20"],
+        ["--mode", "realtime"],
+        ["--mode", "realtime", "--time-scale", "0.5"],
+    ],
+)
+def test_the_orchestrator_gets_the_engine_spec_of_its_mode(given: list[str]) -> None:
+    """The options the orchestrator container runs with are EngineSpec's, and `fluidswarm
+    run` reads them back as that spec: processes, the stack's router, robots and field
+    service started elsewhere."""
+    parser = argparse.ArgumentParser()
+    compose.configure(parser)
+    args = parser.parse_args(["s.toml", "--robots", "3", *given])
+    spec = compose.engine_spec(args)
+    assert spec.engine == "processes" and spec.timing == args.mode
+    assert spec.connect == (compose.ROUTER,)
+    assert not spec.spawn_robots and not spec.spawn_fieldsvc
+    options = compose.orchestrator_options(args)
+    assert options == [*spec.argv(), "--quiet"]
+
+    run = argparse.ArgumentParser()
+    run_command.configure(run)
+    # What docker/compose.yaml puts before FS_ARGS.
+    ran = run.parse_args(["/scenario/s.toml", "--out", "/record/run", "--set", "a=1", *options])
+    assert spec_from_args(ran) == spec
+    assert ran.quiet
+
+
+def test_the_record_goes_to_runs_in_the_current_folder_by_default() -> None:
+    scn = load_scenario(SCENARIO)
+    assert compose.default_out(scn) == Path("runs") / "deploy-fig3_circle_obstacle"
+
+
+def test_the_cache_folder_is_outside_the_package(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(image.CACHE_ENV, raising=False)
+    assert image.cache_dir() == Path.home() / ".cache" / "fluidswarm" / "docker"
+    monkeypatch.setenv(image.CACHE_ENV, "/somewhere/else")
+    assert image.cache_dir() == Path("/somewhere/else")
+
+
+def copy_installation(installation: image.Installation, dest: Path) -> Path:
+    for name in installation.files:
+        (dest / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(installation.where / name, dest / name)
+    return dest
+
+
+def test_the_image_of_a_checkout_follows_its_files(tmp_path: Path) -> None:
+    here = image.Installation.current()
+    assert here.checkout and here.where == ROOT  # the tests run from the checkout
+    assert "pyproject.toml" in here.files and "docker/Dockerfile" in here.files
+    assert "orchestrator/deploy/image.py" in here.files
+    assert "scenarios/fig3_circle_obstacle.toml" in here.files
+    assert not [f for f in here.files if f.startswith("tests/") or "__pycache__" in f]
+
+    copy = image.Installation.of_checkout(copy_installation(here, tmp_path / "a"), here.dist)
+    assert copy.files == here.files
+    assert copy.fingerprint("pins", "base") == here.fingerprint("pins", "base")  # not its place
+    assert copy.fingerprint("pins", "base") != here.fingerprint("pins", "other base")
+    assert copy.fingerprint("pins", "base") != here.fingerprint("other pins", "base")
+
+    (copy.where / "agent" / "__pycache__").mkdir(exist_ok=True)
+    (copy.where / "agent" / "__pycache__" / "law.cpython-311.pyc").write_bytes(b"x")
+    (copy.where / "docker" / "wheels").mkdir()
+    (copy.where / "docker" / "wheels" / "old-1.0-py3-none-any.whl").write_bytes(b"x")
+    again = image.Installation.of_checkout(copy.where, here.dist)
+    assert again.fingerprint("pins", "base") == here.fingerprint("pins", "base")
+
+    law = copy.where / "agent" / "law.py"
+    law.write_text(law.read_text() + "\n# changed\n")
+    changed = image.Installation.of_checkout(copy.where, here.dist)
+    assert changed.fingerprint("pins", "base") != here.fingerprint("pins", "base")
+
+
+def test_the_image_pins_what_is_installed() -> None:
+    pinned = dict(p.split("==") for p in image.pins(importlib.metadata.distribution("fluidswarm")))
+    for name in ("numpy", "scipy", "eclipse-zenoh", "pydantic", "pydantic-core", "matplotlib"):
+        assert pinned[name] == importlib.metadata.version(name)  # direct and indirect
+    assert "fluidswarm" not in pinned
+    assert "pytest" not in pinned and "ruff" not in pinned  # the `test` extra is not needed
+
+
+@pytest.fixture(scope="module")
+def checkout_wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A wheel of this checkout, made the way deploy makes one (from a copy of it)."""
+    build = tmp_path_factory.mktemp("wheel")
+    return image.Installation.current().make_wheel(build / "dist", build / "src")
+
+
+def wheel_members(wheel: Path) -> dict[str, bytes]:
+    with zipfile.ZipFile(wheel) as z:
+        return {name: z.read(name) for name in z.namelist()}
+
+
+@pytest.mark.processes
+def test_an_installed_wheel_is_packed_again_file_for_file(
+    checkout_wheel: Path, tmp_path: Path
+) -> None:
+    """What deploy packs from an installed wheel is that wheel: the same files, the same
+    metadata and entry point, with a RECORD that matches; and packing is repeatable."""
+    site = tmp_path / "site"
+    pip = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-compile"]
+    pip += ["--disable-pip-version-check", "--target", str(site), str(checkout_wheel)]
+    subprocess.run(pip, check=True, timeout=600)
+    (info,) = site.glob("fluidswarm-*.dist-info")
+    installed = image.Installation.of_wheel(importlib.metadata.PathDistribution(info))
+    assert installed.where == site.resolve() and not installed.checkout
+    packed = image.pack_wheel(installed.where, installed.files, tmp_path / "packed")
+    assert packed.name == checkout_wheel.name
+
+    original, repacked = wheel_members(checkout_wheel), wheel_members(packed)
+    record = f"{info.name}/RECORD"
+    assert set(original) == set(repacked)
+    assert all(original[n] == repacked[n] for n in original if n != record)
+    assert f"{info.name}/entry_points.txt" in repacked
+    assert "fluidswarm/docker/Dockerfile" in repacked
+    assert "fluidswarm/docker/.dockerignore" in repacked
+    for line in repacked[record].decode().splitlines():
+        name, digest, size = line.split(",")
+        if name != record:
+            data = repacked[name]
+            expected = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=")
+            assert digest == f"sha256={expected.decode()}" and int(size) == len(data)
+    again = image.pack_wheel(installed.where, installed.files, tmp_path / "again")
+    assert again.read_bytes() == packed.read_bytes()
+
+
+def snapshot(folder: Path, skip: tuple[str, ...] = ()) -> dict[str, tuple[int, int]]:
+    """Every file under `folder`: (size, mtime in ns)."""
+    found = {}
+    for path in folder.rglob("*"):
+        relative = path.relative_to(folder)
+        if path.is_file() and not (relative.parts and relative.parts[0] in skip):
+            stat = path.stat()
+            found[relative.as_posix()] = (stat.st_size, stat.st_mtime_ns)
+    return found
+
+
+INSTALLED_TAG = """
+from fluidswarm.orchestrator.deploy import image
+here = image.Installation.current()
+print(image.image_tag(here, image.pins(here.dist), image.image_id(image.LOCAL_BASE)))
+"""
+"""Run by the fresh virtualenv's python: the image tag of its installation."""
+
+
+@docker_tier
+def test_deploy_works_from_an_installed_wheel_in_another_folder(
+    checkout_wheel: Path, tmp_path: Path
+) -> None:
+    """`pip install` of the wheel into a fresh virtualenv, then `fluidswarm deploy` from a
+    folder that is neither the checkout nor the installation: it builds its image from
+    the installed files, in the cache folder, writes the record to --out relative to the
+    current folder, and writes nothing into the installed package or the checkout."""
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+    python = venv / "bin" / "python"
+    pip = [str(python), "-m", "pip", "install", "-q", "--disable-pip-version-check"]
+    wheels = image.cache_dir() / "wheels"  # dependency wheels of earlier builds, if any
+    subprocess.run(
+        [*pip, "--find-links", str(wheels), str(checkout_wheel)], check=True, timeout=1200
+    )
+    where = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    site = Path(where).resolve()
+    scenario = subprocess.run(
+        [str(python), "-c", SHIPPED_SCENARIO],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tmp_path,
+    ).stdout.strip()
+    assert Path(scenario).is_relative_to(site)  # the installed package data, not the checkout
+
+    package_before = snapshot(site / "fluidswarm")
+    checkout_before = snapshot(ROOT, skip=(".pytest_cache",))
+    work = tmp_path / "work"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    argv = [str(venv / "bin" / "fluidswarm"), "deploy", scenario, "--robots", "4"]
+    argv += ["--set", "time.duration=1", "--out", "record"]
+    done = subprocess.run(
+        argv, cwd=work, env=env, capture_output=True, text=True, timeout=DEPLOY_TIMEOUT_S
+    )
+    output = done.stdout + done.stderr
+    built = re.search(r"deploy: building (fluidswarm:src-[0-9a-f]+) on ", output)
+    try:
+        assert_nothing_left(project_of(output))
+        assert done.returncode == 0, output
+        assert f"making a wheel of the installed wheel at {site}" in output, output
+        assert built, output  # its own image: a wheel installation is not the checkout
+
+        metrics, status, ledger = record(work / "record")
+        assert status["state"] == "complete"
+        assert metrics["n_robots"] == 4
+        assert ledger["faults"]["totals"]["alive_at_end"] == 4
+        assert len(load_trajectory(work / "record")["t"]) == 11  # 100 ticks, every 10th + 0
+        assert sorted(p.name for p in work.iterdir()) == ["record"]  # no runs/ or other file
+
+        assert snapshot(site / "fluidswarm") == package_before
+        assert snapshot(ROOT, skip=(".pytest_cache",)) == checkout_before
+        assert not list(image.cache_dir().glob("build-*"))  # the build context is gone
+
+        labels = subprocess.run(
+            ["docker", "image", "inspect", "-f", "{{json .Config.Labels}}", built.group(1)],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+        assert json.loads(labels)[image.INSTALLATION_LABEL] == str(site)
+
+        # The tag follows the installed files: the same now, another after a change.
+        tag = [str(python), "-c", INSTALLED_TAG]
+        now = subprocess.run(tag, capture_output=True, text=True, check=True, cwd=work)
+        assert now.stdout.strip() == built.group(1)
+        module = site / "fluidswarm" / "agent" / "law.py"
+        module.write_text(module.read_text() + "\n# changed\n")
+        later = subprocess.run(tag, capture_output=True, text=True, check=True, cwd=work)
+        assert later.stdout.strip().startswith("fluidswarm:src-")
+        assert later.stdout.strip() != built.group(1)
+    finally:
+        if built:  # this virtualenv's image: no later deploy will use it
+            subprocess.run(["docker", "image", "rm", built.group(1)], capture_output=True)
+
+
+SHIPPED_SCENARIO = "from fluidswarm import scenarios; print(scenarios.path('fig3_circle_obstacle'))"
+"""Run by the fresh virtualenv's python: the shipped scenario's file in the installation."""
+
+
+def test_a_python_other_than_the_base_images_is_refused_before_building() -> None:
+    image.check_python(image.LOCAL_BASE, image.LOCAL_BASE_PYTHON)
+    with pytest.raises(image.DeployError, match=r"Python 3\.12.*is 3\.11"):
+        image.check_python(image.LOCAL_BASE, (3, 12))
+    image.check_python("python:3.12-slim", (3, 12))  # another base: its Python is not known

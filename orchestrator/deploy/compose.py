@@ -8,14 +8,18 @@ one zenoh router, on a compose project of their own; the router authenticates ev
 session with credentials made for this deploy (one per role) and enforces the run's ACL.
 `--routers 2` adds a second, linked router with half the robots behind it
 (docker/compose.two-routers.yaml); `--impair-loss P` drops packets inside the robot
-containers (docker/compose.impair.yaml). The command:
+containers (docker/compose.impair.yaml). The docker files are package data
+(`fluidswarm.docker`), so deploy works from any folder, checkout or not. The command:
 1. builds what is missing, never pulling: the local Debian base (docker/build-base.sh)
-   unless --base-image names another local one, wheels of the project on the host
-   (docker/wheels/), and the image fluidswarm:src-<hash of the sources>;
+   unless --base-image names another local one, and the image of the installed
+   fluidswarm, fluidswarm:src-<hash of the installation>, from wheels made in the cache
+   folder (orchestrator/deploy/image.py);
 2. writes the resolved scenario (--set overrides, --robots) to a temporary directory
-   mounted read-only, and brings the stack up with `--scale agent=N`;
+   mounted read-only, and brings the stack up with `--scale agent=N`; the
+   orchestrator's engine options are EngineSpec's (orchestrator/engines.py);
 3. shows progress (the orchestrator's log and the last recorded tick) until the
-   orchestrator exits, then copies the run record out of its volume to --out;
+   orchestrator exits, then copies the run record out of its volume to --out (default
+   runs/deploy-NAME in the current folder);
 4. brings the project down (`down -v --remove-orphans`) and removes whatever of it is
    left, so no container, network or volume remains; also on Ctrl-C or SIGTERM, which
    first stop the orchestrator so the partial record is copied out too.
@@ -26,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
 import io
 import json
 import os
@@ -37,23 +40,27 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
-from fluidswarm.common.scenario import ScenarioError
+from fluidswarm.common.scenario import Scenario, ScenarioError
+from fluidswarm.docker import FOLDER as DOCKER_DIR
 from fluidswarm.orchestrator.commands.options import add_scenario_options, resolve
+from fluidswarm.orchestrator.deploy.image import LOCAL_BASE, DeployError, ensure_image, quiet, run
+from fluidswarm.orchestrator.engines import (
+    DEFAULT_DEADLINE_S,
+    DEFAULT_TIME_SCALE,
+    TIMINGS,
+    EngineSpec,
+    time_scale,
+)
 from fluidswarm.orchestrator.supervision import ignoring_signals, sigterm_interrupts
 
-ROOT = Path(__file__).resolve().parents[2]
-DOCKER_DIR = ROOT / "docker"
 COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
 TWO_ROUTERS_FILE = DOCKER_DIR / "compose.two-routers.yaml"
 """Override: router_b on a second network, linked to router; robots split between them."""
 IMPAIR_FILE = DOCKER_DIR / "compose.impair.yaml"
 """Override: iptables packet drop inside every robot container (FS_IMPAIR_LOSS)."""
-WHEELS = DOCKER_DIR / "wheels"
-LOCAL_BASE = "fluidswarm-base:bookworm-v2"
-"""Made by docker/build-base.sh from Debian packages; the default base here."""
-IMAGE_REPO = "fluidswarm"
+ROUTER = "tcp/router:7447"
+"""The run's router as its clients reach it: the `router` service of compose.yaml."""
 PROJECT_LABEL = "com.docker.compose.project"
 NETWORKS_OF = "{{range $name, $_ := .NetworkSettings.Networks}}{{$name}} {{end}}"
 """docker inspect format: the names of the networks a container is attached to."""
@@ -63,13 +70,7 @@ RECORD = "/record/run"
 POLL_S = 3.0
 STOP_TIMEOUT_S = 20
 """docker stop grace: the orchestrator needs a moment to write its partial record."""
-SOURCES = ("common", "agent", "fieldsvc", "orchestrator")
-MODES = ("lockstep", "realtime")
 SUMMARY = ("in_band_fraction", "obstacle_penetrations", "t95", "domain_exits", "ticks_per_second")
-
-
-class DeployError(RuntimeError):
-    """A build or docker step failed; the message says which and what it printed."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -79,24 +80,31 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--mode",
-        choices=MODES,
+        choices=TIMINGS,
         default="lockstep",
         help="how the robots run (default lockstep: the in-process trajectory bits; realtime: "
         "physics on the wall clock, robots on their own loops)",
     )
     parser.add_argument(
         "--time-scale",
-        type=float,
-        metavar="S",
-        help="--mode realtime: simulated seconds per wall second (fluidswarm run's default "
-        "if not given)",
+        type=time_scale,
+        metavar="S|auto",
+        help="--mode realtime: simulated seconds per wall second, as for fluidswarm run "
+        f"--realtime (default {DEFAULT_TIME_SCALE:g})",
     )
     parser.add_argument(
-        "--out", type=Path, help="where the run record is copied (default runs/deploy-NAME)"
+        "--out",
+        type=Path,
+        help="where the run record is copied (default runs/deploy-NAME in the current folder, "
+        "NAME the scenario's name)",
     )
     add_scenario_options(parser, "time.duration=40")
     parser.add_argument(
-        "--deadline", type=float, metavar="S", help="lock-step control deadline (fluidswarm run)"
+        "--deadline",
+        type=float,
+        default=DEFAULT_DEADLINE_S,
+        metavar="S",
+        help=f"lock-step control deadline, as for fluidswarm run (default {DEFAULT_DEADLINE_S:g})",
     )
     parser.add_argument(
         "--routers",
@@ -149,7 +157,7 @@ def deploy(args: argparse.Namespace) -> int:
     if args.impair_loss is not None and args.routers != 1:
         raise ScenarioError("--impair-loss works with one router only (agent_b is not impaired)")
     scn = resolve(args, **{"swarm.count": args.robots})
-    out = args.out or ROOT / "runs" / f"deploy-{scn.name}"
+    out = args.out or default_out(scn)
     compose = compose_command()
     image = ensure_image(args.base_image)
     project = f"fluidswarm-{secrets.token_hex(4)}"
@@ -165,8 +173,7 @@ def deploy(args: argparse.Namespace) -> int:
             "FS_SCENARIO": "scenario.toml",
             "FS_ROBOTS": str(args.robots),
             "FS_RUN": scn.name,
-            "FS_MODE": args.mode,
-            "FS_ARGS": run_options(args),
+            "FS_ARGS": " ".join(orchestrator_options(args)),
         }
         files, scale = [COMPOSE_FILE], {"agent": args.robots}
         if args.routers == 2:
@@ -206,97 +213,49 @@ def deploy(args: argparse.Namespace) -> int:
     return code
 
 
-def run_options(args: argparse.Namespace) -> str:
-    """The orchestrator's extra `fluidswarm run` options (FS_ARGS of docker/compose.yaml)."""
-    options = ["--quiet"]
-    if args.deadline:
-        options.append(f"--deadline {args.deadline:g}")
-    if args.time_scale is not None:
-        options.append(f"--time-scale {args.time_scale:g}")
-    return " ".join(options)
+def default_out(scn: Scenario) -> Path:
+    """Where the record goes without --out: runs/deploy-NAME, relative to the current folder."""
+    return Path("runs") / f"deploy-{scn.name}"
+
+
+def engine_spec(args: argparse.Namespace) -> EngineSpec:
+    """The orchestrator container's engine: processes, lock-step or real time, a client of
+    the stack's router, the robots and the field service in containers of their own."""
+    return EngineSpec(
+        engine="processes",
+        timing=args.mode,
+        time_scale=DEFAULT_TIME_SCALE if args.time_scale is None else args.time_scale,
+        deadline=args.deadline,
+        connect=(ROUTER,),
+        spawn_robots=False,
+        spawn_fieldsvc=False,
+    )
+
+
+def orchestrator_options(args: argparse.Namespace) -> list[str]:
+    """The orchestrator's `fluidswarm run` options after the scenario, --out, swarm.count
+    and name that docker/compose.yaml gives it (FS_ARGS, split on spaces there)."""
+    options = [*engine_spec(args).argv(), "--quiet"]
+    if any(" " in o or not o for o in options):
+        raise DeployError(f"an orchestrator option has a space, FS_ARGS cannot carry it: {options}")
+    return options
 
 
 def make_credentials(directory: Path) -> Path:
     """Fresh per-role credentials for this deploy only (docker/make-credentials.sh):
     users.txt for the router, one env file per role. They live in the deploy's temporary
     directory, apart from the mounted scenario, and are removed with it."""
-    _run(["sh", str(DOCKER_DIR / "make-credentials.sh"), str(directory)])
+    run(["sh", str(DOCKER_DIR / "make-credentials.sh"), str(directory)])
     return directory
 
 
 def compose_command() -> list[str]:
     """`docker compose` (the plugin) if it answers, else Debian's `docker-compose`."""
-    if shutil.which("docker") and _quiet(["docker", "compose", "version"]):
+    if shutil.which("docker") and quiet(["docker", "compose", "version"]):
         return ["docker", "compose"]
     if shutil.which("docker-compose"):
         return ["docker-compose"]
     raise DeployError("neither `docker compose` nor `docker-compose` found (docker/setup-host.sh)")
-
-
-def _quiet(argv: list[str]) -> bool:
-    return subprocess.run(argv, capture_output=True).returncode == 0
-
-
-def _run(argv: list[str], **kwargs: Any) -> subprocess.CompletedProcess:
-    """Run a command; DeployError with its output if it fails."""
-    done = subprocess.run(argv, capture_output=True, text=True, **kwargs)
-    if done.returncode != 0:
-        tail = "\n".join((done.stdout + done.stderr).splitlines()[-20:])
-        raise DeployError(f"{' '.join(argv[:4])} ... failed ({done.returncode}):\n{tail}")
-    return done
-
-
-def image_exists(image: str) -> bool:
-    return _quiet(["docker", "image", "inspect", image])
-
-
-def source_hash(base: str = "") -> str:
-    """Of everything that goes into the image: the base image (its id), the packages,
-    pyproject, the Dockerfile."""
-    h = hashlib.sha256()
-    if base:
-        done = subprocess.run(
-            ["docker", "image", "inspect", "-f", "{{.Id}}", base], capture_output=True, text=True
-        )
-        h.update(done.stdout.strip().encode() + b"\0")
-    files = [ROOT / "pyproject.toml", DOCKER_DIR / "Dockerfile"]
-    for pkg in SOURCES:
-        files += sorted((ROOT / pkg).rglob("*.py"))
-    for f in files:
-        h.update(str(f.relative_to(ROOT)).encode() + b"\0" + f.read_bytes() + b"\0")
-    return h.hexdigest()[:12]
-
-
-def ensure_image(base: str) -> str:
-    """The project image for the current sources, built if missing (never pulling)."""
-    if not COMPOSE_FILE.exists():
-        raise DeployError(f"{COMPOSE_FILE} not found: deploy runs from a source checkout")
-    if not image_exists(base):
-        if base != LOCAL_BASE:
-            raise DeployError(f"base image {base} is not local and deploy never pulls")
-        print(f"deploy: building the base image {base} (debootstrap, ~1-4 min)")
-        _run(["bash", str(DOCKER_DIR / "build-base.sh"), base])
-    image = f"{IMAGE_REPO}:src-{source_hash(base)}"
-    if image_exists(image):
-        return image
-    print("deploy: building wheels on the host")
-    WHEELS.mkdir(exist_ok=True)
-    for old in WHEELS.glob("fluidswarm-*.whl"):
-        old.unlink()
-    pip = [sys.executable, "-m", "pip", "wheel", "-q", "--wheel-dir", str(WHEELS)]
-    _run([*pip, "--find-links", str(WHEELS), str(ROOT)])
-    print(f"deploy: building {image} on {base}")
-    env = os.environ.copy()
-    if not _quiet(["docker", "buildx", "version"]):
-        env["DOCKER_BUILDKIT"] = "0"  # no buildx here: the classic builder
-    build = ["docker", "build", "--pull=false", "--build-arg", f"BASE_IMAGE={base}"]
-    _run([*build, "-t", image, str(DOCKER_DIR)], env=env)
-    # Images of older sources: removed unless a running deploy still uses them.
-    listed = _run(["docker", "image", "ls", IMAGE_REPO, "--format", "{{.Repository}}:{{.Tag}}"])
-    for old in listed.stdout.split():
-        if old != image and old.startswith(f"{IMAGE_REPO}:src-"):
-            _quiet(["docker", "image", "rm", old])
-    return image
 
 
 class Stack:
@@ -314,15 +273,15 @@ class Stack:
     def up(self, scale: dict[str, int]) -> None:
         """Start the stack with `scale` replicas per robot service."""
         scales = [a for name, n in scale.items() for a in ("--scale", f"{name}={n}")]
-        _run([*self.compose, "up", "-d", "--no-build", *scales], env=self.env)
-        ids = _run([*self.compose, "ps", "-q", "orchestrator"], env=self.env).stdout.split()
+        run([*self.compose, "up", "-d", "--no-build", *scales], env=self.env)
+        ids = run([*self.compose, "ps", "-q", "orchestrator"], env=self.env).stdout.split()
         if not ids:
             raise DeployError("the orchestrator container did not start")
         self.orchestrator = ids[0]
 
     def state(self) -> tuple[str, int]:
         fmt = "{{.State.Status}} {{.State.ExitCode}}"
-        status, code = _run(["docker", "inspect", "-f", fmt, self.orchestrator]).stdout.split()
+        status, code = run(["docker", "inspect", "-f", fmt, self.orchestrator]).stdout.split()
         return status, int(code)
 
     def wait(self, ticks: int, timeout: float) -> int:
@@ -369,7 +328,7 @@ class Stack:
     def stop_orchestrator(self) -> None:
         """SIGTERM: a running orchestrator stops its robots and writes a partial record."""
         if self.orchestrator:
-            _quiet(["docker", "stop", "-t", str(STOP_TIMEOUT_S), self.orchestrator])
+            quiet(["docker", "stop", "-t", str(STOP_TIMEOUT_S), self.orchestrator])
 
     def copy_record(self, out: Path) -> bool:
         """Copy the record out of the orchestrator's volume; False if there is none."""
@@ -394,7 +353,7 @@ class Stack:
                 text=True,
             ).stdout.split()
             for network in networks:
-                _quiet(["docker", "network", "disconnect", "-f", network, container])
+                quiet(["docker", "network", "disconnect", "-f", network, container])
         subprocess.run(
             [*self.compose, "down", "-v", "--remove-orphans", "-t", "5"],
             env=self.env,
@@ -409,7 +368,7 @@ class Stack:
                 return
             for kind, ids in left.items():
                 for i in ids:
-                    _quiet(["docker", kind, "rm", *(["-f"] if kind == "container" else []), i])
+                    quiet(["docker", kind, "rm", *(["-f"] if kind == "container" else []), i])
             time.sleep(0.5)
 
 
