@@ -8,8 +8,9 @@ engine of a run (orchestrator.sim.engine with its Robots and Clock plugged in).
 - engine "processes", timing "realtime": the same processes on their own loops, the
   physics on the wall clock (orchestrator.emulation.realtime, orchestrator.sim.clock).
 
-This module imports the emulation only when one is opened, so that what only needs the
-names (a sweep passing --engine on) never loads zenoh.
+This module imports the engines only when one is opened, so that what only needs the
+names and the options (a sweep passing --engine on, `fluidswarm deploy --help`) loads
+neither numpy's engine nor zenoh.
 """
 
 from __future__ import annotations
@@ -19,11 +20,14 @@ import contextlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from fluidswarm.common.scenario import Scenario, ScenarioError
-from fluidswarm.fieldsvc.field import Field
-from fluidswarm.orchestrator.sim.engine import Engine
-from fluidswarm.orchestrator.sim.inproc import inproc_engine
+from fluidswarm.common.errors import ScenarioError
+
+if TYPE_CHECKING:
+    from fluidswarm.common.scenario import Scenario
+    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.orchestrator.sim.engine import Engine
 
 ENGINES = ("inproc", "processes")
 """How the robots run: all in this process, or one process each."""
@@ -185,6 +189,9 @@ def open_engine(
     on leaving, whatever happened (also on Ctrl-C and SIGTERM).
 
     scenario_file: the resolved scenario as TOML (the field service's input)."""
+    from fluidswarm.orchestrator.sim.engine import Engine
+    from fluidswarm.orchestrator.sim.inproc import inproc_engine
+
     if spec.engine == "inproc":
         yield inproc_engine(scn, field)
         return

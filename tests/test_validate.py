@@ -231,9 +231,7 @@ def test_sweep_and_deploy_pass_allow_unstable_on_to_their_runs(tmp_path: Path) -
     assert "--allow-unstable" in sweep.cell_argv(tmp_path / "s.toml", cell, tmp_path, args)
     args.allow_unstable = False
     assert "--allow-unstable" not in sweep.cell_argv(tmp_path / "s.toml", cell, tmp_path, args)
-    args = argparse.Namespace(
-        mode="lockstep", deadline=10.0, time_scale=None, allow_unstable=True
-    )
+    args = argparse.Namespace(mode="lockstep", deadline=10.0, time_scale=None, allow_unstable=True)
     assert compose.orchestrator_options(args)[-1] == "--allow-unstable"
     args.allow_unstable = False
     assert "--allow-unstable" not in compose.orchestrator_options(args)
