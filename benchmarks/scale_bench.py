@@ -45,16 +45,17 @@ CASES = {
 """case -> (shipped scenario, lock-step ticks)."""
 
 
-def robots(marker: str) -> list[int]:
-    """Pids of live robot processes of the run named `marker`."""
+def robots(parent: int) -> list[int]:
+    """Pids of the live robot processes that the run `parent` started."""
     out = []
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
                 cmd = (entry / "cmdline").read_bytes()
-            except OSError:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
                 continue
-            if marker.encode() in cmd and b"agent" in cmd:
+            if ppid == parent and b"agent" in cmd:
                 out.append(int(entry.name))
     return out
 
@@ -82,7 +83,7 @@ def run(scenario: str, engine: str, settings: list[str], out: Path, *extra: str)
             log = out / "log.txt"
             if log.exists() and "robots up" in log.read_text():
                 time.sleep(3.0)
-                sampled.extend(p for p in map(pss_mb, robots(scenario)) if p is not None)
+                sampled.extend(p for p in map(pss_mb, robots(proc.pid)) if p is not None)
                 return
             time.sleep(0.2)
 

@@ -132,14 +132,27 @@ class Tile(NamedTuple):
     def direction(self, x: float, y: float) -> tuple[float, float] | None:
         """E/|E| at (x, y), the field service's answer to the bit; None where this tile
         cannot say (not covered, a cell the region map is not sure of, an obstacle or
-        outside): then a point query decides."""
-        ix, iy = self.frame.cell_of(x, y)
-        if not self.covers(ix, iy):
+        outside): then a point query decides.
+
+        `interpolate_one`'s operations for Ex and Ey, written out (a robot asks once per
+        control step; V is not needed for the direction)."""
+        fx, fy, ix, iy = self.frame.position(x, y)
+        i, j = ix - self.i0, iy - self.j0
+        ci = self.ci
+        if not (0 <= i < ci and 0 <= j < self.cj):
             return None
-        code = self.codes[(iy - self.j0) * self.ci + (ix - self.i0)]
-        if code not in (wire.REGION_FREE, wire.REGION_BAND):
+        code = self.codes[j * ci + i]
+        if code == wire.REGION_BAND:
+            return 0.0, 0.0
+        if code != wire.REGION_FREE:
             return None
-        _, ex, ey = interpolate_one(self.frame, self._node, x, y)
+        tx, ty = fx - float(ix), fy - float(iy)
+        sx, sy = 1.0 - tx, 1.0 - ty
+        v = self.values
+        a = (j * (ci + 1) + i) * 3  # node (ix, iy); +3: (ix + 1, iy); +row: (ix, iy + 1)
+        b = a + (ci + 1) * 3
+        ex = (v[a + 1] * sx + v[a + 4] * tx) * sy + (v[b + 1] * sx + v[b + 4] * tx) * ty
+        ey = (v[a + 2] * sx + v[a + 5] * tx) * sy + (v[b + 2] * sx + v[b + 5] * tx) * ty
         return unit_direction(code, ex, ey, self.threshold)
 
 

@@ -386,16 +386,23 @@ def encode_beacon(tick: int, sender: int, beacon: tuple[float, ...], true_x: Vec
 
 
 def decode_beacon(payload: bytes | None) -> Beacon:
-    if not payload or len(payload) != _BEACON.size or payload[:1] != BEACON:
+    # The hot path of a robot (a dozen per control step): one length test, one unpack,
+    # one sum for finiteness; the slow paths only run to name the problem.
+    if not payload or len(payload) != _BEACON_SIZE or payload[0] != _BEACON_KIND:
         raise wire.MalformedMessage(
             f"expected a beacon of {_BEACON.size} bytes starting with B, got "
             f"{len(payload or b'')} bytes"
         )
-    f = _BEACON.unpack(payload)
-    _finite(f[3:], "beacon")
+    f = _unpack_beacon(payload)
+    if not _isfinite(f[3] + f[4] + f[5] + f[6] + f[7] + f[8] + f[9] + f[10]):
+        _finite(f[3:], "beacon")
     if f[1] < 0:
         raise wire.MalformedMessage(f"tick must be >= 0, got {f[1]}")
     return Beacon(f[1], f[2], f[3:9], (f[9], f[10]))
+
+
+_BEACON_SIZE, _BEACON_KIND, _unpack_beacon = _BEACON.size, BEACON[0], _BEACON.unpack
+_isfinite = math.isfinite
 
 
 # ---------------------------------------------------------------- controls

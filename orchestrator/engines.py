@@ -95,8 +95,8 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--listen",
         metavar="ENDPOINT",
-        help="--engine processes: the run's zenoh router endpoint "
-        "(default tcp/127.0.0.1:<a free port>)",
+        help="--engine processes: the run's zenoh router endpoint (default a unix socket "
+        "in a fresh temporary folder; e.g. tcp/0.0.0.0:7447 for robots elsewhere)",
     )
     parser.add_argument(
         "--connect",

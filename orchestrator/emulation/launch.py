@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -17,7 +19,6 @@ from fluidswarm.common.scenario import Scenario, ScenarioError
 from fluidswarm.orchestrator.emulation.fleet import FIELDSVC, Fleet
 from fluidswarm.orchestrator.supervision import (
     Children,
-    free_endpoint,
     sigterm_interrupts,
 )
 
@@ -52,10 +53,18 @@ def fleet_launched(
         raise ScenarioError(
             "field_outage faults need the robots and field service started by the run"
         )
-    endpoint = connect[0] if connect else listen or free_endpoint()
+    socket_dir = None
+    if not (connect or listen):
+        # A unix socket in a fresh private folder: ~10% more ticks/s than TCP over
+        # loopback with 81 robots (docs/benchmarks.md), and no port to find or collide.
+        socket_dir = tempfile.mkdtemp(prefix="fluidswarm-")
+        listen = f"unixsock-stream/{socket_dir}/router.sock"
+    endpoint = connect[0] if connect else listen
     run = scn.name
     children = Children(out_dir / "processes")
     with contextlib.ExitStack() as stack:
+        if socket_dir is not None:
+            stack.callback(shutil.rmtree, socket_dir, ignore_errors=True)
         stack.enter_context(sigterm_interrupts())
         stack.callback(children.stop, grace=0.0)
         conf = (
