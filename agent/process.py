@@ -141,6 +141,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def parser() -> argparse.ArgumentParser:
+    """The robot program's command line (as `fluidswarm agent` and the zygote parse it)."""
+    p = argparse.ArgumentParser(prog="fluidswarm agent", description=__doc__)
+    configure(p)
+    return p
+
+
 def main(args: argparse.Namespace) -> int:
     connect = args.connect or [zenohconf.DEFAULT_ENDPOINT]
     with zenoh.open(zenohconf.client_config(connect)) as session:
@@ -148,6 +155,4 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="agent", description=__doc__)
-    configure(parser)
-    sys.exit(main(parser.parse_args()))
+    sys.exit(main(parser().parse_args()))

@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import os
+import queue
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -23,6 +26,8 @@ from fluidswarm.common.errors import EmulationError
 __all__ = ["EmulationError"]
 
 STOP_GRACE_S = 5.0
+ZYGOTE_TIMEOUT_S = 60.0
+"""How long a fork request may take to be answered (the zygote imports first)."""
 """How long children get to exit after the stop message or SIGTERM before SIGKILL."""
 
 
@@ -33,25 +38,126 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+class Forked:
+    """A robot process the zygote forked (agent/zygote.py): what `Children` and
+    `escalate` use of a subprocess.Popen. It is not our child: the zygote reaps it and
+    tells its exit status."""
+
+    def __init__(self, pid: int, exited: threading.Condition) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+        self._exited = exited
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        with self._exited:
+            if not self._exited.wait_for(lambda: self.returncode is not None, timeout):
+                raise subprocess.TimeoutExpired(f"robot {self.pid}", timeout or 0.0)
+        assert self.returncode is not None
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        # Only while the zygote has not said it ended: its pid cannot have been reused.
+        if self.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class Zygote:
+    """The template process robot processes are forked from (agent/zygote.py): one
+    interpreter start and one set of imports for the whole swarm."""
+
+    def __init__(self, log: Any, argv: list[str]) -> None:
+        # The robots' arguments on its command line too: its robots show them in /proc.
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "fluidswarm.agent.zygote", *argv],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=log,
+            text=True,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+            env=_child_env(),
+        )
+        self.robots: dict[int, Forked] = {}
+        self._exited = threading.Condition()
+        self._pids: queue.Queue[int | None] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, name="zygote", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            word, *rest = line.split()
+            if word == "pid":
+                self._pids.put(int(rest[0]))
+            elif word == "exit":
+                with self._exited:
+                    robot = self.robots.get(int(rest[0]))
+                    if robot is not None:
+                        robot.returncode = int(rest[1])
+                    self._exited.notify_all()
+        # The zygote is gone: so are its robots (they die with it).
+        with self._exited:
+            for robot in self.robots.values():
+                if robot.returncode is None:
+                    robot.returncode = -signal.SIGKILL
+            self._exited.notify_all()
+        self._pids.put(None)
+
+    def spawn(self, log: Path, argv: list[str]) -> Forked:
+        """Fork one robot process running `fluidswarm agent ARGV...` into `log`."""
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(f"spawn {log} {json.dumps(argv)}\n")
+        self.proc.stdin.flush()
+        pid = self._pids.get(timeout=ZYGOTE_TIMEOUT_S)
+        if pid is None:
+            raise EmulationError(f"the robots' zygote exited (code {self.proc.poll()})")
+        robot = self.robots[pid] = Forked(pid, self._exited)
+        return robot
+
+    def close(self) -> None:
+        """No more robots: it exits once every robot it forked has ended."""
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+
+
 class Children:
-    """The child processes of a run; `stop` ends each: wait, SIGTERM, then SIGKILL."""
+    """The child processes of a run; `stop` ends each: wait, SIGTERM, then SIGKILL.
+
+    Robot processes (`agent`) are forked by one zygote (agent/zygote.py): starting
+    hundreds of interpreters on two cores would take minutes."""
 
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, subprocess.Popen | Forked] = {}
         self.argv: dict[str, list[str]] = {}
         self.tolerated: set[str] = set()  # may exit during the run (robots once admitted)
         self._services: list[str] = []
         self._logs: list[Any] = []
+        self._zygote: Zygote | None = None
 
     def start(self, name: str, argv: list[str], *, stops_itself: bool = True) -> None:
         """Start `fluidswarm ARGV...` (again, if `name` ran before: its log goes on); one
         that does not stop by itself at the end of a run (a service) is sent SIGTERM as
         soon as `stop` is called."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.argv[name] = argv
+        if argv[0] == "agent":
+            if self._zygote is None:
+                zlog = open(self.log_dir / "zygote.log", "ab")
+                self._logs.append(zlog)
+                self._zygote = Zygote(zlog, argv[1:])
+            self.procs[name] = self._zygote.spawn(self.log_dir / f"{name}.log", argv[1:])
+            return
         log = open(self.log_dir / f"{name}.log", "ab")
         self._logs.append(log)
-        self.argv[name] = argv
         # Own session: a terminal's Ctrl-C reaches the orchestrator only, which stops
         # the children in order.
         self.procs[name] = subprocess.Popen(
@@ -100,6 +206,8 @@ class Children:
             for n, p in self.procs.items()
             if p.poll() is not None and n not in self.tolerated
         }
+        if self._zygote is not None and self._zygote.proc.poll() is not None:
+            dead["zygote"] = self._zygote.proc.returncode
         if dead:
             first = sorted(dead)[0]
             raise EmulationError(
@@ -109,15 +217,19 @@ class Children:
 
     def stop(self, grace: float = STOP_GRACE_S) -> None:
         """Give every child `grace` s to exit (services get SIGTERM at once), then
-        SIGTERM, then SIGKILL after STOP_GRACE_S."""
+        SIGTERM, then SIGKILL after STOP_GRACE_S; the robots' zygote last (its robots
+        would die with it)."""
         for name in self._services:
             self._terminate(self.procs[name])
         escalate(list(self.procs.values()), [(None, grace), (signal.SIGTERM, STOP_GRACE_S)])
+        if self._zygote is not None:
+            self._zygote.close()
+            escalate([self._zygote.proc], [(None, STOP_GRACE_S), (signal.SIGTERM, STOP_GRACE_S)])
         for log in self._logs:
             log.close()
 
     @staticmethod
-    def _terminate(p: subprocess.Popen) -> None:
+    def _terminate(p: subprocess.Popen | Forked) -> None:
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
 
@@ -145,7 +257,9 @@ def _die_with_parent() -> None:
 PR_SET_PDEATHSIG = 1
 
 
-def escalate(procs: Sequence[subprocess.Popen], steps: Sequence[tuple[int | None, float]]) -> None:
+def escalate(
+    procs: Sequence[subprocess.Popen | Forked], steps: Sequence[tuple[int | None, float]]
+) -> None:
     """Stop processes: for each (signal, grace) step send the signal (None: none) to every
     one still running and wait up to `grace` s for all of them; then SIGKILL whatever is
     left, and reap every one."""

@@ -42,3 +42,12 @@ def processes_with(text: str) -> list[int]:
         if text.encode() in cmdline and state != "Z":
             found.append(int(entry.name))
     return found
+
+
+def robots_of(pid: int | None = None) -> list[int]:
+    """Pids of the live robot processes of the run whose orchestrator is `pid` (default
+    this process): the children of its robots' zygote (agent/zygote.py)."""
+    zygotes = [
+        z for z in live_children(pid) if b"agent.zygote" in Path(f"/proc/{z}/cmdline").read_bytes()
+    ]
+    return sorted(r for z in zygotes for r in live_children(z))

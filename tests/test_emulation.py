@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from procscan import live_children
+from procscan import live_children, robots_of
 
 from fluidswarm.common import messages, wire, zenohconf
 from fluidswarm.common.cells import MOVE_MARGIN, cell_of, cell_size, cells_near
@@ -149,9 +149,7 @@ def crash_and_stall(endpoint: str, done: threading.Event, hurt: list[int]) -> No
                 continue
             if messages.decode_control(sample.payload.to_bytes()).tick < HURT_AT_TICK:
                 continue
-            agents = [
-                p for p in live_children() if b"agent" in Path(f"/proc/{p}/cmdline").read_bytes()
-            ]
+            agents = robots_of()
             os.kill(agents[7], signal.SIGKILL)
             os.kill(agents[3], signal.SIGSTOP)
             hurt += [agents[7], agents[3]]
@@ -232,7 +230,7 @@ def test_no_child_process_outlives_a_run(injected: tuple[Path, list[str]]) -> No
     out, _ = injected
     assert live_children() == []
     logs = sorted((out / "processes").glob("*.log"))
-    assert len(logs) == 21  # 20 robots and the field service
+    assert len(logs) == 22  # 20 robots, the zygote they were forked from, the field service
     assert all("stopped (run over)" in p.read_text() for p in logs if "agent" in p.name)
 
 

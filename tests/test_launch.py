@@ -85,7 +85,7 @@ def test_a_killed_orchestrator_leaves_no_child(tmp_path: Path) -> None:
     try:
         wait_until_ticking(proc, tmp_path, endpoint)
         children = [p for p in processes_with(endpoint) if p != proc.pid]
-        assert len(children) == 7  # 6 robots and the field service
+        assert len(children) == 8  # 6 robots, the zygote they were forked from, the field service
         proc.kill()
         proc.wait(timeout=10)
     finally:
