@@ -29,10 +29,16 @@ from fluidswarm.common import messages, wire, zenohconf
 from fluidswarm.common.zenohconf import BLOCK
 
 DEFAULT_RUN = "default"
-HELLO_EVERY_S = 1.0
-"""A robot repeats its hello this often until it is assigned: a hello is a plain put, and
-an orchestrator that subscribes later (a deployment's robots may start first) gets it."""
-ASSIGN_POLL_S = 0.02
+HELLO_EVERY_S = (1.0, 8.0)
+"""A robot repeats its hello until it is assigned, first after 1 s, then at twice the
+interval up to 8 s: a hello is a plain put, and an orchestrator that subscribes later (a
+deployment's robots may start first) gets it. Not faster: every hello costs the router
+and the orchestrator, and with 1,000 robots waiting a hello a second each took the CPU
+that the robots still joining needed (docs/benchmarks.md)."""
+ASSIGN_POLL_S = (0.02, 0.25)
+"""How often a robot waiting for its assignment looks for it: from 20 ms, 1.5 times
+longer each time, up to 250 ms (1,000 robots polling every 20 ms were 50,000 wake-ups a
+second on the cores the others needed to join)."""
 EXIT_REFUSED = 3
 
 
@@ -61,15 +67,16 @@ def wait_assignment(
     payload = messages.encode_hello(messages.Hello(secret))
     hello.put(payload)
     token = session.liveliness().declare_token(wire.join_key(run, zid))
-    said = time.monotonic()
+    said, every, poll = time.monotonic(), HELLO_EVERY_S[0], ASSIGN_POLL_S[0]
     while True:
         # Polled, not a blocking recv: the hello is repeated meanwhile.
         sample = assign.handler.try_recv()
         if sample is None:
-            if time.monotonic() - said >= HELLO_EVERY_S:
+            if time.monotonic() - said >= every:
                 hello.put(payload)
-                said = time.monotonic()
-            time.sleep(ASSIGN_POLL_S)
+                said, every = time.monotonic(), min(2.0 * every, HELLO_EVERY_S[1])
+            time.sleep(poll)
+            poll = min(1.5 * poll, ASSIGN_POLL_S[1])
             continue
         try:
             a = messages.decode_assignment(sample.payload.to_bytes())

@@ -46,8 +46,9 @@ CASES = {
 
 
 def robots(parent: int) -> list[int]:
-    """Pids of the live robot processes that the run `parent` started."""
-    out = []
+    """Pids of the live robot processes that the run `parent` started: its children, or
+    the children of its zygote (agent/zygote.py), which share the zygote's command line."""
+    procs: dict[int, tuple[int, bytes]] = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
@@ -55,9 +56,13 @@ def robots(parent: int) -> list[int]:
                 ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
             except (OSError, ValueError, IndexError):
                 continue
-            if ppid == parent and b"agent" in cmd:
-                out.append(int(entry.name))
-    return out
+            procs[int(entry.name)] = (ppid, cmd)
+    zygotes = {p for p, (pp, cmd) in procs.items() if pp == parent and b"zygote" in cmd}
+    return [
+        p
+        for p, (pp, cmd) in procs.items()
+        if b"agent" in cmd and (pp in zygotes or (pp == parent and p not in zygotes))
+    ]
 
 
 def pss_mb(pid: int) -> float | None:
@@ -159,6 +164,7 @@ def realtime_case(args: argparse.Namespace, tmp: Path) -> dict:
         "--realtime",
         "--time-scale",
         args.time_scale,
+        *(["--allow-unstable"] if args.allow_unstable else []),
     )
     ledger = json.loads((out / "ledger.json").read_text())
     m = r.pop("metrics")
@@ -182,6 +188,9 @@ def main() -> int:
     parser.add_argument("--ticks", type=int, help="lock-step ticks per case (default: per case)")
     parser.add_argument("--naive", type=Path, help="the naive prototype's run.sh")
     parser.add_argument("--time-scale", default="1.0", help="real-time case (default 1.0)")
+    parser.add_argument(
+        "--allow-unstable", action="store_true", help="real-time case: pass --allow-unstable"
+    )
     parser.add_argument("--set", action="append", default=[], help="extra scenario keys")
     parser.add_argument("--json", type=Path, help="write the results here too")
     args = parser.parse_args()

@@ -392,6 +392,23 @@ def test_repository_paths_in_the_docs_exist() -> None:
     assert not missing, f"paths the docs name that are not in the repository: {missing}"
 
 
+def test_the_module_table_lists_every_module() -> None:
+    """docs/architecture.md's table names each module of the four packages (a newcomer
+    reads the tree from it); `__init__.py` files only mark packages and are exempt."""
+    table = (DOCS / "architecture.md").read_text()
+    named = set(re.findall(r"^\| `([\w/]+\.py)` \|", table, flags=re.M))
+    modules = {
+        str(f.relative_to(ROOT))
+        for top in ("agent", "common", "fieldsvc", "orchestrator")
+        for f in (ROOT / top).rglob("*.py")
+        if f.name != "__init__.py"
+    }
+    assert not modules - named, (
+        f"modules docs/architecture.md does not list: {sorted(modules - named)}"
+    )
+    assert not named - modules, f"modules it lists that do not exist: {sorted(named - modules)}"
+
+
 def code_in(text: str) -> list[str]:
     """The code of a markdown text: fenced and indented blocks, inline code spans."""
     fenced = re.findall(r"^```[a-z]*\n(.*?)^```", text, flags=re.S | re.M)

@@ -263,6 +263,11 @@ class Fleet:
             time.sleep(0.1)
         raise EmulationError(f"no field service answered on {wire.field_key(self.run)}")
 
+    def ready(self) -> int:
+        """How many robot processes have joined (a token) and said hello so far."""
+        self._notice_departures()
+        return sum(z in self.secrets for z in self.joined)
+
     def admit(self, timeout: float = JOIN_TIMEOUT_S) -> list[str]:
         """Wait for n join tokens with a hello; slot i goes to the i-th zid in sorted order
         (the slot only routes messages and indexes records, the control law never reads

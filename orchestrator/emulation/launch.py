@@ -15,12 +15,20 @@ from pathlib import Path
 import zenoh
 
 from fluidswarm.common import zenohconf
+from fluidswarm.common.errors import EmulationError
 from fluidswarm.common.scenario import Scenario, ScenarioError
-from fluidswarm.orchestrator.emulation.fleet import FIELDSVC, Fleet
+from fluidswarm.orchestrator.emulation.fleet import FIELDSVC, JOIN_TIMEOUT_S, Fleet
 from fluidswarm.orchestrator.supervision import (
     Children,
     sigterm_interrupts,
 )
+
+SPAWN_WINDOW = 64
+"""Robot processes started but not yet joined, at most. Each robot gets its own session,
+hence its own scheduler autogroup, and a robot opening its zenoh session is busy: with
+1,000 started at once the router inside this process got ~1/1000 of the CPU and the
+field service's first answer took more than two minutes (docs/benchmarks.md). Started
+in a window, the robots join as fast as the router admits them."""
 
 
 @contextlib.contextmanager
@@ -72,32 +80,55 @@ def fleet_launched(
             if connect
             else zenohconf.router_config([endpoint])
         )
-        with zenoh.open(conf) as session:
-            log(f"processes: {'client of' if connect else 'router on'} {endpoint}, run {run}")
-            fleet = Fleet(session, run, scn, children.check, mode, time_scale, deadline)
-            argv_connect = ["--connect", endpoint]
-            # Faults act on the processes (None: on robots it does not own, see above).
-            fleet.children = children if spawn_robots else None
-            fleet._agent_argv = ["agent", *argv_connect, "--run", run]
-            t0 = time.perf_counter()  # from the first spawn: starting N interpreters is most of it
-            if spawn_fieldsvc:
-                children.start(
-                    FIELDSVC,
-                    # No polling after a query: with N robots on 2 cores it steals their CPU.
-                    ["fieldsvc", str(scenario_file), *argv_connect, "--run", run, "--spin-us", "0"],
-                    stops_itself=False,
-                )
-            for i in range(fleet.n if spawn_robots else 0):
-                children.start(f"agent-{i:04d}", ["agent", *argv_connect, "--run", run])
-            fleet.wait_field()
-            fleet.admit()
-            children.tolerated.update(n for n in children.procs if n != FIELDSVC)
-            log(
-                f"processes: field service and {fleet.n} robots up in "
-                f"{time.perf_counter() - t0:.1f} s"
+        session = zenoh.open(conf)
+        stack.callback(_close, session, log)
+        log(f"processes: {'client of' if connect else 'router on'} {endpoint}, run {run}")
+        fleet = Fleet(session, run, scn, children.check, mode, time_scale, deadline)
+        argv_connect = ["--connect", endpoint]
+        # Faults act on the processes (None: on robots it does not own, see above).
+        fleet.children = children if spawn_robots else None
+        fleet._agent_argv = ["agent", *argv_connect, "--run", run]
+        t0 = time.perf_counter()  # from the first spawn: starting N interpreters is most of it
+        if spawn_fieldsvc:
+            children.start(
+                FIELDSVC,
+                # No polling after a query: with N robots on 2 cores it steals their CPU.
+                ["fieldsvc", str(scenario_file), *argv_connect, "--run", run, "--spin-us", "0"],
+                stops_itself=False,
             )
-            try:
-                yield fleet
-            finally:
-                fleet.stop("run over")
-                children.stop()
+        for i in range(fleet.n if spawn_robots else 0):
+            _wait_for_window(fleet, i)
+            children.start(f"agent-{i:04d}", ["agent", *argv_connect, "--run", run])
+        fleet.wait_field()
+        fleet.admit()
+        children.tolerated.update(n for n in children.procs if n != FIELDSVC)
+        log(f"processes: field service and {fleet.n} robots up in {time.perf_counter() - t0:.1f} s")
+        try:
+            yield fleet
+        finally:
+            fleet.stop("run over")
+            children.stop()
+
+
+def _wait_for_window(fleet: Fleet, started: int) -> None:
+    """Block until fewer than SPAWN_WINDOW of the `started` robots are still joining."""
+    progress, last = fleet.ready(), time.monotonic()
+    while started - progress >= SPAWN_WINDOW:
+        fleet.check()
+        time.sleep(0.02)
+        if (now := fleet.ready()) > progress:
+            progress, last = now, time.monotonic()
+        elif time.monotonic() - last > JOIN_TIMEOUT_S:
+            raise EmulationError(
+                f"{started - progress} robot processes started, none joined within "
+                f"{JOIN_TIMEOUT_S:g} s ({progress} of {fleet.n} joined so far)"
+            )
+
+
+def _close(session: zenoh.Session, log: Callable[[str], None]) -> None:
+    """Close the run's session; a close that times out (zenoh gives it a few seconds, a
+    swarm of sessions may take longer) is said, and never hides why the run ended."""
+    try:
+        session.close()
+    except zenoh.ZError as err:
+        log(f"processes: closing the zenoh session: {err}")
