@@ -11,7 +11,6 @@ import json
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,16 +25,9 @@ from fluidswarm.common.errors import EmulationError
 __all__ = ["EmulationError"]
 
 STOP_GRACE_S = 5.0
+"""How long children get to exit after the stop message or SIGTERM before SIGKILL."""
 ZYGOTE_TIMEOUT_S = 60.0
 """How long a fork request may take to be answered (the zygote imports first)."""
-"""How long children get to exit after the stop message or SIGTERM before SIGKILL."""
-
-
-def free_endpoint() -> str:
-    """tcp/127.0.0.1:<a port free right now> (loopback only)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 class Forked:
@@ -86,7 +78,7 @@ class Zygote:
         )
         self.robots: dict[int, Forked] = {}
         self._exited = threading.Condition()
-        self._pids: queue.Queue[int | None] = queue.Queue()
+        self._forked: queue.Queue[Forked | None] = queue.Queue()
         self._reader = threading.Thread(target=self._read, name="zygote", daemon=True)
         self._reader.start()
 
@@ -95,7 +87,11 @@ class Zygote:
         for line in self.proc.stdout:
             word, *rest = line.split()
             if word == "pid":
-                self._pids.put(int(rest[0]))
+                # Known before any later line is read: its "exit" may follow at once.
+                robot = Forked(int(rest[0]), self._exited)
+                with self._exited:
+                    self.robots[robot.pid] = robot
+                self._forked.put(robot)
             elif word == "exit":
                 with self._exited:
                     robot = self.robots.get(int(rest[0]))
@@ -108,17 +104,16 @@ class Zygote:
                 if robot.returncode is None:
                     robot.returncode = -signal.SIGKILL
             self._exited.notify_all()
-        self._pids.put(None)
+        self._forked.put(None)
 
     def spawn(self, log: Path, argv: list[str]) -> Forked:
         """Fork one robot process running `fluidswarm agent ARGV...` into `log`."""
         assert self.proc.stdin is not None
         self.proc.stdin.write(f"spawn {log} {json.dumps(argv)}\n")
         self.proc.stdin.flush()
-        pid = self._pids.get(timeout=ZYGOTE_TIMEOUT_S)
-        if pid is None:
+        robot = self._forked.get(timeout=ZYGOTE_TIMEOUT_S)
+        if robot is None:
             raise EmulationError(f"the robots' zygote exited (code {self.proc.poll()})")
-        robot = self.robots[pid] = Forked(pid, self._exited)
         return robot
 
     def close(self) -> None:

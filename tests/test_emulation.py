@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from loopback import free_endpoint
 from procscan import live_children, robots_of
 
 from fluidswarm.common import messages, wire, zenohconf
@@ -25,7 +26,6 @@ from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import load_scenario, parse_override
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab.record import load_trajectory
-from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"

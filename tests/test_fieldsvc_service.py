@@ -21,13 +21,13 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+from loopback import free_endpoint
 
 from fluidswarm import fieldsvc
 from fluidswarm.common import geometry, wire, zenohconf
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.fieldsvc import Field
 from fluidswarm.fieldsvc.service import FieldService, configure
-from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig2_field.toml"

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from loopback import free_endpoint
 from procscan import processes_with
 
 from fluidswarm.orchestrator.lab.record import load_trajectory
-from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"

@@ -5,6 +5,8 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,12 +30,15 @@ def test_off_without_the_variable_and_reads_no_clock() -> None:
         assert profile.from_env(env, cpu_clock=_never, wall_clock=_never) is None
 
 
+@pytest.mark.processes
 def test_the_robot_loop_is_off_unless_asked() -> None:
-    from fluidswarm.agent import lockstep
-
-    if os.environ.get(profile.ENV):
-        pytest.skip(f"{profile.ENV} is set in this environment")
-    assert lockstep.PROFILE is None
+    # In a fresh interpreter without the variable, whatever this one's environment holds.
+    env = {k: v for k, v in os.environ.items() if k != profile.ENV}
+    code = "from fluidswarm.agent import lockstep; print(lockstep.PROFILE is None)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "True"
 
 
 def test_laps_charge_each_part_and_sum_to_the_loop() -> None:

@@ -12,13 +12,13 @@ from array import array
 
 import pytest
 import zenoh
+from loopback import free_endpoint
 
 from fluidswarm.agent.transport import LOCKSTEP, Transport
 from fluidswarm.common import fieldtile, messages, wire, zenohconf
 from fluidswarm.common.robotconfig import RobotConfig
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator import cli
-from fluidswarm.orchestrator.supervision import free_endpoint
 from fluidswarm.scenarios import path as shipped
 
 HEAVY = ("scipy", "shapely", "pydantic", "skfem", "matplotlib", "triangle", "tomli_w", "tqdm")

@@ -12,9 +12,9 @@ from contextlib import contextmanager
 
 import pytest
 import zenoh
+from loopback import free_endpoint
 
 from fluidswarm.common import zenohconf
-from fluidswarm.orchestrator.supervision import free_endpoint
 
 pytestmark = pytest.mark.processes
 

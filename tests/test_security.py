@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from loopback import free_endpoint
 from procscan import live_children
 
 from fluidswarm.common import messages, security, wire, zenohconf
 from fluidswarm.common.scenario import load_scenario, parse_override
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab.record import load_trajectory
-from fluidswarm.orchestrator.supervision import free_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = "sec"

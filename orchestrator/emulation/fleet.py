@@ -263,10 +263,14 @@ class Fleet:
             time.sleep(0.1)
         raise EmulationError(f"no field service answered on {wire.field_key(self.run)}")
 
+    def _ready_zids(self) -> list[str]:
+        """The zids with a join token and a hello, sorted: those a slot can go to."""
+        return sorted(z for z in self.joined if z in self.secrets)
+
     def ready(self) -> int:
         """How many robot processes have joined (a token) and said hello so far."""
         self._notice_departures()
-        return sum(z in self.secrets for z in self.joined)
+        return len(self._ready_zids())
 
     def admit(self, timeout: float = JOIN_TIMEOUT_S) -> list[str]:
         """Wait for n join tokens with a hello; slot i goes to the i-th zid in sorted order
@@ -278,7 +282,7 @@ class Fleet:
         zids: list[str] = []
         while time.monotonic() < deadline:
             self._notice_departures()
-            zids = sorted(z for z in self.joined if z in self.secrets)
+            zids = self._ready_zids()
             if len(zids) >= self.n:
                 break
             self.check()

@@ -98,7 +98,7 @@ def fleet_launched(
             )
         for i in range(fleet.n if spawn_robots else 0):
             _wait_for_window(fleet, i)
-            children.start(f"agent-{i:04d}", ["agent", *argv_connect, "--run", run])
+            children.start(f"agent-{i:04d}", fleet._agent_argv)
         fleet.wait_field()
         fleet.admit()
         children.tolerated.update(n for n in children.procs if n != FIELDSVC)
