@@ -157,6 +157,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(args: argparse.Namespace) -> int:
     connect = args.connect or [zenohconf.DEFAULT_ENDPOINT]
+    os.environ.setdefault(zenohconf.RUNTIME_ENV, zenohconf.ROBOT_RUNTIME)
     with zenoh.open(zenohconf.client_config(connect)) as session:
         return serve(session, args.run)
 

@@ -21,7 +21,7 @@ import zenoh
 
 from fluidswarm.common import cells, fieldtile, messages, wire
 from fluidswarm.common.robotconfig import RobotConfig
-from fluidswarm.common.zenohconf import BLOCK
+from fluidswarm.common.zenohconf import BLOCK, PUT
 
 QUEUE = 4096
 """Beacons and lock-step states a subscription keeps before zenoh holds them back."""
@@ -75,7 +75,7 @@ class Transport:
         self._querier = session.declare_querier(wire.field_key(run), timeout=timing.query_timeout)
         self._choice = cells.CellChoice(config.cell_size, config.reach)
         self._cells: dict[tuple[int, int], zenoh.Subscriber] = {}
-        self._beacon_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
+        self._beacon_keys: dict[tuple[int, int], zenoh.KeyExpr] = {}
 
     # -- beacons -----------------------------------------------------------------------
 
@@ -93,7 +93,7 @@ class Transport:
             sub.undeclare()
         for cell in wanted - set(self._cells):
             self._cells[cell] = self.session.declare_subscriber(
-                wire.beacon_cell_pattern(self.run, *cell), zenoh.handlers.FifoChannel(QUEUE)
+                wire.beacon_key(self.run, *cell), zenoh.handlers.FifoChannel(QUEUE)
             )
         return left
 
@@ -117,11 +117,10 @@ class Transport:
     ) -> None:
         """The beacon on the cell of the true position (the radio layer attaches it)."""
         cell = cells.cell_of(true_x[0], true_x[1], self._choice.size)
-        pub = self._beacon_pubs.get(cell)
-        if pub is None:
-            key = wire.beacon_key(self.run, *cell, self.slot)
-            pub = self._beacon_pubs[cell] = self.session.declare_publisher(key, **BLOCK)
-        pub.put(messages.encode_beacon(tick, self.slot, beacon, true_x))
+        key = self._beacon_keys.get(cell)
+        if key is None:
+            key = self._beacon_keys[cell] = zenoh.KeyExpr(wire.beacon_key(self.run, *cell))
+        self.session.put(key, messages.encode_beacon(tick, self.slot, beacon, true_x), **PUT)
 
     # -- states and controls ---------------------------------------------------------
 

@@ -45,7 +45,7 @@ import zenoh
 
 from fluidswarm.agent import profile, transport
 from fluidswarm.common import cells, messages, wire, zenohconf
-from fluidswarm.common.zenohconf import BLOCK
+from fluidswarm.common.zenohconf import BLOCK, PUT
 
 # A floor robot imports what a real robot imports (zenoh, msgpack, common/), minus its
 # law, radio, field cache and transport: the same keys, message layouts and beacon cells
@@ -77,7 +77,7 @@ def robot(args: argparse.Namespace) -> int:
         )
         choice = cells.CellChoice(args.cell_size, args.reach)
         subs: dict[tuple[int, int], zenoh.Subscriber] = {}
-        pubs: dict[tuple[int, int], zenoh.Publisher] = {}
+        keys: dict[tuple[int, int], zenoh.KeyExpr] = {}
 
         def subscribe_around(x: float, y: float) -> None:
             wanted = choice.update(x, y)
@@ -87,7 +87,7 @@ def robot(args: argparse.Namespace) -> int:
                 subs.pop(cell).undeclare()
             for cell in wanted - set(subs):
                 subs[cell] = session.declare_subscriber(
-                    wire.beacon_cell_pattern(args.run, *cell), zenoh.handlers.FifoChannel(QUEUE)
+                    wire.beacon_key(args.run, *cell), zenoh.handlers.FifoChannel(QUEUE)
                 )
 
         def send_control(tick: int) -> None:
@@ -123,11 +123,10 @@ def robot(args: argparse.Namespace) -> int:
             if prof is not None:
                 prof.lap("other")
             cell = cells.cell_of(*m.true_x, args.cell_size)
-            pub = pubs.get(cell)
-            if pub is None:
-                key = wire.beacon_key(args.run, *cell, slot)
-                pub = pubs[cell] = session.declare_publisher(key, **BLOCK)
-            pub.put(messages.encode_beacon(m.tick, slot, (0.0,) * 6, m.true_x))
+            key = keys.get(cell)
+            if key is None:
+                key = keys[cell] = zenoh.KeyExpr(wire.beacon_key(args.run, *cell))
+            session.put(key, messages.encode_beacon(m.tick, slot, (0.0,) * 6, m.true_x), **PUT)
             send_control(m.tick)
             if prof is not None:
                 prof.lap("publish")

@@ -222,6 +222,18 @@ NAIVE_KINDS |= {b"router.py": "orchestrator", b"orch.py": "orchestrator"}
 """The naive baseline's scripts (`python SCRIPT ...`): its router is a process of its own."""
 
 
+ZYGOTE = b"fluidswarm.agent.zygote"
+"""Robots forked from the zygote (agent/zygote.py) show its command line."""
+
+
+def _ppid(pid: int) -> int | None:
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+        return int(text[text.rindex(")") + 2 :].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _argv(pid: int) -> list[bytes]:
     try:
         return Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
@@ -237,6 +249,8 @@ def kind_of(pid: int, root: int) -> str | None:
         return None
     if pid == root:
         return None if argv[0].endswith(b"bash") else "orchestrator"
+    if ZYGOTE in argv:  # the zygote (the orchestrator's child) or a robot forked from it
+        return "robots" if _ppid(pid) != root else None
     if b"agent" in argv or b"robot" in argv:
         return "robots"
     if b"fieldsvc" in argv:

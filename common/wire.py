@@ -155,16 +155,12 @@ def control_pattern(run: str) -> str:
     return f"{_run(run)}/control/*"
 
 
-def beacon_key(run: str, cx: int, cy: int, slot: int) -> str:
-    """Robot -> robots: a beacon published on the sender's spatial cell (cx, cy)."""
-    cell = f"{_index(cx, 'cx', signed=True)}/{_index(cy, 'cy', signed=True)}"
-    return f"{_run(run)}/beacon/{cell}/{_index(slot, 'slot')}"
-
-
-def beacon_cell_pattern(run: str, cx: int, cy: int) -> str:
-    """Every beacon sent from cell (cx, cy); a robot subscribes to its cell and the 8 around."""
-    cell = f"{_index(cx, 'cx', signed=True)}/{_index(cy, 'cy', signed=True)}"
-    return f"{_run(run)}/beacon/{cell}/*"
+def beacon_key(run: str, cx: int, cy: int) -> str:
+    """Robot -> robots: the beacons sent from the spatial cell (cx, cy), published on the
+    sender's cell and subscribed to as they are (no wildcard). The sender is in the
+    beacon; a key per cell, not per cell and sender, keeps the router's tables at one
+    entry per cell (docs/protocol.md, "Beacon cells")."""
+    return f"{_run(run)}/beacon/{_index(cx, 'cx', signed=True)}/{_index(cy, 'cy', signed=True)}"
 
 
 def field_key(run: str) -> str:

@@ -35,12 +35,23 @@ PASSWORD_ENV = "FLUIDSWARM_PASSWORD"
 """Environment variables a client reads its credentials from when none are passed."""
 RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 """Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
+RUNTIME_ENV = "ZENOH_RUNTIME"
+ROBOT_RUNTIME = "(" + ", ".join(f"{r}: (handover: app)" for r in ("rx", "tx", "acc", "net")) + ")"
+"""A robot process's zenoh threads: one async worker for everything (zenoh's default is
+five runtimes, six workers). A robot carries a few small messages a tick, and with one
+worker none of them wakes a second thread to hand it over: 11-17% more lock-step ticks/s
+at 81 robots in paired runs (docs/benchmarks.md). Read by zenoh when a process opens
+its first session; a ZENOH_RUNTIME already in the environment is left alone."""
 BLOCK = {
     "congestion_control": zenoh.CongestionControl.BLOCK,
     "reliability": zenoh.Reliability.RELIABLE,
 }
 """Publisher options of the lock-step keys: nothing may be silently dropped (zenoh's
 default, DROP, loses samples under load without a word)."""
+PUT = {"congestion_control": zenoh.CongestionControl.BLOCK}
+"""The same for `Session.put` (reliable by default; it takes no reliability option): the
+beacons, whose keys change with the cell a robot is in, are put without a declared
+publisher, which would declare an interest to the router for every cell entered."""
 
 
 def router_config(
@@ -112,6 +123,9 @@ def client_config(
 
 
 def _base(mode: str, lease_ms: int | None) -> zenoh.Config:
+    # zenoh's own log (lease expiries, closed links) goes to the process's stderr, its log
+    # file, when RUST_LOG is set (e.g. RUST_LOG=warn); otherwise zenoh stays silent.
+    zenoh.try_init_log_from_env()
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -95,7 +95,7 @@ def inject(endpoint: str, done: threading.Event, sent: list[str]) -> None:
                 continue
             session.put(wire.state_key(RUN, VICTIM), b"\xc1 not msgpack")
             session.put(wire.control_key(RUN, VICTIM), wire.encode({"tick": True}))
-            session.put(wire.beacon_key(RUN, *cell, VICTIM), wire.encode({"tick": 1}))
+            session.put(wire.beacon_key(RUN, *cell), wire.encode({"tick": 1}))
             sent.append("state, control, beacon")
             return
 

@@ -181,8 +181,7 @@ def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_a
         orch_subs = [orch.declare_subscriber(wire.control_pattern(RUN), fifo(256))]
         watched = (wire.state_key(RUN, 3), wire.assign_key(RUN, "x"))
         other_subs = [
-            other.declare_subscriber(k, fifo(256))
-            for k in (*watched, wire.beacon_cell_pattern(RUN, 0, 0))
+            other.declare_subscriber(k, fifo(256)) for k in (*watched, wire.beacon_key(RUN, 0, 0))
         ]
         at_orch: list[tuple[str, bytes]] = []
         at_other: list[tuple[str, bytes]] = []
@@ -193,7 +192,7 @@ def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_a
                 wire.assign_key(RUN, "x"),
                 wire.control_key(RUN, 3),
                 wire.control_key(RUN, 7),  # another robot's control: allowed (shared role)
-                wire.beacon_key(RUN, 0, 0, 3),
+                wire.beacon_key(RUN, 0, 0),
             ):
                 robot.put(key, b"from robot")
             orch.put(wire.state_key(RUN, 3), b"from orchestrator")
@@ -207,7 +206,7 @@ def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_a
             return (
                 (wire.control_key(RUN, 3), b"from robot") in at_orch
                 and (wire.control_key(RUN, 7), b"from robot") in at_orch
-                and (wire.beacon_key(RUN, 0, 0, 3), b"from robot") in at_other
+                and (wire.beacon_key(RUN, 0, 0), b"from robot") in at_other
                 and all((k, b"from orchestrator") in at_other for k in watched)
             )
 
@@ -240,7 +239,7 @@ def test_linked_acl_routers_carry_what_each_side_allows_and_nothing_else(users: 
             robot_b = b.open(stack, "robot")
             fifo = zenoh.handlers.FifoChannel
             controls = orch.declare_subscriber(wire.control_pattern(RUN), fifo(256))
-            beacons_a = robot_a.declare_subscriber(wire.beacon_cell_pattern(RUN, 0, 0), fifo(256))
+            beacons_a = robot_a.declare_subscriber(wire.beacon_key(RUN, 0, 0), fifo(256))
             states_b = robot_b.declare_subscriber(wire.state_key(RUN, 2), fifo(256))
             got_orch: list[tuple[str, bytes]] = []
             got_a: list[tuple[str, bytes]] = []
@@ -248,7 +247,7 @@ def test_linked_acl_routers_carry_what_each_side_allows_and_nothing_else(users: 
 
             def tick() -> None:
                 robot_b.put(wire.control_key(RUN, 2), b"from b")
-                robot_b.put(wire.beacon_key(RUN, 0, 0, 2), b"from b")
+                robot_b.put(wire.beacon_key(RUN, 0, 0), b"from b")
                 robot_a.put(wire.state_key(RUN, 2), b"forged by a")
                 orch.put(wire.state_key(RUN, 2), b"from orchestrator")
                 drain(controls, got_orch)
@@ -258,7 +257,7 @@ def test_linked_acl_routers_carry_what_each_side_allows_and_nothing_else(users: 
             def crossed() -> bool:
                 return (
                     (wire.control_key(RUN, 2), b"from b") in got_orch
-                    and (wire.beacon_key(RUN, 0, 0, 2), b"from b") in got_a
+                    and (wire.beacon_key(RUN, 0, 0), b"from b") in got_a
                     and (wire.state_key(RUN, 2), b"from orchestrator") in got_b
                 )
 
