@@ -26,7 +26,7 @@ from fluidswarm.agent import transport as tr
 from fluidswarm.agent.lockstep import serve_lockstep
 from fluidswarm.agent.realtime import serve_realtime
 from fluidswarm.common import messages, wire, zenohconf
-from fluidswarm.common.zenohconf import BLOCK
+from fluidswarm.common.zenohconf import PUT, Sender
 
 DEFAULT_RUN = "default"
 HELLO_EVERY_S = (1.0, 8.0)
@@ -63,7 +63,7 @@ def wait_assignment(
     The token lives as long as the returned object."""
     zid = str(session.info.zid())
     assign = session.declare_subscriber(wire.assign_key(run, zid), zenoh.handlers.FifoChannel(16))
-    hello = session.declare_publisher(wire.hello_key(run, zid), **BLOCK)
+    hello = Sender(session, wire.hello_key(run, zid), PUT)
     payload = messages.encode_hello(messages.Hello(secret))
     hello.put(payload)
     token = session.liveliness().declare_token(wire.join_key(run, zid))
@@ -157,7 +157,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(args: argparse.Namespace) -> int:
     connect = args.connect or [zenohconf.DEFAULT_ENDPOINT]
-    os.environ.setdefault(zenohconf.RUNTIME_ENV, zenohconf.ROBOT_RUNTIME)
+    zenohconf.robot_runtime(os.environ)
     with zenoh.open(zenohconf.client_config(connect)) as session:
         return serve(session, args.run)
 

@@ -21,7 +21,7 @@ import zenoh
 
 from fluidswarm.common import cells, fieldtile, messages, wire
 from fluidswarm.common.robotconfig import RobotConfig
-from fluidswarm.common.zenohconf import BLOCK, PUT
+from fluidswarm.common.zenohconf import PUT, Sender
 
 QUEUE = 4096
 """Beacons and lock-step states a subscription keeps before zenoh holds them back."""
@@ -71,8 +71,9 @@ class Transport:
             else zenoh.handlers.RingChannel(STATE_RING)
         )
         self._states = session.declare_subscriber(wire.state_key(run, slot), handler)
-        self._control = session.declare_publisher(wire.control_key(run, slot), **BLOCK)
-        self._querier = session.declare_querier(wire.field_key(run), timeout=timing.query_timeout)
+        self._control = Sender(session, wire.control_key(run, slot), PUT)
+        # session.get, not a declared querier: a querier declares an interest (Sender).
+        self._field = session.declare_keyexpr(wire.field_key(run))
         self._choice = cells.CellChoice(config.cell_size, config.reach)
         self._cells: dict[tuple[int, int], zenoh.Subscriber] = {}
         self._beacon_keys: dict[tuple[int, int], zenoh.KeyExpr] = {}
@@ -156,7 +157,10 @@ class Transport:
         """The decoded first good reply to `request`, or None (why: `problem`)."""
         for _ in range(self.timing.query_attempts):
             answered = False
-            for reply in self._querier.get(payload=request):
+            replies = self.session.get(
+                self._field, payload=request, timeout=self.timing.query_timeout
+            )
+            for reply in replies:
                 answered = True
                 if reply.ok is None:
                     self.problem = f"error reply: {reply.err.payload.to_string()}"

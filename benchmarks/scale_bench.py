@@ -96,7 +96,10 @@ def run(scenario: str, engine: str, settings: list[str], out: Path, *extra: str)
     if engine == "processes":
         sampler.start()
     if proc.wait() != 0:
-        raise SystemExit(f"{engine} run of {scenario} failed: see {out}/log.txt")
+        log = out / "log.txt"
+        tail = log.read_text().splitlines()[-5:] if log.exists() else ["(no log.txt)"]
+        # The run's folder is a temporary one, gone when this script exits: say why here.
+        raise SystemExit(f"{engine} run of {scenario} failed; its log ends:\n" + "\n".join(tail))
     if engine == "processes":
         sampler.join()
     log = (out / "log.txt").read_text()

@@ -8,8 +8,13 @@ The settings encode traps measured on this platform (docs/protocol.md, "Sessions
 - `transport/unicast/max_sessions` is raised above the default 1,000;
 - clients wait forever (`connect/timeout_ms: -1`) and retry with back-off, so a start-up
   storm of hundreds of clients connects instead of failing with "Unable to connect";
-- an optional short lease (`transport/link/tx/lease`) makes a hung peer's liveliness
-  token vanish in ~1.6 s instead of ~10 s.
+- the lease (`transport/link/tx/lease`) is 30 s, not 10: a router busy with 1,000 robots
+  joining must not close their sessions; a shorter one (`lease_ms`) makes a hung peer's
+  liveliness token vanish sooner (~1.6 s at 2,000 ms);
+- a data transmit queue of 16 batches instead of 2, a robot's zenoh threads in one
+  runtime, and puts without declared publishers (`Sender`): what made 1,000 robots
+  run (docs/benchmarks.md);
+- RUST_LOG (e.g. `warn`) turns zenoh's own log on, into each process's log.
 `insert_json5` cannot set a child of an unset section, so whole objects are inserted.
 
 Security (docs/security.md): a router given a `users` dictionary file refuses clients
@@ -22,7 +27,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, MutableMapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +40,23 @@ PASSWORD_ENV = "FLUIDSWARM_PASSWORD"
 """Environment variables a client reads its credentials from when none are passed."""
 RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 """Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
+DATA_QUEUE_BATCHES = 16
+"""Batches (of up to 64 KiB) a session's transmit queue holds for data before a put blocks
+(zenoh's default is 2). A router that cannot queue a message for a session blocks, and
+after `wait_before_close` (5 s) closes that session: when 1,000 robots took their first
+field tiles (~40 KiB each) at once, the run's router closed hundreds of robot sessions
+this way (the robots rejoined, the run went on, docs/benchmarks.md). Batches are
+allocated only when used."""
+QUEUE_SIZES = dict.fromkeys(
+    ("control", "real_time", "interactive_high", "interactive_low", "data_high", "data_low"), 2
+) | {"data": DATA_QUEUE_BATCHES, "background": 2}
+LEASE_MS = 30_000
+"""How long (ms) a session may hear nothing from the other end before it closes the link
+(zenoh's default is 10 s). With 1,000 robots joining, the run's router sent some
+sessions nothing for longer than 10 s: they closed, rejoined, and a ready control sent
+meanwhile was lost ("never got ready"); at 30 s none closed in the runs measured
+(docs/benchmarks.md). A killed process's link closes at once whatever the lease; a hung
+(stopped) one is noticed after the lease."""
 RUNTIME_ENV = "ZENOH_RUNTIME"
 ROBOT_RUNTIME = "(" + ", ".join(f"{r}: (handover: app)" for r in ("rx", "tx", "acc", "net")) + ")"
 """A robot process's zenoh threads: one async worker for everything (zenoh's default is
@@ -42,6 +64,14 @@ five runtimes, six workers). A robot carries a few small messages a tick, and wi
 worker none of them wakes a second thread to hand it over: 11-17% more lock-step ticks/s
 at 81 robots in paired runs (docs/benchmarks.md). Read by zenoh when a process opens
 its first session; a ZENOH_RUNTIME already in the environment is left alone."""
+
+
+def robot_runtime(env: MutableMapping[str, str]) -> str:
+    """Give a robot process's zenoh its runtime (ROBOT_RUNTIME) unless `env` (the process's
+    environment, before its first session) already has one; the runtime it will use."""
+    return env.setdefault(RUNTIME_ENV, ROBOT_RUNTIME)
+
+
 BLOCK = {
     "congestion_control": zenoh.CongestionControl.BLOCK,
     "reliability": zenoh.Reliability.RELIABLE,
@@ -49,9 +79,31 @@ BLOCK = {
 """Publisher options of the lock-step keys: nothing may be silently dropped (zenoh's
 default, DROP, loses samples under load without a word)."""
 PUT = {"congestion_control": zenoh.CongestionControl.BLOCK}
-"""The same for `Session.put` (reliable by default; it takes no reliability option): the
-beacons, whose keys change with the cell a robot is in, are put without a declared
-publisher, which would declare an interest to the router for every cell entered."""
+"""The same for `Session.put` (reliable by default; it takes no reliability option)."""
+PUT_DROP = {"congestion_control": zenoh.CongestionControl.DROP, "express": True}
+"""`Session.put` options of the real-time states: drop rather than block, do not batch."""
+
+
+class Sender:
+    """Puts on one fixed key, declared once (so the wire carries a small id, not the key
+    string), without a declared publisher. Every zenoh publisher declares an *interest* to
+    the router, and the router checks each new subscription against every interest of every
+    session: with 1,000 robots (1,000 state publishers in the orchestrator, a control and a
+    hello publisher in each robot) that check was more than half the router's CPU, at the
+    swarm's start and whenever robots change beacon cells (docs/benchmarks.md). The
+    interest only buys the publisher's matching status, which nothing here uses."""
+
+    def __init__(self, session: zenoh.Session, key: str, options: Mapping[str, Any]) -> None:
+        self._session = session
+        self._key = session.declare_keyexpr(key)
+        self._options = dict(options)
+
+    def put(self, payload: bytes) -> None:
+        self._session.put(self._key, payload, **self._options)
+
+    def undeclare(self) -> None:
+        """Let go of the key's declaration (the router forgets its id)."""
+        self._session.undeclare(self._key)
 
 
 def router_config(
@@ -130,6 +182,7 @@ def _base(mode: str, lease_ms: int | None) -> zenoh.Config:
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/shared_memory/enabled", "false")
-    if lease_ms is not None:
-        conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
+    conf.insert_json5("transport/link/tx/queue/size", json.dumps(QUEUE_SIZES))
+    lease = LEASE_MS if lease_ms is None else lease_ms
+    conf.insert_json5("transport/link/tx/lease", json.dumps(lease))
     return conf

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -173,6 +179,54 @@ def test_zenoh_configs_set_the_platform_lessons() -> None:
     assert client.get_json("connect/timeout_ms") == "-1"
     assert '"period_init_ms":50' in client.get_json("connect/retry").replace(" ", "")
     assert client.get_json("scouting/multicast/enabled") == "false"
+    for conf in (client, zenohconf.router_config()):
+        assert conf.get_json("transport/link/tx/lease") == str(zenohconf.LEASE_MS)
+        assert conf.get_json("transport/link/tx/lease") == "30000"
+        queue = json.loads(conf.get_json("transport/link/tx/queue/size"))
+        assert queue["data"] == zenohconf.DATA_QUEUE_BATCHES > 2
+        assert queue["control"] == 2
+
+
+def test_a_robot_gets_its_zenoh_runtime_unless_one_is_set() -> None:
+    env: dict[str, str] = {}
+    assert zenohconf.robot_runtime(env) == zenohconf.ROBOT_RUNTIME
+    assert env == {zenohconf.RUNTIME_ENV: zenohconf.ROBOT_RUNTIME}
+    mine = {zenohconf.RUNTIME_ENV: "(rx: (worker_threads: 3))"}
+    assert zenohconf.robot_runtime(mine) == "(rx: (worker_threads: 3))"
+    for runtime in ("rx", "tx", "acc", "net"):
+        assert f"{runtime}: (handover: app)" in zenohconf.ROBOT_RUNTIME
+
+
+@pytest.mark.processes
+def test_zenoh_accepts_the_robot_runtime_and_sender_puts_arrive() -> None:
+    """zenoh parses ZENOH_RUNTIME when a process opens its first session and panics on a
+    bad one: a fresh interpreter with the robot's runtime opens a session, and puts of a
+    `Sender` (declared key expression, no publisher) reach a subscriber."""
+    code = (
+        "import zenoh\n"
+        "from fluidswarm.common import zenohconf\n"
+        "with zenoh.open(zenohconf.router_config(['unixsock-stream/' + SOCK])) as s:\n"
+        "    sub = s.declare_subscriber('t/k', zenoh.handlers.FifoChannel(8))\n"
+        "    out = zenohconf.Sender(s, 't/k', zenohconf.PUT)\n"
+        "    out.put(b'one')\n"
+        "    got = sub.handler.recv()\n"
+        "    assert got.payload.to_bytes() == b'one', got\n"
+        "    assert str(got.key_expr) == 't/k'\n"
+        "    out.undeclare()\n"
+        "print('ok')\n"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        sock = str(Path(tmp) / "r.sock")
+        env = os.environ | {zenohconf.RUNTIME_ENV: zenohconf.ROBOT_RUNTIME}
+        done = subprocess.run(
+            [sys.executable, "-c", f"SOCK = {sock!r}\n" + code],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "ok"
 
 
 def test_message_counts_count_refusals_by_claimed_slot() -> None:

@@ -24,7 +24,7 @@ from fluidswarm.common.faults import ChannelState
 from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.robotconfig import RobotConfig
 from fluidswarm.common.scenario import Scenario
-from fluidswarm.common.zenohconf import BLOCK
+from fluidswarm.common.zenohconf import PUT, PUT_DROP, Sender
 from fluidswarm.orchestrator.sim.engine import TickView
 from fluidswarm.orchestrator.supervision import Children, EmulationError
 
@@ -51,12 +51,6 @@ CONTROL_QUEUE = 1 << 16
 CONTROL_RING = 1 << 14
 """Controls the real-time ring keeps between two ticks (at most one per robot and state
 are sent, so it only overflows, dropping the oldest, after a long stall)."""
-DROP = {
-    "congestion_control": zenoh.CongestionControl.DROP,
-    "reliability": zenoh.Reliability.RELIABLE,
-    "express": True,
-}
-"""Publisher options of the real-time states: drop rather than block, do not batch."""
 
 
 class Fleet:
@@ -136,15 +130,13 @@ class Fleet:
             wire.join_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE), history=True
         )
         # Lock-step states and every stop message: blocking, nothing may be dropped.
-        self._states = [
-            session.declare_publisher(wire.state_key(run, i), **BLOCK) for i in range(self.n)
-        ]
+        self._states = [Sender(session, wire.state_key(run, i), PUT) for i in range(self.n)]
         # Real-time states: dropped rather than blocked (only the newest matters, and a
         # blocked put would stall the physics clock, and possibly the router, zenoh issue
         # #1876, for every robot because of one slow link); a dropped state is superseded
         # one tick later.
         self._newest = (
-            [session.declare_publisher(wire.state_key(run, i), **DROP) for i in range(self.n)]
+            [Sender(session, wire.state_key(run, i), PUT_DROP) for i in range(self.n)]
             if mode == "realtime"
             else []
         )
