@@ -45,7 +45,7 @@ import zenoh
 
 from fluidswarm.agent import profile, transport
 from fluidswarm.common import cells, messages, wire, zenohconf
-from fluidswarm.common.zenohconf import BLOCK, PUT
+from fluidswarm.common.zenohconf import PUT, Sender
 
 # A floor robot imports what a real robot imports (zenoh, msgpack, common/), minus its
 # law, radio, field cache and transport: the same keys, message layouts and beacon cells
@@ -69,12 +69,8 @@ def robot(args: argparse.Namespace) -> int:
         states = session.declare_subscriber(
             wire.state_key(args.run, slot), zenoh.handlers.FifoChannel(QUEUE)
         )
-        control = session.declare_publisher(wire.control_key(args.run, slot), **BLOCK)
-        querier = (
-            session.declare_querier(wire.field_key(args.run), timeout=FIELD_TIMEOUT_S)
-            if args.field
-            else None
-        )
+        control = Sender(session, wire.control_key(args.run, slot), PUT)
+        field = session.declare_keyexpr(wire.field_key(args.run)) if args.field else None
         choice = cells.CellChoice(args.cell_size, args.reach)
         subs: dict[tuple[int, int], zenoh.Subscriber] = {}
         keys: dict[tuple[int, int], zenoh.KeyExpr] = {}
@@ -112,9 +108,9 @@ def robot(args: argparse.Namespace) -> int:
                     beacons += 1
             if prof is not None:
                 prof.lap("beacons")
-            if querier is not None:
+            if field is not None:
                 request = wire.encode_point_request(*m.x)  # as the robot's point query
-                for reply in querier.get(payload=request):
+                for reply in session.get(field, payload=request, timeout=FIELD_TIMEOUT_S):
                     if reply.ok is not None:
                         reply.ok.payload.to_bytes()
                 if prof is not None:
@@ -205,7 +201,7 @@ def drive(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _raise_stop)
     try:
         with zenoh.open(zenohconf.router_config([endpoint])) as session:
-            states = [session.declare_publisher(wire.state_key(RUN, i), **BLOCK) for i in range(n)]
+            states = [Sender(session, wire.state_key(RUN, i), PUT) for i in range(n)]
             controls = session.declare_subscriber(
                 wire.control_pattern(RUN), zenoh.handlers.FifoChannel(1 << 16)
             )

@@ -199,15 +199,20 @@ def switch_delta(a: ProcSample, b: ProcSample) -> tuple[int, int, int]:
     return vol, inv, len(a.switches.keys() ^ b.switches.keys())
 
 
+def _ppid(pid: int) -> int | None:
+    """The parent of `pid`, from /proc/PID/stat; None if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+        return int(text[text.rindex(")") + 2 :].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def descendants(root: int) -> list[int]:
     """root and every process below it (any depth), from /proc/*/stat."""
     children: dict[int, list[int]] = {}
     for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        with contextlib.suppress(OSError, ValueError, IndexError):
-            text = (entry / "stat").read_text()
-            ppid = int(text[text.rindex(")") + 2 :].split()[1])
+        if entry.name.isdigit() and (ppid := _ppid(int(entry.name))) is not None:
             children.setdefault(ppid, []).append(int(entry.name))
     out, todo = [], [root]
     while todo:
@@ -224,14 +229,6 @@ NAIVE_KINDS |= {b"router.py": "orchestrator", b"orch.py": "orchestrator"}
 
 ZYGOTE = b"fluidswarm.agent.zygote"
 """Robots forked from the zygote (agent/zygote.py) show its command line."""
-
-
-def _ppid(pid: int) -> int | None:
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-        return int(text[text.rindex(")") + 2 :].split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
 
 
 def _argv(pid: int) -> list[bytes]:

@@ -43,13 +43,22 @@ RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 
 DATA_QUEUE_BATCHES = 16
 """Batches (of up to 64 KiB) a session's transmit queue holds for data before a put blocks
 (zenoh's default is 2). A router that cannot queue a message for a session blocks, and
-after `wait_before_close` (5 s) closes that session: when 1,000 robots took their first
-field tiles (~40 KiB each) at once, the run's router closed hundreds of robot sessions
-this way (the robots rejoined, the run went on, docs/benchmarks.md). Batches are
-allocated only when used."""
-QUEUE_SIZES = dict.fromkeys(
-    ("control", "real_time", "interactive_high", "interactive_low", "data_high", "data_low"), 2
-) | {"data": DATA_QUEUE_BATCHES, "background": 2}
+after `wait_before_close` (5 s) closes that session, and the first tick of 1,000 robots
+sends their first field tiles (~40 KiB each) at once. Set together with LEASE_MS after
+1,000-robot runs in which hundreds of robot sessions closed and rejoined; which of the two
+closed them was not told apart (docs/benchmarks.md). Batches are allocated only when
+used."""
+QUEUE_SIZES = {
+    "control": 2,
+    "real_time": 2,
+    "interactive_high": 2,
+    "interactive_low": 2,
+    "data_high": 2,
+    "data": DATA_QUEUE_BATCHES,
+    "data_low": 2,
+    "background": 2,
+}
+"""zenoh's queue sizes (its defaults, all 2) but for data."""
 LEASE_MS = 30_000
 """How long (ms) a session may hear nothing from the other end before it closes the link
 (zenoh's default is 10 s). With 1,000 robots joining, the run's router sent some
@@ -61,8 +70,8 @@ RUNTIME_ENV = "ZENOH_RUNTIME"
 ROBOT_RUNTIME = "(" + ", ".join(f"{r}: (handover: app)" for r in ("rx", "tx", "acc", "net")) + ")"
 """A robot process's zenoh threads: one async worker for everything (zenoh's default is
 five runtimes, six workers). A robot carries a few small messages a tick, and with one
-worker none of them wakes a second thread to hand it over: 11-17% more lock-step ticks/s
-at 81 robots in paired runs (docs/benchmarks.md). Read by zenoh when a process opens
+worker none of them wakes a second thread to hand it over: 43% fewer wake-ups per
+robot-tick at 81 robots, for the same CPU (docs/benchmarks.md). Read by zenoh when a process opens
 its first session; a ZENOH_RUNTIME already in the environment is left alone."""
 
 
@@ -72,14 +81,9 @@ def robot_runtime(env: MutableMapping[str, str]) -> str:
     return env.setdefault(RUNTIME_ENV, ROBOT_RUNTIME)
 
 
-BLOCK = {
-    "congestion_control": zenoh.CongestionControl.BLOCK,
-    "reliability": zenoh.Reliability.RELIABLE,
-}
-"""Publisher options of the lock-step keys: nothing may be silently dropped (zenoh's
-default, DROP, loses samples under load without a word)."""
 PUT = {"congestion_control": zenoh.CongestionControl.BLOCK}
-"""The same for `Session.put` (reliable by default; it takes no reliability option)."""
+"""`Session.put` options of the lock-step keys: nothing may be silently dropped (zenoh's
+default, DROP, loses samples under load without a word); puts are reliable by default."""
 PUT_DROP = {"congestion_control": zenoh.CongestionControl.DROP, "express": True}
 """`Session.put` options of the real-time states: drop rather than block, do not batch."""
 

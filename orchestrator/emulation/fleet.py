@@ -305,11 +305,7 @@ class Fleet:
             self.time_scale,
             self.scn.period_ticks,
         )
-        self.session.put(
-            wire.assign_key(self.run, zid),
-            messages.encode_assignment(a),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
+        self.session.put(wire.assign_key(self.run, zid), messages.encode_assignment(a), **PUT)
 
     def exchange(self, view: TickView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Publish state_tick to the active robots (what the view gives each: sensed x,
