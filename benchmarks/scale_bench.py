@@ -39,10 +39,14 @@ from fluidswarm.orchestrator.supervision import fluidswarm_command
 
 CASES = {
     "fig3": ("fig3_circle_obstacle", 300),
+    "fig3_late": ("fig3_circle_obstacle", 300),
     "fig4": ("fig4_star", 100),
+    "fig4_late": ("fig4_star", 100),
     "swarm1000": ("swarm1000", 100),
 }
-"""case -> (shipped scenario, lock-step ticks)."""
+"""case -> (shipped scenario, lock-step ticks). A `_late` case starts where the
+scenario's whole in-process run ends: the swarm on its pattern, most robots on the
+band's edge, the part of a run that takes most of its ticks."""
 
 
 def robots(parent: int) -> list[int]:
@@ -137,10 +141,21 @@ def naive(path: Path | None, n: int, ticks: int) -> float | None:
     return float(m.group(1)) if m else None
 
 
+def converged_start(scenario: str, tmp: Path) -> str:
+    """A --set that starts the robots where the scenario's whole in-process run ends."""
+    out = tmp / f"{scenario}-whole"
+    run(scenario, "inproc", [], out)
+    x = load_trajectory(out)["x"][-1]
+    points = ", ".join(f"[{a!r}, {b!r}]" for a, b in x.tolist())
+    return f'swarm.start={{kind="points", points=[{points}]}}'
+
+
 def lockstep_case(name: str, args: argparse.Namespace, tmp: Path) -> dict:
     scenario, ticks = CASES[name]
     ticks = args.ticks or ticks
     settings = [f"time.duration={ticks * 0.01:.6g}", *args.set]
+    if name.endswith("_late"):
+        settings.append(converged_start(scenario, tmp))
     n = int(re.search(r"count = (\d+)", scenarios.path(scenario).read_text()).group(1))
     base = naive(args.naive, n, max(ticks, 60))
     p = run(scenario, "processes", settings, tmp / f"{name}-p")

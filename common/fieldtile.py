@@ -12,8 +12,10 @@ one only when it leaves: a handful of queries per run instead of one per control
 In a tile's free and band cells, `Tile.direction` is the field service's own
 computation (`interpolate_one` below is the one implementation of the one-point
 interpolation, used by the service too), so a tile answer and a point answer are the
-same bits (tests/test_field_tiles.py). Cells the region map is not sure of, and points
-in obstacles or outside (whose direction needs the exact geometry), still take a point
+same bits (tests/test_field_tiles.py). In a cell the region map is not sure of, the
+tile's probe of the cell (common/regionprobe.py) decides the region exactly, as the
+service does. Points in obstacles or outside (whose direction needs the exact geometry
+to the nearest free point), and in the grid's outermost ring, still take a point
 query. Which robot holds which tile is a pure function of its positions, so the
 in-process engine models it (orchestrator/sim/fieldcache.py) and field outages stay
 bit-identical between the engines.
@@ -28,7 +30,7 @@ import sys
 from array import array
 from typing import Any, NamedTuple
 
-from fluidswarm.common import wire
+from fluidswarm.common import regionprobe, wire
 
 TILE_CELLS = 32
 """Cells per tile edge (grid spacing h/20: 1.6 h, ~160 control steps at full speed)."""
@@ -108,7 +110,8 @@ def unit_direction(code: int, ex: float, ey: float, threshold: float) -> tuple[f
 class Tile(NamedTuple):
     """Tile (tx, ty) of `frame`: cells i0 <= i < i0 + ci, j0 <= j < j0 + cj with their
     region codes (cj * ci, row-major), and the (V, Ex, Ey) of their nodes ((cj + 1) *
-    (ci + 1) * 3, row-major); threshold: the |E| below which the field has no direction."""
+    (ci + 1) * 3, row-major); threshold: the |E| below which the field has no direction;
+    probes: the exact region test of UNSURE cells, by index in `codes`."""
 
     frame: GridFrame
     tx: int
@@ -120,6 +123,7 @@ class Tile(NamedTuple):
     values: array
     codes: array
     threshold: float
+    probes: dict[int, regionprobe.Probe]
 
     def covers(self, ix: int, iy: int) -> bool:
         return self.i0 <= ix < self.i0 + self.ci and self.j0 <= iy < self.j0 + self.cj
@@ -142,6 +146,11 @@ class Tile(NamedTuple):
         if not (0 <= i < ci and 0 <= j < self.cj):
             return None
         code = self.codes[j * ci + i]
+        if code == UNSURE:
+            probe = self.probes.get(j * ci + i)
+            if probe is None:
+                return None
+            code = probe.region(x, y)
         if code == wire.REGION_BAND:
             return 0.0, 0.0
         if code != wire.REGION_FREE:
@@ -183,6 +192,7 @@ def encode_tile(tile: Tile) -> bytes:
             "values": _little_endian(tile.values),
             "codes": tile.codes.tobytes(),
             "threshold": tile.threshold,
+            "probes": _encode_probes(tile.probes),
         }
     )
 
@@ -191,7 +201,7 @@ def decode_tile(payload: bytes | None, x: float, y: float) -> Tile:
     """A tile reply for the request at (x, y): MalformedMessage if it is not one, or not
     the tile that holds (x, y) (the wrong place), or inconsistent in any way."""
     m = wire.decode_map(payload, MAX_TILE_BYTES)
-    wire.require_keys(m, {"frame", "tile", "cells", "values", "codes", "threshold"})
+    wire.require_keys(m, {"frame", "tile", "cells", "values", "codes", "threshold", "probes"})
     fr = m["frame"]
     if type(fr) is not list or len(fr) != 5:
         raise wire.MalformedMessage("frame must be [x0, y0, spacing, nx, ny]")
@@ -215,16 +225,91 @@ def decode_tile(payload: bytes | None, x: float, y: float) -> Tile:
         raise wire.MalformedMessage(f"values must be {(ci + 1) * (cj + 1) * 3} float64")
     if type(codes) is not bytes or len(codes) != ci * cj:
         raise wire.MalformedMessage(f"codes must be {ci * cj} int8")
-    v = array("d", values)
-    if sys.byteorder != "little":
-        v.byteswap()
+    v = _native("d", values)
     if not all(map(math.isfinite, v)):
         raise wire.MalformedMessage("values must be finite")
     c = array("b", codes)
     if set(c) - CODES:
         raise wire.MalformedMessage(f"codes must be in {sorted(CODES)}")
     threshold = wire.at_least(m["threshold"], "threshold", 0.0)
-    return Tile(frame, want[0], want[1], i0, j0, ci, cj, v, c, threshold)
+    probes = _decode_probes(m["probes"], c)
+    return Tile(frame, want[0], want[1], i0, j0, ci, cj, v, c, threshold, probes)
+
+
+_PROBE_KEYS = {"cells", "refs", "inside", "counts", "edges", "table"}
+
+
+def _encode_probes(probes: dict[int, regionprobe.Probe]) -> dict[str, bytes]:
+    """{"cells": int32 (n), "refs": float64 (2n), "inside": int8 (n), "counts": uint8
+    (3n, edges per geometry), "edges": int32 (indices into "table"), "table": float64
+    (4 per edge: ax, ay, bx, by)}, little-endian, cells ascending; an edge that meets
+    several cells is in the table once."""
+    cells, refs, inside, counts, edges = array("i"), array("d"), bytearray(), bytearray(), []
+    table: dict[regionprobe.Edge, int] = {}
+    for cell in sorted(probes):
+        p = probes[cell]
+        cells.append(cell)
+        refs.extend((p.rx, p.ry))
+        inside.append(p.inside)
+        for per in p.edges:
+            counts.append(len(per))
+            edges += [table.setdefault(e, len(table)) for e in per]
+    flat = array("d", [v for e in table for v in e])
+    return {
+        "cells": _little_endian(cells),
+        "refs": _little_endian(refs),
+        "inside": bytes(inside),
+        "counts": bytes(counts),
+        "edges": _little_endian(array("i", edges)),
+        "table": _little_endian(flat),
+    }
+
+
+def _decode_probes(m: Any, codes: array) -> dict[int, regionprobe.Probe]:
+    """The probes of a tile reply, strictly checked against the tile's codes."""
+    if type(m) is not dict:
+        raise wire.MalformedMessage("probes must be a map")
+    wire.require_keys(m, _PROBE_KEYS)
+    if any(type(m[k]) is not bytes for k in _PROBE_KEYS):
+        raise wire.MalformedMessage("probes: every entry must be bin")
+    cells, refs, table = _native("i", m["cells"]), _native("d", m["refs"]), _native("d", m["table"])
+    inside, counts, edges = m["inside"], m["counts"], _native("i", m["edges"])
+    n = len(cells)
+    if len(refs) != 2 * n or len(inside) != n or len(counts) != 3 * n:
+        raise wire.MalformedMessage(
+            f"probes: {n} cells need {2 * n} refs, {n} inside, {3 * n} counts"
+        )
+    if len(table) % 4 or len(edges) != sum(counts):
+        raise wire.MalformedMessage("probes: edges must match counts, table 4 numbers per edge")
+    pairs = zip([-1, *cells], cells, strict=False)  # each cell and the one before
+    if any(b <= a or b >= len(codes) or codes[b] != UNSURE for a, b in pairs):
+        raise wire.MalformedMessage("probes: cells must ascend, each an UNSURE cell of the tile")
+    if not all(map(math.isfinite, refs)) or not all(map(math.isfinite, table)):
+        raise wire.MalformedMessage("probes: refs and table must be finite")
+    if any(v > 7 for v in inside) or any(not 0 <= e < len(table) // 4 for e in edges):
+        raise wire.MalformedMessage("probes: inside must be 0-7, edges index the table")
+    rows = [tuple(table[k : k + 4]) for k in range(0, len(table), 4)]
+    out, at = {}, 0
+    for k, cell in enumerate(cells):
+        per = []
+        for g in range(3):
+            count = counts[3 * k + g]
+            per.append(tuple(rows[e] for e in edges[at : at + count]))
+            at += count
+        out[cell] = regionprobe.Probe(refs[2 * k], refs[2 * k + 1], inside[k], tuple(per))
+    return out
+
+
+def _native(typecode: str, data: bytes) -> array:
+    """Little-endian bytes as an array of `typecode`; MalformedMessage if they do not
+    split into whole items."""
+    a = array(typecode)
+    if len(data) % a.itemsize:
+        raise wire.MalformedMessage(f"{len(data)} bytes are not whole {a.itemsize}-byte items")
+    a.frombytes(data)
+    if sys.byteorder != "little":
+        a.byteswap()
+    return a
 
 
 def _ints(value: Any, name: str, n: int) -> list[int]:
@@ -236,6 +321,6 @@ def _ints(value: Any, name: str, n: int) -> list[int]:
 def _little_endian(values: array) -> bytes:
     if sys.byteorder == "little":
         return values.tobytes()
-    swapped = array("d", values)
+    swapped = array(values.typecode, values)
     swapped.byteswap()
     return swapped.tobytes()

@@ -179,12 +179,15 @@ class Field:
 
     def tile_at(self, x: float, y: float) -> fieldtile.Tile:
         """The field tile (common/fieldtile.py) holding the cell of (x, y): the grid's
-        nodes and region codes there, for a robot to interpolate itself."""
+        nodes, region codes and probes there, for a robot to interpolate itself."""
         frame = self.grid.geometry
         tx, ty = frame.tile_of(*frame.cell_of(x, y))
         i0, j0, ci, cj = frame.tile_cells(tx, ty)
         values = np.ascontiguousarray(self.grid.values[j0 : j0 + cj + 1, i0 : i0 + ci + 1])
-        codes = self.region_codes().reshape(frame.ny, frame.nx)[j0 : j0 + cj, i0 : i0 + ci]
+        region_map = self._region_map()
+        codes = region_map.codes.reshape(frame.ny, frame.nx)[j0 : j0 + cj, i0 : i0 + ci]
+        probe = region_map.probe.reshape(frame.ny, frame.nx)[j0 : j0 + cj, i0 : i0 + ci]
+        probes = {int(k): region_map.probes[probe.flat[k]] for k in np.flatnonzero(probe >= 0)}
         return fieldtile.Tile(
             frame,
             tx,
@@ -196,15 +199,18 @@ class Field:
             array("d", values.astype("<f8").tobytes()),
             array("b", np.ascontiguousarray(codes).tobytes()),
             self.threshold,
+            probes,
         )
 
-    def region_codes(self) -> np.ndarray:
-        """The region map (fieldsvc/regionmap.py): the code of every point of grid cell
-        (i, j) at index j nx + i, UNSURE (-1) where the exact predicates must decide."""
-        return self._region_map().codes
+    def local_region(self, xy: np.ndarray) -> np.ndarray:
+        """Region codes (n,) int8 of points xy (n, 2) where a tile can tell them (the
+        region map and its probes), UNSURE (-1) where only a point query can (the grid's
+        outermost ring)."""
+        a = _point_array(xy)
+        return self._region_map().local(locate(self.grid, a)[0], a)
 
     def _region_map(self) -> RegionMap:
-        """Built on the first batch query: a robot's one-point queries never need it."""
+        """Built on first use (~0.5 s for fig3): loading a field to plot it needs none."""
         if self._map is None:
             self._map = RegionMap.build(self._regions, self.grid)
         return self._map
@@ -214,7 +220,7 @@ class Field:
         operations as the batch path in plain floats, so the same bits."""
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError(f"xy row 0 is not finite: ({x}, {y})")
-        c = self._regions.classify_one(x, y)
+        c = self._region_one(x, y)
         code = np.array([c], dtype=np.int8)
         v, ex, ey = interpolate_one(self.grid, x, y)
         if c >= REGION_OBSTACLE:
@@ -227,6 +233,18 @@ class Field:
         else:
             e = np.zeros((1, 2))
         return np.array([v]), e, code
+
+    def _region_one(self, x: float, y: float) -> int:
+        """The region code of one point, by the batch path's rule: the map, its probe in
+        an unsure cell, GEOS in the grid's outermost ring."""
+        m = self._region_map()
+        ix, iy = self.grid.geometry.cell_of(x, y)
+        k = iy * self.grid.geometry.nx + ix
+        code = int(m.codes[k])
+        if code >= 0:
+            return code
+        p = int(m.probe[k])
+        return m.probes[p].region(x, y) if p >= 0 else self._regions.classify_one(x, y)
 
     def _potential(self, code: np.ndarray, values: np.ndarray) -> np.ndarray:
         v = values[:, 0].copy()

@@ -17,6 +17,12 @@ holds, per grid cell, the region code of every point in it, or UNSURE:
 A point's code from the map is therefore the code GEOS gives it, bit for bit, in any
 batch; the map only makes the common case cheap (one gather instead of three
 point-in-polygon tests).
+
+Every UNSURE cell but those of the outermost ring also gets a probe
+(common/regionprobe.py): a reference point and the boundary edges meeting the cell,
+from which a point's region is decided exactly in plain floats. The service, the
+in-process engine and a robot holding the cell's tile all decide an unsure point with
+it, so they agree by construction; GEOS decides only the outermost ring.
 """
 
 from __future__ import annotations
@@ -27,21 +33,27 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
-from fluidswarm.common import fieldtile
+from fluidswarm.common import fieldtile, regionprobe
 from fluidswarm.fieldsvc.regions import Regions
 from fluidswarm.fieldsvc.sampler import Grid
 
 UNSURE = fieldtile.UNSURE
 _SAMPLE = 0.25  # boundary sample spacing, in cells
 _REACH = 0.3  # cells marked around each sample, in cells
+_CANDIDATES = ((0.5, 0.5), (0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75))
+"""Where in its cell a probe's reference point may be (cell units): the one farthest
+from every edge meeting the cell."""
 
 
 @dataclass(frozen=True)
 class RegionMap:
     """codes (ny * nx,) int8: the region of every point of cell (i, j) at index j nx + i,
-    UNSURE where the exact predicates must decide."""
+    UNSURE where the exact predicates must decide; probe (ny * nx,) int32: the index in
+    `probes` of an UNSURE cell's probe, -1 for the other cells and the outermost ring."""
 
     codes: np.ndarray
+    probe: np.ndarray
+    probes: list[regionprobe.Probe]
 
     @classmethod
     def build(cls, regions: Regions, grid: Grid) -> RegionMap:
@@ -68,12 +80,92 @@ class RegionMap:
             i, j = first % nx, first // nx
             per_label = regions.classify(grid.x0 + (i + 0.5) * s, grid.y0 + (j + 0.5) * s)
             codes[flat > 0] = per_label[flat[flat > 0] - 1]
-        return cls(codes)
+        probe, probes = _probes(regions, grid, codes)
+        return cls(codes, probe, probes)
+
+    def local(self, cell: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Region codes (n,) int8 of points xy (n, 2) in grid cells `cell`
+        (sampler.locate) from the map and the probes: UNSURE only in the outermost ring
+        (what a tile can answer itself)."""
+        code = self.codes.take(cell)
+        for k in np.flatnonzero(code < 0).tolist():
+            p = int(self.probe[cell[k]])
+            if p >= 0:
+                code[k] = self.probes[p].region(float(xy[k, 0]), float(xy[k, 1]))
+        return code
 
     def classify(self, regions: Regions, cell: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """Region codes (n,) int8 of points xy (n, 2) in grid cells `cell` (sampler.locate)."""
-        code = self.codes.take(cell)
+        """Region codes (n,) int8 of points xy (n, 2) in grid cells `cell`: `local`, and
+        GEOS in the outermost ring."""
+        code = self.local(cell, xy)
         unsure = np.flatnonzero(code < 0)
         if unsure.size:
             code[unsure] = regions.classify(xy[unsure, 0], xy[unsure, 1])
         return code
+
+
+def _edges(g: shapely.Geometry) -> np.ndarray:
+    """(m, 4) float64: every edge (ax, ay, bx, by) of every ring of polygon(s) g."""
+    rings = shapely.get_rings(shapely.get_parts(g)) if not g.is_empty else []
+    out = [np.empty((0, 4))]
+    for ring in rings:
+        c = shapely.get_coordinates(ring)
+        out.append(np.column_stack([c[:-1], c[1:]]))
+    return np.concatenate(out)
+
+
+def _probes(
+    regions: Regions, grid: Grid, codes: np.ndarray
+) -> tuple[np.ndarray, list[regionprobe.Probe]]:
+    """A probe for every UNSURE cell off the outermost ring (there a point may lie
+    beyond the grid, outside its cell). None at all if a geometry is not valid: the
+    crossing parity is the geometry's membership only for valid polygons."""
+    ny, nx = grid.shape
+    probe = np.full(ny * nx, -1, np.int32)
+    geometries = (regions.free, regions.band, regions.obstacles)
+    if not all(g.is_empty or shapely.is_valid(g) for g in geometries):
+        return probe, []
+    j, i = np.divmod(np.flatnonzero(codes == UNSURE), nx)
+    keep = (i > 0) & (i < nx - 2) & (j > 0) & (j < ny - 2)
+    i, j = i[keep], j[keep]
+    if not i.size:
+        return probe, []
+    edges = [_edges(g) for g in geometries]
+    kind = np.concatenate([np.full(len(e), k, np.int8) for k, e in enumerate(edges)])
+    table = np.concatenate(edges)
+    s = grid.spacing
+    m = regionprobe.PROBE_MARGIN * s
+    lo_x, lo_y = grid.x0 + i * s, grid.y0 + j * s
+    boxes = shapely.box(lo_x - m, lo_y - m, lo_x + s + m, lo_y + s + m)
+    lines = shapely.linestrings(table.reshape(-1, 2, 2))
+    cell_of, edge_of = shapely.STRtree(lines).query(boxes, predicate="intersects")
+    order = np.lexsort((edge_of, cell_of))
+    cell_of, edge_of = cell_of[order], edge_of[order]
+    # The reference point: of the candidates, the one farthest from the cell's edges.
+    best = np.full((len(i), 2), np.nan)
+    clearance = np.full(len(i), -1.0)
+    for cx, cy in _CANDIDATES:
+        px, py = lo_x + cx * s, lo_y + cy * s
+        gap = np.full(len(i), np.inf)
+        if len(cell_of):
+            d = shapely.distance(shapely.points(px[cell_of], py[cell_of]), lines[edge_of])
+            np.minimum.at(gap, cell_of, d)
+        better = gap > clearance
+        clearance[better] = gap[better]
+        best[better] = np.column_stack([px, py])[better]
+    inside = shapely.contains_xy(regions.free, best[:, 0], best[:, 1]).astype(np.int8)
+    inside |= shapely.intersects_xy(regions.band, best[:, 0], best[:, 1]) << regionprobe.BAND
+    if not regions.obstacles.is_empty:
+        hit = shapely.intersects_xy(regions.obstacles, best[:, 0], best[:, 1])
+        inside |= hit.astype(np.int8) << regionprobe.OBSTACLES
+    starts = np.searchsorted(cell_of, np.arange(len(i) + 1))
+    rows = [tuple(map(float, e)) for e in table.tolist()]
+    probes = []
+    for k in range(len(i)):
+        if not clearance[k] > 0.0:
+            continue  # every candidate on an edge: this cell keeps its point queries
+        mine = edge_of[starts[k] : starts[k + 1]]
+        per = tuple(tuple(rows[e] for e in mine if kind[e] == g) for g in range(3))
+        probe[j[k] * nx + i[k]] = len(probes)
+        probes.append(regionprobe.Probe(float(best[k, 0]), float(best[k, 1]), int(inside[k]), per))
+    return probe, probes

@@ -106,3 +106,77 @@ def test_a_non_finite_value_is_refused(field) -> None:
     values[8:16] = np.float64(np.inf).tobytes()
     with pytest.raises(wire.MalformedMessage, match="finite"):
         fieldtile.decode_tile(wire.encode(good | {"values": bytes(values)}), x, y)
+
+
+def boundary_points(field, n: int) -> np.ndarray:
+    """Points on and a hair off the band's and the obstacles' edges inside the grid:
+    where a converged swarm stands, in cells the region map is not sure of."""
+    region_map = field._region_map()
+    rng = np.random.default_rng(5)
+    out = []
+    for probe in region_map.probes[:: max(1, len(region_map.probes) // n)]:
+        for ax, ay, bx, by in probe.edges[1] + probe.edges[2]:
+            t = rng.uniform()
+            x, y = ax + t * (bx - ax), ay + t * (by - ay)
+            out += [(ax, ay), (x, y), (x + 1e-9, y - 1e-9), (x - 1e-12, y)]
+    return np.array(out)
+
+
+def test_a_tile_decides_unsure_cells_with_the_service_bits(field) -> None:
+    pts = boundary_points(field, 400)
+    assert len(pts) > 200
+    batch = field.direction(pts)
+    frame = field.grid.geometry
+    answered = 0
+    for (x, y), want in zip(pts.tolist(), batch, strict=True):
+        ix, iy = frame.cell_of(x, y)
+        assert field._region_map().codes[iy * frame.nx + ix] == fieldtile.UNSURE
+        got = field.tile_at(x, y).direction(x, y)
+        single = field.direction(np.array([[x, y]]))[0]
+        assert single.tobytes() == want.tobytes()
+        if got is None:  # an obstacle: its direction needs the exact geometry
+            assert field.region(np.array([[x, y]]))[0] == wire.REGION_OBSTACLE
+            continue
+        answered += 1
+        assert np.array(got).tobytes() == want.tobytes(), (x, y)
+    assert answered > 0.5 * len(pts)
+
+
+def test_during_an_outage_a_tile_still_answers_on_the_band_edge(field) -> None:
+    from fluidswarm.orchestrator.sim.fieldcache import FieldCacheModel
+
+    pts = boundary_points(field, 50)
+    pts = pts[field.region(pts) != wire.REGION_OBSTACLE]
+    model = FieldCacheModel(field, len(pts), "tile")
+    active = np.ones(len(pts), bool)
+    assert model.answered(pts, active, outage=False).all()  # each fetches its tile
+    assert model.answered(pts, active, outage=True).all()  # and steers by it
+
+
+def probed_tile(field) -> tuple[float, float, dict]:
+    x, y = boundary_points(field, 10)[0]
+    tile = field.tile_at(x, y)
+    assert tile.probes
+    return x, y, wire.decode_map(fieldtile.encode_tile(tile), 1 << 22)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda p, codes: {"cells": (codes.index(0)).to_bytes(4, "little")}, "probes: "),
+        (lambda p, codes: {"counts": p["counts"][:-1]}, "counts"),
+        (lambda p, codes: {"table": p["table"][:-8] + np.float64(np.nan).tobytes()}, "finite"),
+        (lambda p, codes: {"edges": b"\xff\xff\xff\x7f" + p["edges"][4:]}, "index the table"),
+        (lambda p, codes: {"inside": b"\x08" + p["inside"][1:]}, "inside must be"),
+        (lambda p, codes: {"refs": p["refs"][:-1]}, "whole"),
+        (lambda p, codes: {"extra": b""}, "unknown key"),
+    ],
+)
+def test_malformed_probes_are_refused(field, change, message: str) -> None:
+    x, y, good = probed_tile(field)
+    codes = list(good["codes"])
+    bad = good | {"probes": good["probes"] | change(good["probes"], codes)}
+    with pytest.raises(wire.MalformedMessage, match=message):
+        fieldtile.decode_tile(wire.encode(bad), x, y)
+    with pytest.raises(wire.MalformedMessage, match="probes must be a map"):
+        fieldtile.decode_tile(wire.encode(good | {"probes": [1]}), x, y)

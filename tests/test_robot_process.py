@@ -72,7 +72,7 @@ def test_a_bad_tile_is_counted_and_asked_again_never_used(reply: str) -> None:
     config = RobotConfig.from_scenario(scn)
     endpoint = free_endpoint()
     frame = fieldtile.GridFrame(-0.1, -0.1, 0.05, 805, 805)
-    wrong = fieldtile.Tile(frame, 5, 5, *frame.tile_cells(5, 5), array("d"), array("b"), 1e-9)
+    wrong = fieldtile.Tile(frame, 5, 5, *frame.tile_cells(5, 5), array("d"), array("b"), 1e-9, {})
     asked = []
     with zenoh.open(zenohconf.router_config([endpoint])) as router:
         queries = router.declare_queryable(

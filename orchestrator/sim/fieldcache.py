@@ -2,8 +2,8 @@
 
 A robot asks the field service for the tile of the grid around its sensed position and
 keeps it while its position's cell lies in the tile (common/fieldtile.py,
-agent/fieldcache.py); it needs a point query only where its tile cannot answer (a cell
-the region map is not sure of, an obstacle, outside). So during a field outage a robot
+agent/fieldcache.py); it needs a point query only where its tile cannot answer (an
+obstacle, outside, the grid's outermost ring). So during a field outage a robot
 still steers by its tile, and it fails (keeps its last direction) only where it needs
 the service. Which robot holds which tile is a pure function of its sensed positions:
 this model replays it for the in-process robots and for the lock-step ledger, so field
@@ -28,7 +28,6 @@ class FieldCacheModel:
         self.field = field
         self.query = query
         self.tile = np.full((n, 2), -1, np.int64)
-        self._codes: np.ndarray | None = None  # the region map: built on the first use
 
     def forget(self, slots: np.ndarray) -> None:
         """These robots start again with no tile (a restart)."""
@@ -39,8 +38,6 @@ class FieldCacheModel:
         the robots that need a new tile fetch it (it arrives unless the service is down)."""
         if self.query == "point":
             return active & (not outage)
-        if self._codes is None:
-            self._codes = self.field.region_codes()
         frame = self.field.grid.geometry
         cell, _ = locate(self.field.grid, x)
         ix, iy = cell % frame.nx, cell // frame.nx
@@ -54,6 +51,6 @@ class FieldCacheModel:
             held[fetch, 0] = ix[fetch] // TILE_CELLS
             held[fetch, 1] = iy[fetch] // TILE_CELLS
             covered |= fetch
-        code = self._codes[cell]
+        code = self.field.local_region(x)
         local = covered & ((code == wire.REGION_FREE) | (code == wire.REGION_BAND))
         return active & (local | (not outage))
