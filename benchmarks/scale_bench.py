@@ -12,10 +12,11 @@ same with `--engine inproc`, and compares the trajectories bit for bit. It repor
 - naive_ticks_per_s: a naive one-process-per-robot prototype run with the same number
   of robots right before (`--naive PATH/run.sh`; timings on a shared 2-core machine
   drift 2x between minutes: compare ratios, not absolute figures), and the ratio.
-The real-time case runs fig3 with `control.period=0.05` at `--time-scale` (default 1.0)
+The `_late` cases start from where the scenario's whole in-process run ends (CASES). The
+real-time case runs fig3 with `control.period=0.05` at `--time-scale` (default 1.0)
 and reports the ledger's keeping_up verdict, the control ages and fig3's criteria.
 
-    python benchmarks/scale_bench.py [--cases fig3 fig4 swarm1000 realtime] \\
+    python benchmarks/scale_bench.py [--cases fig3 fig3_late fig4 fig4_late swarm1000 realtime] \\
         [--naive PATH/run.sh] [--json out.json]
 """
 
@@ -125,20 +126,26 @@ def run(scenario: str, engine: str, settings: list[str], out: Path, *extra: str)
 
 
 def naive(path: Path | None, n: int, ticks: int) -> float | None:
-    """ticks/s of the naive prototype with n robots (None without --naive)."""
+    """ticks/s of the naive prototype with n robots (None without --naive). A run whose
+    orchestrator timed out (robots not yet subscribed on a loaded machine) prints a
+    meaningless rate: it is run again, twice at most, and never reported."""
     if path is None:
         return None
     env = dict(os.environ, PYTHON=sys.executable)
     port = str(17000 + n % 1000)
-    done = subprocess.run(
-        ["bash", str(path), str(n), str(ticks), port],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=900,
-    )
-    m = re.search(r"ticks/s=([\d.]+)", done.stdout)
-    return float(m.group(1)) if m else None
+    for _ in range(3):
+        done = subprocess.run(
+            ["bash", str(path), str(n), str(ticks), port],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=900,
+        )
+        m = re.search(r"ticks/s=([\d.]+)", done.stdout)
+        if m and "timeout" not in done.stdout:
+            return float(m.group(1))
+        print(f"naive prototype, {n} robots: no valid run: {done.stdout.strip()}", flush=True)
+    return None
 
 
 def converged_start(scenario: str, tmp: Path) -> str:
