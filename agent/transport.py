@@ -120,7 +120,10 @@ class Transport:
         cell = cells.cell_of(true_x[0], true_x[1], self._choice.size)
         key = self._beacon_keys.get(cell)
         if key is None:
-            key = self._beacon_keys[cell] = zenoh.KeyExpr(wire.beacon_key(self.run, *cell))
+            # Declared: the wire carries a small id, and the router resolves no key string.
+            key = self._beacon_keys[cell] = self.session.declare_keyexpr(
+                wire.beacon_key(self.run, *cell)
+            )
         self.session.put(key, messages.encode_beacon(tick, self.slot, beacon, true_x), **PUT)
 
     # -- states and controls ---------------------------------------------------------

@@ -135,7 +135,7 @@ class Tile(NamedTuple):
 
     def direction(self, x: float, y: float) -> tuple[float, float] | None:
         """E/|E| at (x, y), the field service's answer to the bit; None where this tile
-        cannot say (not covered, a cell the region map is not sure of, an obstacle or
+        cannot say (not covered, an unsure cell without a probe, an obstacle or
         outside): then a point query decides.
 
         `interpolate_one`'s operations for Ex and Ey, written out (a robot asks once per
