@@ -220,7 +220,9 @@ class Field:
         operations as the batch path in plain floats, so the same bits."""
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError(f"xy row 0 is not finite: ({x}, {y})")
-        c = self._region_one(x, y)
+        frame = self.grid.geometry
+        ix, iy = frame.cell_of(x, y)
+        c = self._region_map().classify_one(self._regions, iy * frame.nx + ix, x, y)
         code = np.array([c], dtype=np.int8)
         v, ex, ey = interpolate_one(self.grid, x, y)
         if c >= REGION_OBSTACLE:
@@ -233,18 +235,6 @@ class Field:
         else:
             e = np.zeros((1, 2))
         return np.array([v]), e, code
-
-    def _region_one(self, x: float, y: float) -> int:
-        """The region code of one point, by the batch path's rule: the map, its probe in
-        an unsure cell, GEOS in the grid's outermost ring."""
-        m = self._region_map()
-        ix, iy = self.grid.geometry.cell_of(x, y)
-        k = iy * self.grid.geometry.nx + ix
-        code = int(m.codes[k])
-        if code >= 0:
-            return code
-        p = int(m.probe[k])
-        return m.probes[p].region(x, y) if p >= 0 else self._regions.classify_one(x, y)
 
     def _potential(self, code: np.ndarray, values: np.ndarray) -> np.ndarray:
         v = values[:, 0].copy()

@@ -103,6 +103,14 @@ class RegionMap:
             code[unsure] = regions.classify(xy[unsure, 0], xy[unsure, 1])
         return code
 
+    def classify_one(self, regions: Regions, cell: int, x: float, y: float) -> int:
+        """`classify` of one point (x, y) in grid cell `cell`, in plain floats."""
+        code = int(self.codes[cell])
+        if code >= 0:
+            return code
+        p = int(self.probe[cell])
+        return self.probes[p].region(x, y) if p >= 0 else regions.classify_one(x, y)
+
 
 def _edges(g: shapely.Geometry) -> np.ndarray:
     """(m, 4) float64: every edge (ax, ay, bx, by) of every ring of polygon(s) g."""
@@ -154,7 +162,8 @@ def _probes(
         clearance[better] = gap[better]
         best[better] = np.column_stack([px, py])[better]
     inside = shapely.contains_xy(regions.free, best[:, 0], best[:, 1]).astype(np.int8)
-    inside |= shapely.intersects_xy(regions.band, best[:, 0], best[:, 1]) << regionprobe.BAND
+    in_band = shapely.intersects_xy(regions.band, best[:, 0], best[:, 1])
+    inside |= in_band.astype(np.int8) << regionprobe.BAND
     if not regions.obstacles.is_empty:
         hit = shapely.intersects_xy(regions.obstacles, best[:, 0], best[:, 1])
         inside |= hit.astype(np.int8) << regionprobe.OBSTACLES
