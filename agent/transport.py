@@ -76,7 +76,7 @@ class Transport:
         self._field = session.declare_keyexpr(wire.field_key(run))
         self._choice = cells.CellChoice(config.cell_size, config.reach)
         self._cells: dict[tuple[int, int], zenoh.Subscriber] = {}
-        self._beacon_keys: dict[tuple[int, int], zenoh.KeyExpr] = {}
+        self._beacons: dict[tuple[int, int], Sender] = {}  # one per cell published in
 
     # -- beacons -----------------------------------------------------------------------
 
@@ -118,13 +118,12 @@ class Transport:
     ) -> None:
         """The beacon on the cell of the true position (the radio layer attaches it)."""
         cell = cells.cell_of(true_x[0], true_x[1], self._choice.size)
-        key = self._beacon_keys.get(cell)
-        if key is None:
-            # Declared: the wire carries a small id, and the router resolves no key string.
-            key = self._beacon_keys[cell] = self.session.declare_keyexpr(
-                wire.beacon_key(self.run, *cell)
+        sender = self._beacons.get(cell)
+        if sender is None:
+            sender = self._beacons[cell] = Sender(
+                self.session, wire.beacon_key(self.run, *cell), PUT
             )
-        self.session.put(key, messages.encode_beacon(tick, self.slot, beacon, true_x), **PUT)
+        sender.put(messages.encode_beacon(tick, self.slot, beacon, true_x))
 
     # -- states and controls ---------------------------------------------------------
 

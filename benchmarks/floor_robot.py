@@ -73,7 +73,7 @@ def robot(args: argparse.Namespace) -> int:
         field = session.declare_keyexpr(wire.field_key(args.run)) if args.field else None
         choice = cells.CellChoice(args.cell_size, args.reach)
         subs: dict[tuple[int, int], zenoh.Subscriber] = {}
-        keys: dict[tuple[int, int], zenoh.KeyExpr] = {}
+        beacons: dict[tuple[int, int], Sender] = {}
 
         def subscribe_around(x: float, y: float) -> None:
             wanted = choice.update(x, y)
@@ -119,10 +119,10 @@ def robot(args: argparse.Namespace) -> int:
             if prof is not None:
                 prof.lap("other")
             cell = cells.cell_of(*m.true_x, args.cell_size)
-            key = keys.get(cell)
-            if key is None:
-                key = keys[cell] = zenoh.KeyExpr(wire.beacon_key(args.run, *cell))
-            session.put(key, messages.encode_beacon(m.tick, slot, (0.0,) * 6, m.true_x), **PUT)
+            sender = beacons.get(cell)
+            if sender is None:
+                sender = beacons[cell] = Sender(session, wire.beacon_key(args.run, *cell), PUT)
+            sender.put(messages.encode_beacon(m.tick, slot, (0.0,) * 6, m.true_x))
             send_control(m.tick)
             if prof is not None:
                 prof.lap("publish")
