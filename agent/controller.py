@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fluidswarm.agent import sph
-from fluidswarm.agent.law import BEACON_WIDTH
+from fluidswarm.agent.law import BEACON_WIDTH, REPULSION_R2_FLOOR
 from fluidswarm.common.robotconfig import ControllerParams
 
 __all__ = ["BEACON_WIDTH", "ControllerParams"]
@@ -69,6 +69,25 @@ class Neighbours:
 
 
 @dataclass(frozen=True)
+class Bodies:
+    """The bodies n robots sense (13), padded to K per robot: xy (2, K, n) the sensed
+    positions (m), column k of robot i its k-th body in the order the world gives them
+    (nearest first); valid (K, n) marks real entries. Padding must be finite."""
+
+    xy: np.ndarray
+    valid: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int) -> Bodies:
+        return cls(np.zeros((2, 0, n)), np.zeros((0, n), bool))
+
+    def robot(self, i: int) -> tuple[tuple[float, float], ...]:
+        """Robot i's bodies as the state message carries them, padding dropped."""
+        k = int(self.valid[:, i].sum())
+        return tuple(zip(self.xy[0, :k, i].tolist(), self.xy[1, :k, i].tolist(), strict=True))
+
+
+@dataclass(frozen=True)
 class ControlOutput:
     """u (n, 2) m/s^2; beacon (n, BEACON_WIDTH) to broadcast; rho (n,) the density memory
     for the next tick (the summation density of this tick, or rho + dt drho/dt)."""
@@ -79,10 +98,15 @@ class ControlOutput:
 
 
 def control(
-    params: ControllerParams, state: RobotState, nbrs: Neighbours, direction: np.ndarray
+    params: ControllerParams,
+    state: RobotState,
+    nbrs: Neighbours,
+    direction: np.ndarray,
+    bodies: Bodies | None = None,
 ) -> ControlOutput:
-    """Eqs. (2), (10)-(12) for every row; `direction` (n, 2) is E/|E| at state.x (0 where
-    the field gives no direction, e.g. inside the band).
+    """Eqs. (2), (10)-(13) for every row; `direction` (n, 2) is E/|E| at state.x (0 where
+    the field gives no direction, e.g. inside the band); `bodies` what each robot senses
+    around it (13; read only when params.repulsion is set, None: nothing sensed).
 
     Written for few numpy calls per tick (at 81 robots a call costs more than its
     arithmetic): the four differences x_ab, v_ab in one operation, the kernel's
@@ -120,6 +144,24 @@ def control(
 
     # (10) u = k a_SPH + f, (12) f = c1 E/|E| - c2 v
     u = (-params.k * scale) * sums[:2].T + (params.c1 * direction - params.c2 * state.v)
+    if params.repulsion is not None:
+        r0, strength = params.repulsion
+        u = u + strength * repulsion(r0 * r0, state.x, bodies or Bodies.empty(n)).T
     rho_next = rho if p.summation_density else rho + params.dt * (scale * sums[2])
     beacon = np.concatenate([state.x, state.v, rho[:, None], pr[:, None]], axis=1)
     return ControlOutput(u=u, beacon=beacon, rho=rho_next)
+
+
+def repulsion(r0sq: float, x: np.ndarray, bodies: Bodies) -> np.ndarray:
+    """(13) without its strength D for robots at x (n, 2): (2, n), 1/m. The operations of
+    agent.law.repulsion_one, elementwise, summed body by body in order (sph.neighbour_sum),
+    so that a robot gets the same bits alone or in any batch."""
+    n = len(x)
+    d = x.T[:, None, :] - bodies.xy  # (2, K, n): x_ab, y_ab
+    r2 = d[0] * d[0] + d[1] * d[1]
+    r2f = np.maximum(r2, REPULSION_R2_FLOOR * r0sq)
+    s = r0sq / r2f
+    mag = (sph.int_power(s, 6) - sph.int_power(s, 2)) / r2f
+    mag = np.where(r2 < r0sq, mag, 0.0)
+    terms = (mag * d).transpose(1, 0, 2)  # (K, 2, n)
+    return sph.neighbour_sum(terms, bodies.valid, np.zeros((2, n)))

@@ -28,6 +28,9 @@ KERNEL_F_SCALE = 0.75 * KERNEL_NORM_2D
 """F = KERNEL_F_SCALE / h^4 f for agent.sph.kernel_shape's f."""
 Q_FLOOR = 1e-300
 """Where the kernel's f divides by q, q is at least this (f is 0 at q = 0 anyway)."""
+REPULSION_R2_FLOOR = 1e-6
+"""(13) divides by r^2, at least this times r0^2: a body on top of the robot gives a
+finite (and, with x_ab = 0, zero) term instead of a division by zero."""
 
 
 def int_power(x: Any, n: int) -> Any:
@@ -59,12 +62,15 @@ def control_one(
     rho_memory: float,
     beacons: list[tuple[float, ...]],
     direction: tuple[float, float],
+    bodies: tuple[tuple[float, float], ...] = (),
 ) -> tuple[tuple[float, float], tuple[float, ...], float]:
     """`control` for one robot in plain Python floats: (u, beacon, rho_next).
 
     own: the sensed (x, y, vx, vy); rho_memory: its density memory (A1, continuity form);
     beacons: the rows (x, y, vx, vy, rho, P) it holds, in ascending sender slot; direction:
-    E/|E| at its sensed position. Every operation is the batch version's, in its order
+    E/|E| at its sensed position; bodies: the sensed positions of the bodies around it, in
+    the order the world gives them (13; read only when params.repulsion is set). Every
+    operation is the batch version's, in its order
     (tests/test_controller.py compares the bits on random neighbourhoods): a robot process
     computes its one robot without numpy's per-call cost, which at ~18 neighbours is most
     of a batch-of-one evaluation. numpy's maximum(a, b) / minimum(a, b) return b when a
@@ -115,5 +121,29 @@ def control_one(
         gain * sx + (params.c1 * direction[0] - params.c2 * vx),
         gain * sy + (params.c1 * direction[1] - params.c2 * vy),
     )
+    if params.repulsion is not None:
+        r0, strength = params.repulsion
+        rx, ry = repulsion_one(r0 * r0, x, y, bodies)
+        u = (u[0] + strength * rx, u[1] + strength * ry)
     rho_next = rho if p.summation_density else rho + params.dt * (scale * sr)
     return u, (x, y, vx, vy, rho, pr), rho_next
+
+
+def repulsion_one(
+    r0sq: float, x: float, y: float, bodies: tuple[tuple[float, float], ...]
+) -> tuple[float, float]:
+    """The sum of (13) without its strength D, for a robot at (x, y) and its sensed
+    bodies, in their order (1/m): sum_b [(r0/r)^12 - (r0/r)^4] x_ab / r^2 over r < r0.
+    agent.controller.repulsion is the same for a batch, operation by operation."""
+    floor = REPULSION_R2_FLOOR * r0sq
+    sx = sy = 0.0
+    for bx, by in bodies:
+        dx, dy = x - bx, y - by
+        r2 = dx * dx + dy * dy
+        r2f = r2 if r2 > floor else floor
+        s = r0sq / r2f  # (r0/r)^2
+        mag = (int_power(s, 6) - int_power(s, 2)) / r2f
+        mag = mag if r2 < r0sq else 0.0
+        sx = sx + mag * dx
+        sy = sy + mag * dy
+    return sx, sy

@@ -99,7 +99,7 @@ class LockstepRobot:
         nbrs = self.radio.inbox(state.tick)
         if PROFILE is not None:  # profile
             PROFILE.lap("radio")
-        u, beacon, rho = control_one(self.params, own, self.rho, nbrs, self.direction)
+        u, beacon, rho = control_one(self.params, own, self.rho, nbrs, self.direction, state.bodies)
         if PROFILE is not None:  # profile
             PROFILE.lap("controller")
         self.rho = rho

@@ -204,9 +204,8 @@ class RealtimeRobot:
         s = self.state
         assert s is not None
         own = (s.x[0], s.x[1], s.v[0], s.v[1])
-        u, beacon, rho = control_one(
-            self.params, own, self.rho, self.radio.inbox(now, s.tick), self.direction
-        )
+        nbrs = self.radio.inbox(now, s.tick)
+        u, beacon, rho = control_one(self.params, own, self.rho, nbrs, self.direction, s.bodies)
         self.rho = rho
         return u, beacon, rho
 

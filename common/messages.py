@@ -42,6 +42,8 @@ READY_TICK = -1
 MAX_LATE_SENDERS = 1024
 """Senders a control may name in late_from (a robot hears a few dozen; keeps it small)."""
 MAX_ZONES = 64
+MAX_BODIES = 256
+"""At most this many sensed bodies in a state (the nearest; orchestrator.sim.sensing)."""
 """Channel zones or cuts one state may carry (a fault schedule rarely has more than a few)."""
 MAX_STOP_BYTES = 256
 SECRET_BYTES = 16
@@ -67,9 +69,10 @@ REALTIME_COUNTS = (
 # Kinds (first byte) of the binary messages.
 STATE, STOP, BEACON, CONTROL, REALTIME_CONTROL = b"S", b"X", b"B", b"C", b"R"
 
-_STATE = struct.Struct("<cqq8dd2iHH")
+_STATE = struct.Struct("<cqq8dd2iHHH")
 """kind, tick, heard tick, x, y, vx, vy, true x, y, heard x, y, channel loss, latency,
-jitter, zones, cuts; then the zones, then the cuts."""
+jitter, zones, cuts, bodies; then the zones, the cuts, the bodies."""
+_BODY = struct.Struct("<2d")
 _ZONE = struct.Struct("<B4dd2i")
 """flags (1 rect, 2 loss, 4 latency, 8 jitter: which are set), rect x0 y0 x1 y1, loss,
 latency, jitter (unset ones are 0)."""
@@ -131,6 +134,7 @@ class State(NamedTuple):
     true_x: Vec
     heard_x: Vec
     channel: ChannelState
+    bodies: tuple[Vec, ...] = ()
 
 
 class Stop(NamedTuple):
@@ -268,8 +272,10 @@ def encode_state(
     true_x: Vec,
     heard_x: Vec,
     channel: ChannelState,
+    bodies: tuple[Vec, ...] = (),
 ) -> bytes:
-    """The state of one robot at `tick` (each vector two floats, m or m/s)."""
+    """The state of one robot at `tick` (each vector two floats, m or m/s), with the
+    sensed positions of the bodies around it (m, at most MAX_BODIES)."""
     head = _STATE.pack(
         STATE,
         tick,
@@ -287,8 +293,9 @@ def encode_state(
         channel.jitter,
         len(channel.zones),
         len(channel.cuts),
+        len(bodies),
     )
-    if channel.plain:
+    if channel.plain and not bodies:
         return head
     parts = [head]
     for z in channel.zones:
@@ -303,6 +310,7 @@ def encode_state(
             _ZONE.pack(flags, x0, y0, x1, y1, z.loss or 0.0, z.latency or 0, z.jitter or 0)
         )
     parts += [_CUT.pack(a[0], a[1], b[0], b[1]) for a, b in channel.cuts]
+    parts += [_BODY.pack(b[0], b[1]) for b in bodies]
     return b"".join(parts)
 
 
@@ -329,10 +337,13 @@ def decode_state(payload: bytes | None) -> State | Stop:
     if len(payload) < _STATE.size:
         raise wire.MalformedMessage(f"state of {len(payload)} bytes, at least {_STATE.size}")
     f = _STATE.unpack_from(payload)
-    tick, heard_tick, zones, cuts = f[1], f[2], f[14], f[15]
+    tick, heard_tick, zones, cuts, nbodies = f[1], f[2], f[14], f[15], f[16]
     if zones > MAX_ZONES or cuts > MAX_ZONES:
         raise wire.MalformedMessage(f"a state carries at most {MAX_ZONES} zones and cuts")
-    size = _STATE.size + zones * _ZONE.size + cuts * _CUT.size
+    if nbodies > MAX_BODIES:
+        raise wire.MalformedMessage(f"a state carries at most {MAX_BODIES} bodies, got {nbodies}")
+    at_bodies = _STATE.size + zones * _ZONE.size + cuts * _CUT.size
+    size = at_bodies + nbodies * _BODY.size
     if len(payload) != size:
         raise wire.MalformedMessage(f"state of {len(payload)} bytes, expected {size}")
     _finite(f[3:12], "state")
@@ -347,7 +358,14 @@ def decode_state(payload: bytes | None) -> State | Stop:
         _zones(payload, _STATE.size, zones),
         _cuts(payload, _STATE.size + zones * _ZONE.size, cuts),
     )
-    return State(tick, heard_tick, (f[3], f[4]), (f[5], f[6]), (f[7], f[8]), (f[9], f[10]), channel)
+    bodies = ()
+    if nbodies:
+        flat = struct.unpack_from(f"<{2 * nbodies}d", payload, at_bodies)
+        _finite(flat, "state bodies")
+        bodies = tuple(zip(flat[0::2], flat[1::2], strict=True))
+    return State(
+        tick, heard_tick, (f[3], f[4]), (f[5], f[6]), (f[7], f[8]), (f[9], f[10]), channel, bodies
+    )
 
 
 def _zones(payload: bytes, at: int, count: int) -> tuple[Zone, ...]:

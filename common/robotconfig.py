@@ -20,7 +20,7 @@ from fluidswarm.common.channel import ChannelState
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
 
-CONFIG_FORMAT = 1
+CONFIG_FORMAT = 2
 """The assignment's format version: a robot refuses an assignment of a format it does
 not know (docs/protocol.md). Raised whenever a field is added, removed or changes meaning."""
 FIELD_QUERIES = ("tile", "point")
@@ -68,23 +68,37 @@ class SphParams(NamedTuple):
         )
 
 
+class Repulsion(NamedTuple):
+    """The boundary force (13) of sensed bodies: they repel closer than `distance` (m)
+    with strength D (m^2/s^2)."""
+
+    distance: float
+    strength: float
+
+
 class ControllerParams(NamedTuple):
     """Everything the control law needs besides the robot's state: SPH constants, the
-    gains of (10)-(12) (A6) and the control period dt (s), the step of the continuity
-    form's density integration (A1)."""
+    gains of (10)-(12) (A6), the control period dt (s), the step of the continuity
+    form's density integration (A1), and the repulsion of sensed bodies (13): None when
+    the robot senses none (`sensing.range` 0), and then (13) is not computed at all."""
 
     sph: SphParams
     k: float
     c1: float
     c2: float
     dt: float
+    repulsion: Repulsion | None = None
 
     @classmethod
     def from_scenario(cls, scn: Scenario) -> ControllerParams:
         c = scn.control
         # The density memory integrates over one control step: dt when every tick is one.
         dt = scn.time.dt if scn.period_ticks == 1 else scn.period_ticks * scn.time.dt
-        return cls(SphParams.from_scenario(scn), c.k, c.c1, c.c2, dt)
+        repulsion = None
+        if scn.sensing.range > 0.0:
+            assert c.repulsion_strength is not None  # resolved by the validator
+            repulsion = Repulsion(c.repulsion_distance * scn.sph.h, c.repulsion_strength)
+        return cls(SphParams.from_scenario(scn), c.k, c.c1, c.c2, dt, repulsion)
 
 
 class Burst(NamedTuple):
@@ -171,7 +185,11 @@ class RobotConfig(NamedTuple):
     def to_wire(self) -> dict[str, Any]:
         c, r = self.controller, self.radio
         return {
-            "controller": c._asdict() | {"sph": c.sph._asdict()},
+            "controller": c._asdict()
+            | {
+                "sph": c.sph._asdict(),
+                "repulsion": None if c.repulsion is None else c.repulsion._asdict(),
+            },
             "radio": r._asdict() | {"burst": None if r.burst is None else r.burst._asdict()},
             "cell_size": self.cell_size,
             "reach": self.reach,
@@ -204,8 +222,19 @@ class RobotConfig(NamedTuple):
             },
         )
         gains = ("k", "c1", "c2", "dt")
+        repulsion = None
+        if c["repulsion"] is not None:
+            rep = _table(c["repulsion"], "config.controller.repulsion", Repulsion)
+            repulsion = Repulsion(
+                *(
+                    wire.at_least(rep[f], f"config.controller.repulsion.{f}", 0.0, strict=True)
+                    for f in Repulsion._fields
+                )
+            )
         controller = ControllerParams(
-            sph, *(wire.at_least(c[f], f"config.controller.{f}", 0.0, strict=True) for f in gains)
+            sph,
+            *(wire.at_least(c[f], f"config.controller.{f}", 0.0, strict=True) for f in gains),
+            repulsion,
         )
         radio = RadioModel(
             seed=wire.integer(r["seed"], "config.radio.seed", 0),

@@ -170,6 +170,8 @@ class Control(_Model):
     max_speed: PositiveFloat | None = None  # optional actuator limits (physics)
     max_accel: PositiveFloat | None = None
     period: PositiveFloat | None = None  # s, a multiple of time.dt; default time.dt
+    repulsion_distance: PositiveFloat = 0.75  # h: sensed bodies repel closer than this (13)
+    repulsion_strength: PositiveFloat | None = None  # m^2/s^2, D of (13); default (c1/c2)^2
 
 
 class Time(_Model):
@@ -225,10 +227,15 @@ class Network(_Model):
 
 
 class Sensing(_Model):
-    """Localisation noise: Gaussian, per axis, drawn from keyed streams (seed, tick, robot)."""
+    """What a robot senses: its own state with localisation noise (Gaussian, per axis,
+    drawn from keyed streams: seed, tick, robot), and, within `range` of it, the bodies
+    around it (other robots, points of the walls and obstacles) as positions with the same
+    position noise (docs/model.md, "(13) Sensed bodies")."""
 
     position_noise: NonNegFloat = 0.0  # m, standard deviation of each sensed coordinate
     velocity_noise: NonNegFloat = 0.0  # m/s, standard deviation of each sensed component
+    range: NonNegFloat = 0.0  # m, bodies sensed within this distance; 0: none (off)
+    boundary_spacing: PositiveFloat = 0.5  # h, spacing of the sensed points of the walls
 
 
 class Failure(_Model):
@@ -361,6 +368,9 @@ class Scenario(_Model):
             update={
                 "comm_range": ctl.comm_range if ctl.comm_range is not None else 2.0 * h,
                 "period": ctl.period if ctl.period is not None else dt,
+                "repulsion_strength": ctl.repulsion_strength
+                if ctl.repulsion_strength is not None
+                else v_max * v_max,
             }
         )
         steps = round(ctl.period / dt)

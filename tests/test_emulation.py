@@ -1,7 +1,8 @@
 """Lock-step emulation (`run --engine processes`): one process per robot and one for the
 field, with loss, bursts and latency on, gives the in-process engine's trajectory bits,
 also under a fault schedule that really kills, restarts and freezes robots, stops the
-field service and changes the channel; malformed messages injected into a run are
+field service and changes the channel, with the robots sensing the bodies around them
+(the dead too); malformed messages injected into a run are
 dropped and counted and change nothing; a robot process that crashes is noticed through
 its liveliness token and the run completes; no child process outlives the run."""
 
@@ -64,6 +65,7 @@ FAULTY = (
     "failure.at=2.5",
     "sensing.position_noise=0.02",
     "sensing.velocity_noise=0.01",
+    "sensing.range=1.5",
 )
 
 

@@ -4,6 +4,7 @@ is a MalformedMessage naming the problem, never another exception."""
 
 from __future__ import annotations
 
+import itertools
 import struct
 
 import numpy as np
@@ -28,8 +29,15 @@ ZONED = ChannelState(
 COUNTS = {k: i for i, k in enumerate(messages.REALTIME_COUNTS)}
 
 
-def state(channel: ChannelState = ZONED) -> bytes:
-    return messages.encode_state(7, 2, (1.5, -2.0), (0.25, 0.0), (1.0, 2.0), (3.0, 4.0), channel)
+BODIES = ((1.0, 1.5), (-2.0, 0.25), (3.0, 3.0))
+SENSING = RobotConfig.from_scenario(
+    load_scenario(shipped("fig3_circle_obstacle"), {"sensing": {"range": 1.5}})
+)
+
+
+def state(channel: ChannelState = ZONED, bodies: tuple = ()) -> bytes:
+    x, v, true_x, heard_x = (1.5, -2.0), (0.25, 0.0), (1.0, 2.0), (3.0, 4.0)
+    return messages.encode_state(7, 2, x, v, true_x, heard_x, channel, bodies)
 
 
 def control(**changes: object) -> messages.Control:
@@ -38,10 +46,10 @@ def control(**changes: object) -> messages.Control:
 
 
 def test_every_message_round_trips_exactly() -> None:
-    for channel in (ChannelState(0.1, 0, 0), ZONED):
-        back = messages.decode_state(state(channel))
+    for channel, bodies in itertools.product((ChannelState(0.1, 0, 0), ZONED), ((), BODIES)):
+        back = messages.decode_state(state(channel, bodies))
         assert back == messages.State(
-            7, 2, (1.5, -2.0), (0.25, 0.0), (1.0, 2.0), (3.0, 4.0), channel
+            7, 2, (1.5, -2.0), (0.25, 0.0), (1.0, 2.0), (3.0, 4.0), channel, bodies
         )
     assert messages.decode_state(messages.encode_stop("run over")) == messages.Stop("run over")
     b = messages.Beacon(5, 3, (1.0, 2.0, 0.1, -0.2, 1010.0, 55.0), (1.5, 2.5))
@@ -54,14 +62,17 @@ def test_every_message_round_trips_exactly() -> None:
     assert messages.decode_hello(messages.encode_hello(messages.Hello(SECRET))).secret == SECRET
     refusal = messages.Refusal("assignment format 9")
     assert messages.decode_hello(messages.encode_hello(refusal)) == refusal
-    a = messages.Assignment(3, 81, (1.0, 2.0), CONFIG, "realtime", 0.5, 5)
-    assert messages.decode_assignment(messages.encode_assignment(a)) == a
+    for config in (CONFIG, SENSING):
+        a = messages.Assignment(3, 81, (1.0, 2.0), config, "realtime", 0.5, 5)
+        assert messages.decode_assignment(messages.encode_assignment(a)) == a
+    assert SENSING.controller.repulsion == (0.75, 1.0) and CONFIG.controller.repulsion is None
 
 
 def test_the_fixed_layouts_are_small() -> None:
     """What a robot decodes ~20 times per control step: no keys, no per-field tags."""
     assert len(messages.encode_beacon(1, 2, (0.0,) * 6, (0.0, 0.0))) == 77
-    assert len(state(ChannelState(0.0, 0, 0))) == 101
+    assert len(state(ChannelState(0.0, 0, 0))) == 103
+    assert len(state(ChannelState(0.0, 0, 0), BODIES)) == 103 + 16 * 3
     assert len(messages.encode_control(control(late_from=()))) == 71
 
 
@@ -84,7 +95,11 @@ def mutated(payload: bytes, at: int, fmt: str, value: object) -> bytes:
         (mutated(state(), 81, "<d", 1.5), "loss"),
         (mutated(state(), 89, "<i", -1), "latency"),
         (mutated(state(), 97, "<H", 65), "at most"),
-        (mutated(state(), 101, "<B", 16), "flags"),
+        (mutated(state(), 103, "<B", 16), "flags"),
+        (mutated(state(bodies=BODIES), 101, "<H", 257), "at most 256 bodies"),
+        (mutated(state(bodies=BODIES), 101, "<H", 2), "bytes"),
+        (state(bodies=BODIES)[:-8], "bytes"),
+        (mutated(state(bodies=BODIES), len(state()) + 24, "<d", float("inf")), "bodies"),
         (b"X" + b"\xff\xfe", "UTF-8"),
     ],
 )
@@ -186,6 +201,8 @@ def test_an_assignment_of_another_format_is_refused_by_name() -> None:
         (("radio", "loss"), 1.5, "config.radio.loss"),
         (("radio", "max_age"), 0, "max_age"),
         (("field_query",), "both", "field_query"),
+        (("controller", "repulsion"), 1.0, "config.controller.repulsion must be a map"),
+        (("controller", "repulsion"), {"distance": 1.0}, "missing strength"),
     ],
 )
 def test_a_bad_config_names_its_key(path: tuple[str, ...], value: object, match: str) -> None:

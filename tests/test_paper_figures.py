@@ -1,7 +1,8 @@
 """The paper's claims, run end to end through `fluidswarm run` (in-process engine):
 Fig. 3 (split around the obstacle, regroup, spread along the circle), the offset start
-(the whole group goes round one side), Fig. 4 (324 robots, star), and Fig. 3 over a
-lossy, late radio. Each run writes a full record; the criteria read its metrics.json.
+(the whole group goes round one side), Fig. 4 (324 robots, star), Fig. 3 over a
+lossy, late radio, and Fig. 3 with 10% of the robots killed on the way (sensing on).
+Each run writes a full record; the criteria read its metrics.json.
 """
 
 from __future__ import annotations
@@ -113,3 +114,17 @@ def test_fig3_survives_loss_and_latency(
     totals = json.loads((out / "ledger.json").read_text())["totals"]
     lost_share = totals["lost"] / (totals["lost"] + totals["delivered"])
     assert 0.15 < lost_share < 0.25  # loss = 0.2 per in-range beacon
+
+
+def test_fig3_failure_survivors_keep_off_the_dead_and_form_the_circle(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """8 of 81 die at 20 s; the survivors sense them (and the walls) and keep 0.5 h off.
+    70 of the scenario's 100 s: the criteria hold by then (docs/results.md, "Failures")."""
+    m = metrics_of(run(tmp_path_factory, "fig3_failure", "time.duration=70"))
+    h = load_scenario(SCENARIOS / "fig3_failure.toml").sph.h
+    assert m["n_alive"] == 73
+    assert m["min_dead_distance"] >= 0.5 * h
+    assert m["min_pair_distance"] >= 0.5 * h
+    assert m["in_band_fraction"] >= 0.9  # of the survivors
+    assert m["obstacle_penetrations"] == 0 and m["domain_exits"] == 0

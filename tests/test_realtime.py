@@ -211,7 +211,9 @@ class FakeFleet:
         self.noise: list[float] = []  # largest |sensed x - true x| of each state (m)
         self._tick = -1
 
-    def publish_newest(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
+    def publish_newest(
+        self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray, bodies: object
+    ) -> None:
         self.published.append(tick)
         self.noise.append(float(np.abs(x - true_x).max()))
         self._tick = tick

@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 import numpy as np
 import zenoh
 
+from fluidswarm.agent.controller import Bodies
 from fluidswarm.common import messages, wire
 from fluidswarm.common.faults import ChannelState
 from fluidswarm.common.geometry import start_positions
@@ -315,8 +316,12 @@ class Fleet:
         a deadline miss; one whose token vanished is not waited for."""
         tick, heard, channel = view.tick, view.heard_tick, view.heard_channel
         x, v, true_x, heard_x = (a.tolist() for a in (view.x, view.v, view.true_x, view.heard_x))
+        sensed = view.bodies
         for i in np.flatnonzero(view.active).tolist():
-            state = messages.encode_state(tick, heard, x[i], v[i], true_x[i], heard_x[i], channel)
+            bodies = () if sensed is None else sensed.robot(i)
+            state = messages.encode_state(
+                tick, heard, x[i], v[i], true_x[i], heard_x[i], channel, bodies
+            )
             self._states[i].put(state)
         return self._collect(tick, self.deadline, view.active)
 
@@ -385,13 +390,25 @@ class Fleet:
                 self.late_from[c.slot] = c.late_from
         return u, rho, got
 
-    def publish_newest(self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray) -> None:
-        """Real time: state_tick of every robot, sensed x, v and true x, each (n, 2)."""
+    def publish_newest(
+        self,
+        tick: int,
+        x: np.ndarray,
+        v: np.ndarray,
+        true_x: np.ndarray,
+        bodies: Bodies | None = None,
+    ) -> None:
+        """Real time: state_tick of every robot, sensed x, v and true x, each (n, 2), and
+        the bodies each senses (None: none)."""
         xs, vs, ts = x.tolist(), v.tolist(), true_x.tolist()
         for i, pub in enumerate(self._newest):
+            sensed = () if bodies is None else bodies.robot(i)
             # heard_tick and heard_x (lock-step's previous control step) are not read by a
             # real-time robot.
-            pub.put(messages.encode_state(tick, tick - 1, xs[i], vs[i], ts[i], ts[i], self.channel))
+            state = messages.encode_state(
+                tick, tick - 1, xs[i], vs[i], ts[i], ts[i], self.channel, sensed
+            )
+            pub.put(state)
 
     def take_newest(self) -> list[messages.RealtimeControl]:
         """Real time: every well-formed control with its slot's secret that has arrived

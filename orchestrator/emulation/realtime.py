@@ -155,7 +155,8 @@ class RealtimeRobots:
     def think(self, view: TickView) -> Thought:
         self._stopped(~view.active)  # died since (noticed by the engine): motors stop
         if view.tick % self.steps == 0:
-            self.fleet.publish_newest(self.tick0 + view.tick, view.x, view.v, view.true_x)
+            tick = self.tick0 + view.tick
+            self.fleet.publish_newest(tick, view.x, view.v, view.true_x, view.bodies)
         return self.final_rho(view)
 
     def final_rho(self, view: TickView) -> Thought:

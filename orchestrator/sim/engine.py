@@ -33,14 +33,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from fluidswarm.agent.controller import BEACON_WIDTH
+from fluidswarm.agent.controller import BEACON_WIDTH, Bodies
 from fluidswarm.agent.radio import Radio, squared_distance
 from fluidswarm.common.faults import ChannelState, Schedule
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.sim.channel import Channel
 from fluidswarm.orchestrator.sim.physics import World
 from fluidswarm.orchestrator.sim.proximity import PairList, Pairs
-from fluidswarm.orchestrator.sim.sensing import sense
+from fluidswarm.orchestrator.sim.sensing import BodySensor, sense
 
 SKIN_H = 0.5
 """Verlet skin of the pair list, in h: larger means fewer rebuilds but more candidates."""
@@ -153,7 +153,8 @@ class TickView:
     (true state plus `[sensing]` noise: x (n, 2) m, v (n, 2) m/s); for their radio
     layers the tick of the previous control step, the true positions then and its
     channel (the beacons they hear now were sent then), and the true positions now; who
-    acts (alive and not frozen) and whether the field service is down."""
+    acts (alive and not frozen), whether the field service is down, and the bodies each
+    senses around it (None when `sensing.range` is 0)."""
 
     tick: int
     heard_tick: int
@@ -164,6 +165,7 @@ class TickView:
     heard_channel: ChannelState
     active: np.ndarray
     outage: bool
+    bodies: Bodies | None = None
 
 
 @dataclass(frozen=True)
@@ -283,6 +285,7 @@ class Engine:
         self.schedule = Schedule.from_scenario(scn)
         self.channel = None if robots.radio is None else Channel(robots.radio, n)
         self.pairs = PairList(scn.control.comm_range, SKIN_H * scn.sph.h)
+        self.sensor = BodySensor(scn) if scn.sensing.range > 0.0 else None
         self.rho = np.full(n, scn.sph.rho0)  # the record's densities (A1: rho(0) = rho0)
         self.alive = np.ones(n, bool)
         self.active = np.ones(n, bool)  # alive and not frozen at this tick
@@ -367,6 +370,7 @@ class Engine:
     def view(self) -> TickView:
         """What the robots are given at this tick (orchestrator.sim.sensing)."""
         x, v = sense(self.scn.sensing, self.scn.seed, self.tick, self.world.x, self.world.v)
+        bodies = None if self.sensor is None else self.sensor.sense(self.tick, self.world.x)
         return TickView(
             self.tick,
             self._heard_tick,
@@ -377,6 +381,7 @@ class Engine:
             self.schedule.channel_at(self._heard_tick),
             self.active,
             self.outage,
+            bodies,
         )
 
     def _pairs(self) -> tuple[Pairs, np.ndarray]:
@@ -384,6 +389,12 @@ class Engine:
         x = self.world.x
         pairs = self.pairs.update(x)
         return pairs, squared_distance(x.take(pairs.i, axis=0), x.take(pairs.j, axis=0))
+
+    def _mixed(self, pairs: Pairs) -> np.ndarray | None:
+        """Which candidate pairs join an alive and a dead robot (None: none is dead)."""
+        if self.alive.all():
+            return None
+        return self.alive.take(pairs.i) != self.alive.take(pairs.j)
 
     def _record(self, sink: FrameSink | None, rho: np.ndarray) -> None:
         if sink is not None:
@@ -408,7 +419,7 @@ class Engine:
             self.rho = thought.rho if a.all() else np.where(a, thought.rho, self.rho)
         self._record(sink, self.rho)
         pairs, d2 = self._pairs()
-        self.world.account_pairs(d2)
+        self.world.account_pairs(d2, self._mixed(pairs))
         if thought is not None:
             self._heard_x, self._heard_tick = self.world.x.copy(), self.tick
             self._post(thought, pairs, d2)
@@ -455,13 +466,15 @@ class Engine:
         self.deliver()
         final = self.robots.final_rho(self.view())
         self._record(sink, np.where(self.active & final.answered, final.rho, self.rho))
-        self.world.account_pairs(self._pairs()[1])
+        pairs, d2 = self._pairs()
+        self.world.account_pairs(d2, self._mixed(pairs))
         wall = time.perf_counter() - start
         if progress is not None and ticks % every:
             progress(ticks % every)
         events = self.world.log.as_events()
-        if not np.isfinite(events["min_pair_distance"]):
-            events["min_pair_distance"] = None
+        for key in ("min_pair_distance", "min_dead_distance"):
+            if not np.isfinite(events[key]):
+                events[key] = None
         return RunSummary(events, self.ledger(), ticks, wall)
 
     def ledger(self) -> dict[str, Any]:

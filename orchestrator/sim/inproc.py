@@ -72,7 +72,8 @@ class InprocRobots:
         answered = self._directions(view)
         field_failed = view.active & ~answered
         direction = self.last_direction
-        out = control(self.params, RobotState(view.x, view.v, self.rho), nbrs, direction)
+        state = RobotState(view.x, view.v, self.rho)
+        out = control(self.params, state, nbrs, direction, view.bodies)
         a = view.active
         self.rho = out.rho if a.all() else np.where(a, out.rho, self.rho)
         return Thought(out.u, out.rho, np.ones(self.n, bool), field_failed, out.beacon)

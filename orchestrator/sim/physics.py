@@ -27,13 +27,15 @@ class CollisionLog:
     inside counts once); domain_exits: the same for leaving the outer polygon;
     close_pair_ticks: (pair, tick) instances closer than the close-pair distance;
     min_pair_distance: the smallest distance between two robots at any tick (metres; inf
-    until two robots have been within the pair list's reach).
+    until two robots have been within the pair list's reach); min_dead_distance: the same
+    between a robot alive at that tick and a dead one (inf while none is dead or near).
     """
 
     obstacle_penetrations: int = 0
     domain_exits: int = 0
     close_pair_ticks: int = 0
     min_pair_distance: float = float("inf")
+    min_dead_distance: float = float("inf")
     penetrating_robots: set[int] = field(default_factory=set)
     exiting_robots: set[int] = field(default_factory=set)
 
@@ -43,6 +45,7 @@ class CollisionLog:
             "domain_exits": self.domain_exits,
             "close_pair_ticks": self.close_pair_ticks,
             "min_pair_distance": self.min_pair_distance,
+            "min_dead_distance": self.min_dead_distance,
             "penetrating_robots": sorted(self.penetrating_robots),
             "exiting_robots": sorted(self.exiting_robots),
         }
@@ -199,15 +202,19 @@ class World:
             self.log.exiting_robots.update(left.tolist())
             self._outside[idx] = ~self.outer.contains(x1[at])
 
-    def account_pairs(self, d2: np.ndarray) -> None:
+    def account_pairs(self, d2: np.ndarray, mixed: np.ndarray | None = None) -> None:
         """Close pairs and the minimum distance, from the squared distances d2 (m^2) of
-        this tick's candidate pairs (a superset of the pairs that can be close)."""
+        this tick's candidate pairs (a superset of the pairs that can be close); `mixed`
+        marks the pairs of an alive and a dead robot (None: nobody is dead)."""
         if not len(d2):
             return
         closest = float(d2.min())
         if closest < self.close_distance**2:
             self.log.close_pair_ticks += int(np.count_nonzero(d2 < self.close_distance**2))
         self.log.min_pair_distance = min(self.log.min_pair_distance, math.sqrt(closest))
+        if mixed is not None and mixed.any():
+            nearest = math.sqrt(float(d2[mixed].min()))
+            self.log.min_dead_distance = min(self.log.min_dead_distance, nearest)
 
 
 def _clip_norm(a: np.ndarray, limit: float | None) -> np.ndarray:

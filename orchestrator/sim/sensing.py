@@ -1,18 +1,32 @@
-"""What a robot senses of its own state: the true state plus localisation noise.
+"""What a robot senses: its own state with localisation noise, and the bodies around it.
 
 The scenario's `[sensing]` table gives the standard deviations (position in m, velocity
-in m/s, per axis). The noise is a keyed Gaussian draw (common.streams) identified by
-(seed, tick, robot slot, axis): the same in both engines and for any batch of robots.
-The orchestrator applies it: it owns the truth, and a robot only ever gets the sensed
-values (its controller and its field query use them; its radio layer uses the truth).
+in m/s, per axis) and the range (m) within which a robot senses bodies. Every noise draw
+is a keyed Gaussian (common.streams) identified by (seed, tick, robot slot, axis), for a
+body also by its rank in the robot's list: the same in both engines and for any batch of
+robots. The orchestrator applies it: it owns the truth, and a robot only ever gets the
+sensed values (its controller and its field query use them; its radio layer uses the
+truth).
+
+Bodies (docs/model.md, "(13) Sensed bodies") are the other robots, alive, dead or frozen
+(positions only, no identities), and points of the physical walls and obstacles every
+`boundary_spacing` h along their edges. Each robot gets those within `range` of its true
+position, nearest first (ties by body index), at most messages.MAX_BODIES, each with
+position noise. The in-process engine and the lock-step state messages carry the same
+lists, so the robots' controllers get the same bits either way.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
+import numpy as np
+from scipy.spatial import cKDTree
+
+from fluidswarm.agent.controller import Bodies
 from fluidswarm.common import streams
-from fluidswarm.common.scenario import Sensing
+from fluidswarm.common.messages import MAX_BODIES
+from fluidswarm.common.scenario import Scenario, Sensing
 
 _AXES = np.arange(2)
 
@@ -29,3 +43,58 @@ def sense(
     if sensing.velocity_noise > 0.0:
         v = v + sensing.velocity_noise * streams.normal(seed, "sensing/v", tick, slots, _AXES)
     return x, v
+
+
+def boundary_points(scn: Scenario) -> np.ndarray:
+    """Points (M, 2), m, along every edge of domain.outer and of each obstacle (the
+    physical ones, not grown by safety_margin): each edge's start vertex, then points at
+    equal steps of at most `sensing.boundary_spacing` h to its end (the next edge's
+    start)."""
+    step = scn.sensing.boundary_spacing * scn.sph.h
+    out = []
+    for ring in [scn.domain.outer, *scn.domain.obstacles]:
+        v = np.asarray(ring, dtype=float)
+        for a, b in zip(v, np.roll(v, -1, axis=0), strict=True):
+            k = max(1, math.ceil(float(np.hypot(*(b - a))) / step))
+            t = np.arange(k)[:, None] / k
+            out.append(a + t * (b - a))
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+class BodySensor:
+    """The bodies each robot senses at a tick: `sense(tick, true_x)` -> Bodies."""
+
+    def __init__(self, scn: Scenario) -> None:
+        self.range = scn.sensing.range
+        self.noise = scn.sensing.position_noise
+        self.seed = scn.seed
+        self.walls = boundary_points(scn)
+
+    def sense(self, tick: int, true_x: np.ndarray) -> Bodies:
+        """Every robot's bodies within range of its true position true_x (n, 2), m."""
+        n = len(true_x)
+        points = np.concatenate([true_x, self.walls])
+        near = cKDTree(points).query_ball_point(true_x, self.range * (1.0 + 1e-9))
+        counts = np.fromiter((len(c) for c in near), np.int64, n)
+        rows = np.repeat(np.arange(n), counts)
+        cols = np.fromiter((j for c in near for j in c), np.int64, int(counts.sum()))
+        d = points[cols] - true_x[rows]
+        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        keep = (cols != rows) & (d2 <= self.range * self.range)  # exact range, not self
+        rows, cols, d2 = rows[keep], cols[keep], d2[keep]
+        order = np.lexsort((cols, d2, rows))  # per robot: nearest first, ties by index
+        rows, cols = rows[order], cols[order]
+        start = np.searchsorted(rows, np.arange(n))
+        rank = np.arange(len(rows)) - start[rows]
+        keep = rank < MAX_BODIES
+        rows, cols, rank = rows[keep], cols[keep], rank[keep]
+        k = int(rank.max()) + 1 if len(rank) else 0
+        xy = np.zeros((2, k, n))
+        valid = np.zeros((k, n), bool)
+        sensed = points[cols]
+        if self.noise > 0.0:
+            key = (rows[:, None], rank[:, None], _AXES)
+            sensed = sensed + self.noise * streams.normal(self.seed, "sensing/body", tick, *key)
+        xy[:, rank, rows] = sensed.T
+        valid[rank, rows] = True
+        return Bodies(xy, valid)
