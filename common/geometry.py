@@ -7,11 +7,13 @@ curve) and point-in-polygon tests, none of which is worth writing again.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
+import shapely.affinity
 from shapely.geometry import LinearRing, LineString, Point, Polygon
 from shapely.ops import polylabel, unary_union
 
@@ -219,4 +221,70 @@ def validate_geometry(scn: Scenario) -> None:
             raise ValueError(
                 f"swarm.start: robot {i} at ({pos[i, 0]:g}, {pos[i, 1]:g}) starts inside an "
                 "obstacle"
+            )
+    _check_radius(scn, pos)
+    _check_movers(scn, pos)
+
+
+def _check_radius(scn: Scenario, pos: np.ndarray) -> None:
+    """Robots of swarm.radius r must start apart (>= 2 r between centres) and r clear of
+    every wall (the physics keeps them so: orchestrator.sim.contact)."""
+    r = scn.swarm.radius
+    if r == 0.0:
+        return
+    st = scn.swarm.start
+    if st.kind == "grid" and r > 0.5 * st.spacing:
+        raise ValueError(
+            f"swarm.radius ({r:g} m) is larger than half the start spacing "
+            f"(swarm.start.spacing = {st.spacing:g} m): the robots would overlap at the start"
+        )
+    if len(pos) >= 2:
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(pos).query_pairs(2.0 * r, output_type="ndarray")
+        if len(pairs):
+            i, j = sorted(pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))][0].tolist())
+            d = float(np.hypot(*(pos[j] - pos[i])))
+            raise ValueError(
+                f"swarm.radius: robots {i} and {j} overlap at the start ({d:g} m apart, "
+                f"2 x swarm.radius = {2.0 * r:g} m)"
+            )
+    walls = shapely.union_all(
+        [Polygon(scn.domain.outer).exterior, *(Polygon(o).exterior for o in scn.domain.obstacles)]
+    )
+    gap = shapely.distance(walls, shapely.points(pos))
+    if (gap < r).any():
+        i = int(np.flatnonzero(gap < r)[0])
+        raise ValueError(
+            f"swarm.radius: robot {i} at ({pos[i, 0]:g}, {pos[i, 1]:g}) starts {gap[i]:g} m "
+            f"from a wall, closer than swarm.radius ({r:g} m)"
+        )
+
+
+def _check_movers(scn: Scenario, pos: np.ndarray) -> None:
+    """Each mover a simple polygon whose whole path (every placement between two
+    waypoints: the hull of the two, exact for convex movers) stays in the domain, and no
+    robot starting inside it or within swarm.radius of it."""
+    outer = Polygon(scn.domain.outer)
+    for i, m in enumerate(scn.domain.movers):
+        key = f"domain.movers[{i}]"
+        shape = Polygon(m.polygon)
+        if not LinearRing(m.polygon).is_simple or not shape.is_valid or shape.area <= 0:
+            raise ValueError(f"{key}.polygon: self-intersecting polygon")
+        path = [tuple(w) for w in m.waypoints] + ([tuple(m.waypoints[0])] if m.loop else [])
+        placed = [shapely.affinity.translate(shape, w[0], w[1]) for w in path]
+        for j, (a, b) in enumerate(itertools.pairwise(placed)):
+            if not outer.contains(shapely.union_all([a, b]).convex_hull):
+                (x0, y0), (x1, y1) = path[j], path[j + 1]
+                raise ValueError(
+                    f"{key}.waypoints: the mover leaves the domain between waypoints {j} "
+                    f"({x0:g}, {y0:g}) and {j + 1} ({x1:g}, {y1:g})"
+                )
+        gap = shapely.distance(placed[0], shapely.points(pos))
+        bad = np.flatnonzero(gap <= scn.swarm.radius)
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(
+                f"swarm.start: robot {k} at ({pos[k, 0]:g}, {pos[k, 1]:g}) starts inside "
+                f"{key} (at its first waypoint)"
             )

@@ -58,12 +58,27 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class Mover(_Model):
+    """A moving obstacle: a polygon (m, relative to its reference point) whose reference
+    point goes along `waypoints` at `speed` (m/s) from `start` (s; it waits at the first
+    waypoint before), stopping at the last one, or with `loop` going on round the closed
+    path for ever. It is in the world (solid) and in sensing, not in the field."""
+
+    polygon: list[FinitePoint] = Field(min_length=3)
+    waypoints: list[FinitePoint] = Field(min_length=2)
+    speed: PositiveFloat
+    loop: bool = False
+    start: NonNegFloat = 0.0
+
+
 class Domain(_Model):
-    """The world: an outer polygon (walls) and polygonal obstacles, grown by safety_margin."""
+    """The world: an outer polygon (walls), polygonal obstacles (grown by safety_margin
+    for the field), and moving obstacles (not in the field)."""
 
     outer: list[FinitePoint] = Field(min_length=3)
     obstacles: list[Annotated[list[FinitePoint], Field(min_length=3)]] = []
     safety_margin: NonNegFloat = 0.0
+    movers: list[Mover] = []
 
 
 class CirclePattern(_Model):
@@ -141,6 +156,7 @@ Start = Annotated[GridStart | PointsStart | RandomStart, Field(discriminator="ki
 class Swarm(_Model):
     count: int = Field(ge=1)
     start: Start
+    radius: NonNegFloat = 0.0  # m, each robot a disc of this radius; 0: points
 
 
 class SPH(_Model):

@@ -33,7 +33,7 @@ ENV_VAR = "FLUIDSWARM_CACHE"
 def cache_key(scn: Scenario) -> str:
     parts = {
         "format": FORMAT_VERSION,
-        "domain": scn.domain.model_dump(mode="json"),
+        "domain": scn.domain.model_dump(mode="json", exclude={"movers"}),  # not in the field
         "pattern": scn.pattern.model_dump(mode="json"),
         "field": scn.field.model_dump(mode="json"),
         "h": scn.sph.h,

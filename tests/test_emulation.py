@@ -2,9 +2,10 @@
 field, with loss, bursts and latency on, gives the in-process engine's trajectory bits,
 also under a fault schedule that really kills, restarts and freezes robots, stops the
 field service and changes the channel, with the robots sensing the bodies around them
-(the dead too); malformed messages injected into a run are
-dropped and counted and change nothing; a robot process that crashes is noticed through
-its liveliness token and the run completes; no child process outlives the run."""
+(the dead too, and a mover crossing their way) and a finite size; malformed messages
+injected into a run are dropped and counted and change nothing; a robot process that
+crashes is noticed through its liveliness token and the run completes; no child process
+outlives the run."""
 
 from __future__ import annotations
 
@@ -66,6 +67,9 @@ FAULTY = (
     "sensing.position_noise=0.02",
     "sensing.velocity_noise=0.01",
     "sensing.range=1.5",
+    "swarm.radius=0.2",
+    "domain.movers=[{polygon=[[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], "
+    "waypoints=[[6.5, 23.0], [6.5, 12.0]], speed=4.0}]",
 )
 
 

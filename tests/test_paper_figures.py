@@ -1,7 +1,8 @@
 """The paper's claims, run end to end through `fluidswarm run` (in-process engine):
 Fig. 3 (split around the obstacle, regroup, spread along the circle), the offset start
 (the whole group goes round one side), Fig. 4 (324 robots, star), Fig. 3 over a
-lossy, late radio, and Fig. 3 with 10% of the robots killed on the way (sensing on).
+lossy, late radio, Fig. 3 with 10% of the robots killed on the way (sensing on), and a
+mover crossing the formed circle.
 Each run writes a full record; the criteria read its metrics.json.
 """
 
@@ -12,10 +13,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 
+from fluidswarm.common.geometry import band_polygon
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator.cli import main as cli_main
+from fluidswarm.orchestrator.lab.metrics import in_band
 from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.sim.movers import MoverPath
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
@@ -35,7 +40,10 @@ def metrics_of(out: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def fig3(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return run(tmp_path_factory, "fig3_circle_obstacle")
+    """fig3 with robots of radius 0.3 h (discs that must not overlap): no two of its
+    robots ever come within 0.6 h, so the run is the shipped scenario's, bit for bit
+    (docs/results.md, "Finite robots"), and it checks the contacts as well."""
+    return run(tmp_path_factory, "fig3_circle_obstacle", "swarm.radius=0.3")
 
 
 def assert_formed_circle(m: dict, scn_name: str) -> None:
@@ -54,6 +62,8 @@ def assert_formed_circle(m: dict, scn_name: str) -> None:
 def test_fig3_splits_regroups_and_forms_the_circle(fig3: Path) -> None:
     m = metrics_of(fig3)
     assert_formed_circle(m, "fig3_circle_obstacle")
+    assert m["contacts"] == {"robot_robot": 0, "robot_wall": 0}
+    assert m["min_clearance"] >= 0.2  # surface to surface, in h
     assert m["max_components"] >= 2  # the split at the saddle line
     sides = m["pass_side_fractions"]
     assert sides["left"] >= 0.25 and sides["right"] >= 0.25
@@ -120,11 +130,35 @@ def test_fig3_failure_survivors_keep_off_the_dead_and_form_the_circle(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> None:
     """8 of 81 die at 20 s; the survivors sense them (and the walls) and keep 0.5 h off.
-    70 of the scenario's 100 s: the criteria hold by then (docs/results.md, "Failures")."""
-    m = metrics_of(run(tmp_path_factory, "fig3_failure", "time.duration=70"))
+    60 of the scenario's 100 s: the criteria hold by then (docs/results.md, "Failures")."""
+    m = metrics_of(run(tmp_path_factory, "fig3_failure", "time.duration=60"))
     h = load_scenario(SCENARIOS / "fig3_failure.toml").sph.h
     assert m["n_alive"] == 73
     assert m["min_dead_distance"] >= 0.5 * h
     assert m["min_pair_distance"] >= 0.5 * h
     assert m["in_band_fraction"] >= 0.9  # of the survivors
     assert m["obstacle_penetrations"] == 0 and m["domain_exits"] == 0
+
+
+def test_fig3_crossing_robots_keep_off_the_mover_and_close_the_circle(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """The mover crosses the formed circle and leaves the band at ~31 s; 40 of the
+    scenario's 65 s: the robots are back in the band by then (docs/results.md, "A mover")."""
+    out = run(tmp_path_factory, "fig3_crossing", "time.duration=40")
+    m = metrics_of(out)
+    assert m["contacts"]["robot_mover"] == 0 and m["contacts"]["robot_robot"] == 0
+    assert m["min_clearance"] > 0.0
+    scn = load_scenario(SCENARIOS / "fig3_crossing.toml")
+    path = MoverPath(scn.domain.movers[0])
+    band = band_polygon(scn)
+    t = np.arange(0.0, 40.0, scn.time.dt)
+    touching = [band.intersects(shapely.Polygon(path.vertices(s))) for s in t]
+    assert any(touching) and not touching[-1]  # it crossed the band, and left it
+    left = t[len(t) - 1 - touching[::-1].index(True)]
+    assert left + 30.0 > 40.0 and m["in_band_fraction"] >= 0.9
+    traj = load_trajectory(out)
+    k = int(np.searchsorted(traj["t"], 20.0))
+    assert (
+        in_band(scn, traj["x"][k]).mean() < 1.0
+    )  # the mover did push robots off the band on its way

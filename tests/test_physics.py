@@ -1,5 +1,6 @@
-"""The world (orchestrator/physics.py): integration, actuator limits, and collision
-accounting along each step's segment."""
+"""The world (orchestrator/sim/physics.py, contact.py): integration, actuator limits,
+solid walls (a robot stops at a wall and slides along it), robots of a radius that
+touch without overlap, contact events, and the collision accounting."""
 
 from __future__ import annotations
 
@@ -9,19 +10,26 @@ from shapely.geometry import LineString
 from shapely.geometry import Polygon as ShapelyPolygon
 
 from fluidswarm.common.scenario import scenario_from_dict
+from fluidswarm.orchestrator.sim.contact import CONTACT_SKIN_H
 from fluidswarm.orchestrator.sim.physics import Polygon, World
 
 OUTER = [[0, 0], [20, 0], [20, 10], [0, 10]]
 OBSTACLE = [[8, 4], [12, 4], [12, 6], [8, 6]]
 
 
-def world(points: list[list[float]], dt: float = 0.1, **control: float) -> World:
+def world(
+    points: list[list[float]], dt: float = 0.1, radius: float = 0.0, **control: float
+) -> World:
     scn = scenario_from_dict(
         {
             "name": "t",
             "domain": {"outer": OUTER, "obstacles": [OBSTACLE]},
             "pattern": {"kind": "circle", "center": [16, 5], "radius": 2.0, "band": 0.5},
-            "swarm": {"count": len(points), "start": {"kind": "points", "points": points}},
+            "swarm": {
+                "count": len(points),
+                "start": {"kind": "points", "points": points},
+                "radius": radius,
+            },
             "time": {"dt": dt},
             "control": control,
         }
@@ -48,36 +56,60 @@ def test_speed_and_acceleration_limits() -> None:
     np.testing.assert_allclose(w.v[1], [0.03, 0.04])
 
 
-def test_a_step_through_an_obstacle_is_a_penetration() -> None:
+def test_a_step_into_an_obstacle_stops_at_it() -> None:
     w = world([[7.0, 5.0], [7.0, 8.0]], dt=1.0)
-    w.v[:] = [[6.0, 0.0], [6.0, 0.0]]  # robot 0 jumps from x=7 to x=13, over the box
+    w.v[:] = [[6.0, 0.0], [6.0, 0.0]]  # robot 0 would jump from x=7 to x=13, over the box
     w.step(np.zeros((2, 2)))
-    assert w.x[0, 0] == 13.0  # both end points outside the obstacle
-    assert w.log.obstacle_penetrations == 1
-    assert w.log.penetrating_robots == {0}
+    skin = CONTACT_SKIN_H * 1.0
+    assert w.x[0].tolist() == [8.0 - skin, 5.0] and w.v[0].tolist() == [0.0, 0.0]
+    assert w.x[1].tolist() == [13.0, 8.0]  # above the box: nothing in its way
+    assert w.log.obstacle_penetrations == 0
+    assert w.log.wall_contacts.tolist() == [1, 0]
 
 
-def test_staying_inside_counts_once_and_re_entering_again() -> None:
+def test_a_robot_slides_along_a_wall_and_its_contact_counts_once() -> None:
     w = world([[7.5, 5.0]], dt=1.0)
-    w.v[:] = [[1.0, 0.0]]
-    for _ in range(3):  # 8.5, 9.5, 10.5: inside from the first step on
-        w.step(np.zeros((1, 2)))
-    assert w.log.obstacle_penetrations == 1
-    w.v[:] = [[-3.0, 0.0]]
-    w.step(np.zeros((1, 2)))  # 7.5: out again
-    w.v[:] = [[1.0, 0.0]]
-    w.step(np.zeros((1, 2)))  # 8.5: in again
-    assert w.log.obstacle_penetrations == 2
+    w.v[:] = [[1.0, 0.2]]
+    w.step(np.zeros((1, 2)))  # meets x = 8 at y = 5.1, slides the rest up: keeps vy
+    np.testing.assert_allclose(w.x[0], [8.0, 5.2], atol=1e-5)
+    assert w.v[0].tolist() == [0.0, 0.2]
+    w.step(np.array([[0.5, 0.0]]))  # pressed on: slides up
+    np.testing.assert_allclose(w.x[0], [8.0, 5.4], atol=1e-5)
+    assert w.x[0, 0] < 8.0 and w.v[0, 0] == 0.0
+    assert w.log.wall_contacts.tolist() == [1]
+    w.v[:] = [[-1.0, 0.0]]
+    w.step(np.zeros((1, 2)))  # off the wall
+    w.v[:] = [[2.0, 0.0]]
+    w.step(np.zeros((1, 2)))  # and on again: a second contact
+    assert w.log.wall_contacts.tolist() == [2]
+    assert w.log.obstacle_penetrations == 0
 
 
-def test_leaving_the_domain() -> None:
+def test_the_domain_edge_is_a_wall() -> None:
     w = world([[19.5, 5.0], [1.0, 1.0]], dt=1.0)
     w.v[:] = [[1.0, 0.0], [0.0, 0.5]]
     w.step(np.zeros((2, 2)))
-    assert w.log.domain_exits == 1 and w.log.exiting_robots == {0}
-    w.step(np.zeros((2, 2)))
-    assert w.log.domain_exits == 1  # still outside: not a new exit
-    assert w.log.obstacle_penetrations == 0
+    assert w.x[0, 0] == 20.0 - CONTACT_SKIN_H and w.x[1].tolist() == [1.0, 1.5]
+    w.step(np.array([[3.0, 0.0], [0.0, 0.0]]))
+    assert w.x[0, 0] < 20.0
+    assert w.log.domain_exits == 0 and w.log.obstacle_penetrations == 0
+
+
+def test_robots_of_a_radius_touch_without_overlap() -> None:
+    w = world([[2.0, 2.0], [4.0, 2.0], [2.0, 8.8]], dt=1.0, radius=0.5)
+    w.v[:] = [[1.0, 0.0], [-0.6, 0.0], [0.0, 1.0]]
+    w.step(np.zeros((3, 2)))
+    # Head on: 3.0 and 3.4 would overlap; pushed apart to 2 r = 1 around their middle,
+    # both with the mean normal velocity 0.2 m/s (perfectly inelastic).
+    np.testing.assert_allclose(w.x[:2, 0], [2.7, 3.7])
+    np.testing.assert_allclose(w.v[:2, 0], [0.2, 0.2])
+    # Robot 2 would end at y = 9.8: held r = 0.5 off the wall at y = 10.
+    np.testing.assert_allclose(w.x[2], [2.0, 9.5])
+    assert w.v[2].tolist() == [0.0, 0.0]
+    w.step(np.zeros((3, 2)))  # still touching: no new events
+    assert w.log.robot_contacts.tolist() == [1, 1, 0]
+    assert w.log.wall_contacts.tolist() == [0, 0, 1]
+    assert np.hypot(*(w.x[1] - w.x[0])) >= 1.0 - 1e-12
 
 
 def test_grazing_moves_near_walls_are_not_collisions() -> None:
@@ -121,25 +153,33 @@ def test_wall_distance_is_the_exact_distance_to_the_edges() -> None:
     np.testing.assert_allclose(Polygon(np.array(OBSTACLE, float)).distance(p), want, atol=1e-12)
 
 
-def test_skipping_far_robots_finds_every_crossing_an_exhaustive_check_finds() -> None:
-    """The clearance broad phase only skips segments that cannot touch a wall: random
-    walks with steps from 1 mm to 3 m near the walls and the obstacle give the same log
-    as testing every segment exactly."""
+def test_random_walks_never_enter_a_wall() -> None:
+    """Random walks with steps from 1 mm to 3 m near the walls and the obstacle: every
+    robot stays in the free space, at least its reach from every edge, nothing counts
+    as an entry or exit, and the walls were met."""
     rng = np.random.default_rng(6)
     start = rng.uniform([0.5, 0.5], [7.5, 9.5], (200, 2))
     w = world(start.tolist(), dt=1.0)
     outer, obstacle = Polygon(np.array(OUTER, float)), Polygon(np.array(OBSTACLE, float))
-    inside, outside = obstacle.contains(start), ~outer.contains(start)
-    entries = exits = 0
     for _ in range(300):
-        x0 = w.x.copy()
-        w.v = rng.standard_normal(x0.shape) * 10.0 ** rng.uniform(-3, 0.5, (len(x0), 1))
-        w.step(np.zeros_like(x0))
-        hit = obstacle.crossings(x0, w.x)
-        entries += int((hit & ~inside).sum())
-        inside[hit] = obstacle.contains(w.x[hit])
-        hit = outer.crossings(x0, w.x)
-        exits += int((hit & ~outside).sum())
-        outside[hit] = ~outer.contains(w.x[hit])
-    assert entries > 10 and exits > 10  # the walks really met the walls
-    assert (w.log.obstacle_penetrations, w.log.domain_exits) == (entries, exits)
+        w.v = rng.standard_normal(w.x.shape) * 10.0 ** rng.uniform(-3, 0.5, (len(w.x), 1))
+        w.step(np.zeros_like(w.x))
+        assert outer.contains(w.x).all() and not obstacle.contains(w.x).any()
+        gap = np.minimum(outer.distance(w.x), obstacle.distance(w.x))
+        assert gap.min() >= w.reach * (1 - 1e-6)
+    assert w.log.wall_contacts.sum() > 100  # the walks really met the walls
+    assert (w.log.obstacle_penetrations, w.log.domain_exits) == (0, 0)
+    assert 0.0 <= w.log.min_wall_clearance < 1e-5
+
+
+def test_a_radius_changes_nothing_where_nothing_touches() -> None:
+    rng = np.random.default_rng(3)
+    start = (rng.uniform([1, 1], [7, 9], (30, 2)) // 1.0 + 0.5).tolist()  # 1 m apart at least
+    start = [p for i, p in enumerate(start) if p not in start[:i]]
+    a, b = world(start, dt=0.05), world(start, dt=0.05, radius=0.2)
+    for _ in range(20):
+        u = rng.normal(size=(len(start), 2)) * 0.1
+        a.step(u)
+        b.step(u)
+    assert a.x.tobytes() == b.x.tobytes() and a.v.tobytes() == b.v.tobytes()
+    assert b.log.robot_contacts.sum() == 0

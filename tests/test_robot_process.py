@@ -15,7 +15,7 @@ import zenoh
 from loopback import free_endpoint
 
 from fluidswarm.agent.transport import LOCKSTEP, Transport
-from fluidswarm.common import fieldtile, messages, wire, zenohconf
+from fluidswarm.common import fieldtile, messages, robotconfig, wire, zenohconf
 from fluidswarm.common.robotconfig import RobotConfig
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator import cli
@@ -57,7 +57,7 @@ def test_a_robot_refuses_an_assignment_format_it_does_not_know(
     assert cli.main(argv) != 0
     err = capsys.readouterr().err
     assert "refused its assignment" in err and "robot slot" in err
-    assert "format 99, this robot knows format 1" in err
+    assert f"format 99, this robot knows format {robotconfig.CONFIG_FORMAT}" in err
     logs = " ".join(p.read_text() for p in (tmp_path / "processes").glob("agent-*.log"))
     assert "refusing the assignment" in logs
 

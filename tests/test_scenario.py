@@ -301,6 +301,10 @@ def test_every_line_the_scan_gives_holds_its_key(path: Path) -> None:
     lines = tomlkeys.key_lines(text)
     source = text.splitlines()
     for key, line in lines.items():
+        if isinstance(key[-1], int) and lines.get(key[:-1]) != line:
+            # An element on a line of its own in a multi-line array: after the array's key.
+            assert line > lines[key[:-1]] and source[line - 1].strip(), (key, line)
+            continue
         name = next(p for p in reversed(key) if isinstance(p, str))
         assert name in source[line - 1], (key, line)
     data = tomllib.loads(text)

@@ -15,11 +15,13 @@ import shapely
 from matplotlib.animation import PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.patches import Polygon as PolygonPatch
 
 from fluidswarm.common.geometry import band_polygon, free_space
 from fluidswarm.fieldsvc.plot import draw_world
 from fluidswarm.orchestrator.lab.metrics import CONVERGED_FRACTION, in_band, in_band_series
 from fluidswarm.orchestrator.lab.record import ANIMATION_GIF, CONVERGENCE_PNG, SNAPSHOTS_PNG
+from fluidswarm.orchestrator.sim.movers import MoverPath
 
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
@@ -31,6 +33,7 @@ GIF_INCHES, GIF_DPI, GIF_FPS = 4.0, 80, 12
 ROBOT_RADIUS_H = 0.25  # drawn robot dot radius, in h
 IN_BAND_COLOUR, OFF_BAND_COLOUR = "black", "tab:red"
 ROBOT_ZORDER = 6  # above fieldsvc.plot.draw_world's layers (band 3, walls 4, curve 5)
+MOVER_COLOUR = "tab:purple"
 
 
 class DirectionField(Protocol):
@@ -113,6 +116,18 @@ def _panel_frames(t: np.ndarray, metrics: dict[str, Any]) -> list[tuple[int, str
     return [(0, "(a) start"), (middle[0], f"(b) {middle[1]}"), (last, "(c) end")]
 
 
+def _draw_movers(ax: Axes, scn: Scenario, t: float) -> list[tuple[MoverPath, PolygonPatch]]:
+    """The moving obstacles where they are at time t (s); the patches, to move them."""
+    out = []
+    for m in scn.domain.movers:
+        path = MoverPath(m)
+        patch = PolygonPatch(path.vertices(t), closed=True, fc=MOVER_COLOUR, ec="black",
+                             lw=0.8, alpha=0.8, zorder=ROBOT_ZORDER - 1)  # fmt: skip
+        ax.add_patch(patch)
+        out.append((path, patch))
+    return out
+
+
 def _aspect(scn: Scenario) -> float:
     xmin, ymin, xmax, ymax = shapely.bounds(shapely.Polygon(scn.domain.outer))
     return (ymax - ymin) / (xmax - xmin)
@@ -136,11 +151,14 @@ def snapshots(
     for ax, (frame, label) in zip(axes, panels, strict=True):
         draw_world(ax, scn)
         _draw_arrows(ax, arrows)
+        _draw_movers(ax, scn, float(t[frame]))
         xy = x[frame]
         ax.scatter(xy[:, 0], xy[:, 1], s=_dot_area(ax, scn, PANEL_INCHES * 0.8),
                    c=_colours(scn, xy), lw=0, zorder=ROBOT_ZORDER)  # fmt: skip
         ax.set_title(f"{label}, t = {t[frame]:.1f} s", fontsize=9)
-    fig.suptitle(f"{scn.name}: {x.shape[1]} robots (black: in band, red: off band)", fontsize=10)
+    movers = ", purple: moving obstacles" if scn.domain.movers else ""
+    title = f"{scn.name}: {x.shape[1]} robots (black: in band, red: off band{movers})"
+    fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=110)
     return path
 
@@ -182,6 +200,7 @@ def animation(
     ax = fig.subplots()
     draw_world(ax, scn)
     _draw_arrows(ax, arrows)
+    movers = _draw_movers(ax, scn, float(t[0]))
     fig.tight_layout()
     dots = ax.scatter(x[0, :, 0], x[0, :, 1], s=_dot_area(ax, scn, GIF_INCHES * 0.85),
                       c=_colours(scn, x[0]), lw=0, zorder=ROBOT_ZORDER)  # fmt: skip
@@ -191,6 +210,8 @@ def animation(
         for f in frames:
             dots.set_offsets(x[f])
             dots.set_color(_colours(scn, x[f]))
+            for path, patch in movers:
+                patch.set_xy(path.vertices(float(t[f])))
             title.set_text(f"{scn.name}, t = {t[f]:.1f} s")
             writer.grab_frame()
     return path

@@ -472,6 +472,11 @@ class Engine:
         if progress is not None and ticks % every:
             progress(ticks % every)
         events = self.world.log.as_events()
+        # Surface distances (in h): robot to robot, robot to wall, the smaller.
+        wall_gap = events.pop("min_wall_clearance")
+        pair_gap = events["min_pair_distance"] - 2.0 * self.world.radius
+        gap = min(wall_gap, pair_gap)
+        events["min_clearance"] = gap / self.scn.sph.h if np.isfinite(gap) else None
         for key in ("min_pair_distance", "min_dead_distance"):
             if not np.isfinite(events[key]):
                 events[key] = None
@@ -483,4 +488,11 @@ class Engine:
         own = self.robots.ledger()
         late = own.pop("late_beacons", None)
         links = {} if self.channel is None else self.channel.ledger_dict(late)
-        return links | own | self.clock.ledger() | {"faults": self.faults.as_dict(self.alive)}
+        log = self.world.log
+        contacts = {
+            "robot_wall": log.wall_contacts.tolist(),
+            "robot_robot": log.robot_contacts.tolist(),
+            "robot_mover": log.mover_contacts.tolist(),
+        }
+        faults = {"faults": self.faults.as_dict(self.alive), "contacts": contacts}
+        return links | own | self.clock.ledger() | faults

@@ -1,9 +1,13 @@
-"""The physical world: double integrators (1), ground truth and collision accounting.
+"""The physical world: double integrators (1), solid walls, finite robots, ground truth
+and collision accounting.
 
 Units: metres, seconds. Frame: the scenario's world frame. The walls and obstacles that
 count for collisions are the physical ones (domain.outer, domain.obstacles), not the
 ones grown by safety_margin: the margin is the controller's caution, a robot inside it
-has not collided.
+has not collided. Walls are solid and robots of `swarm.radius` > 0 do not overlap
+(orchestrator.sim.contact); contacts are counted. Obstacle entries and domain exits are
+still looked for along every step, and are 0 by construction: they would mean that the
+contact model failed.
 """
 
 from __future__ import annotations
@@ -14,9 +18,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fluidswarm.common.scenario import Scenario
+from fluidswarm.orchestrator.sim.contact import CONTACT_SKIN_H, Walls, keep_off_walls, separate
+from fluidswarm.orchestrator.sim.movers import MoverPath
 
 CLOSE_PAIR_FRACTION = 0.2
 """Two robots closer than this many h are a close pair (the acceptance threshold)."""
+WATCH_H = 0.5
+"""A robot whose distance to the walls may be below its radius plus this many h gets the
+exact wall tests (and counts in min_clearance) at every step."""
 
 
 @dataclass
@@ -36,6 +45,10 @@ class CollisionLog:
     close_pair_ticks: int = 0
     min_pair_distance: float = float("inf")
     min_dead_distance: float = float("inf")
+    min_wall_clearance: float = float("inf")
+    wall_contacts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    robot_contacts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    mover_contacts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     penetrating_robots: set[int] = field(default_factory=set)
     exiting_robots: set[int] = field(default_factory=set)
 
@@ -46,6 +59,12 @@ class CollisionLog:
             "close_pair_ticks": self.close_pair_ticks,
             "min_pair_distance": self.min_pair_distance,
             "min_dead_distance": self.min_dead_distance,
+            "min_wall_clearance": self.min_wall_clearance,
+            "contacts": {
+                "robot_wall": int(self.wall_contacts.sum()),
+                "robot_robot": int(self.robot_contacts.sum()) // 2,
+                "robot_mover": int(self.mover_contacts.sum()),
+            },
             "penetrating_robots": sorted(self.penetrating_robots),
             "exiting_robots": sorted(self.exiting_robots),
         }
@@ -140,12 +159,24 @@ class World:
         self.close_distance = CLOSE_PAIR_FRACTION * scn.sph.h
         self.outer = Polygon(scn.domain.outer)
         self.obstacles = [Polygon(o) for o in scn.domain.obstacles]
-        self.log = CollisionLog()
+        n = len(self.x)
+        self.log = CollisionLog(wall_contacts=np.zeros(n, np.int64))
+        self.log.robot_contacts = np.zeros(n, np.int64)
+        self.log.mover_contacts = np.zeros(n, np.int64)
         self._in_obstacle = self._inside_obstacles(self.x)
         self._outside = ~self.outer.contains(self.x)
         scale = max(1.0, float(np.abs(self.outer.a).max()))
         self._slack = 1e-9 * scale  # far above the rounding of distances and of motion
         self._clearance = self._wall_distance(self.x)
+        self.radius = scn.swarm.radius
+        self.walls = Walls([scn.domain.outer, *scn.domain.obstacles])
+        self.reach = max(self.radius, CONTACT_SKIN_H * scn.sph.h)  # kept off the walls by
+        self._watch = self.reach + WATCH_H * scn.sph.h
+        self._on_wall = np.zeros(n, bool)
+        self._on_mover = np.zeros(n, bool)
+        self._touching: set[tuple[int, int]] = set()
+        self.movers = [MoverPath(m) for m in scn.domain.movers]
+        self.steps = 0  # steps integrated: the time of the movers is steps dt
 
     def _wall_distance(self, p: np.ndarray) -> np.ndarray:
         """A lower bound (M,) of each point's distance to every wall and obstacle edge."""
@@ -165,16 +196,74 @@ class World:
         u = _clip_norm(u, self.limits.max_accel)
         v = _clip_norm(self.v + u * self.dt, self.limits.max_speed)
         x0 = self.x
-        move = v * self.dt
-        x1 = x0 + move
-        self.v, self.x = v, x1
+        x1 = x0 + v * self.dt
+        if self.radius > 0.0:
+            x1, v = self._separate(x1, v)
+        if self.movers:
+            x1, v = self._movers(x0, x1, v)
+        self.steps += 1
+        move = x1 - x0
         # A robot whose travel since its last check is below its distance to every wall
-        # cannot have touched one: only the others get the exact segment tests.
+        # less its reach cannot have touched one: only the others get the exact tests.
         self._clearance -= np.sqrt(move[:, 0] * move[:, 0] + move[:, 1] * move[:, 1])
-        near = np.flatnonzero(self._clearance < 0.0)
+        near = np.flatnonzero(self._clearance < self._watch)
+        on_wall = np.zeros(len(x1), bool)
         if near.size:
-            self._account(near, x0[near], x1[near])
-            self._clearance[near] = self._wall_distance(x1[near])
+            xn, vn, touched = keep_off_walls(self.walls, x0[near], x1[near], v[near], self.reach)
+            if touched.any():
+                x1[near], v[near] = xn, vn
+                on_wall[near] = touched
+            self._account(near, x0[near], xn)
+            exact = self._wall_distance(xn)
+            self._clearance[near] = exact
+            surface = float(exact.min()) + self._slack - self.radius
+            self.log.min_wall_clearance = min(self.log.min_wall_clearance, surface)
+        self.log.wall_contacts += on_wall & ~self._on_wall
+        self._on_wall = on_wall
+        self.v, self.x = v, x1
+
+    def _movers(
+        self, x0: np.ndarray, x1: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The movers push what they meet in this step (orchestrator.sim.contact); a robot
+        that ends inside one (squeezed against a wall) is put back on its surface."""
+        t0, t1 = self.steps * self.dt, (self.steps + 1) * self.dt
+        on = np.zeros(len(x1), bool)
+        for mover in self.movers:
+            before, after = mover.vertices(t0), mover.vertices(t1)
+            shift = after[0] - before[0]
+            lo = np.minimum(before.min(axis=0), after.min(axis=0)) - self._watch
+            hi = np.maximum(before.max(axis=0), after.max(axis=0)) + self._watch
+            box = ((x1 >= lo) & (x1 <= hi)).all(axis=1) | ((x0 >= lo) & (x0 <= hi)).all(axis=1)
+            near = np.flatnonzero(box)
+            if not near.size:
+                continue
+            walls = Walls([after])
+            xn, vn, touched = keep_off_walls(
+                walls, x0[near], x1[near], v[near], self.reach, shift, shift / self.dt
+            )
+            inside = np.flatnonzero(Polygon(after).contains(xn))
+            if inside.size:  # only if squeezed: take the way out nearest to it
+                dist, foot = walls.closest(xn[inside])
+                out = (foot - xn[inside]) / np.maximum(dist, 1e-300)[:, None]
+                xn[inside] = foot + self.reach * out
+                touched[inside] = True
+            x1[near], v[near] = xn, vn
+            on[near] |= touched
+            gap = float(walls.closest(xn)[0].min()) - self.radius
+            self.log.min_wall_clearance = min(self.log.min_wall_clearance, gap)
+        self.log.mover_contacts += on & ~self._on_mover
+        self._on_mover = on
+        return x1, v
+
+    def _separate(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Robot-robot contacts (orchestrator.sim.contact.separate), counted as events."""
+        x, v, touching = separate(x, v, self.radius)
+        for i, j in touching - self._touching:
+            self.log.robot_contacts[i] += 1
+            self.log.robot_contacts[j] += 1
+        self._touching = touching
+        return x, v
 
     def _account(self, robots: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> None:
         """Entries into obstacles and exits from the domain along the segments x0 -> x1

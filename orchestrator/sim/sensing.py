@@ -9,11 +9,12 @@ sensed values (its controller and its field query use them; its radio layer uses
 truth).
 
 Bodies (docs/model.md, "(13) Sensed bodies") are the other robots, alive, dead or frozen
-(positions only, no identities), and points of the physical walls and obstacles every
-`boundary_spacing` h along their edges. Each robot gets those within `range` of its true
-position, nearest first (ties by body index), at most messages.MAX_BODIES, each with
-position noise. The in-process engine and the lock-step state messages carry the same
-lists, so the robots' controllers get the same bits either way.
+(positions only, no identities), and points of the physical walls, obstacles and movers
+(where they are at the tick) every `boundary_spacing` h along their edges. Each robot
+gets those within `range` of its true position, nearest first (ties by body index), at
+most messages.MAX_BODIES, each with position noise. The in-process engine and the
+lock-step state messages carry the same lists, so the robots' controllers get the same
+bits either way.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from fluidswarm.agent.controller import Bodies
 from fluidswarm.common import streams
 from fluidswarm.common.messages import MAX_BODIES
 from fluidswarm.common.scenario import Scenario, Sensing
+from fluidswarm.orchestrator.sim.movers import MoverPath
 
 _AXES = np.arange(2)
 
@@ -51,8 +53,13 @@ def boundary_points(scn: Scenario) -> np.ndarray:
     equal steps of at most `sensing.boundary_spacing` h to its end (the next edge's
     start)."""
     step = scn.sensing.boundary_spacing * scn.sph.h
+    return ring_points([scn.domain.outer, *scn.domain.obstacles], step)
+
+
+def ring_points(rings: list, step: float) -> np.ndarray:
+    """Points (M, 2) every at most `step` m along the edges of closed rings."""
     out = []
-    for ring in [scn.domain.outer, *scn.domain.obstacles]:
+    for ring in rings:
         v = np.asarray(ring, dtype=float)
         for a, b in zip(v, np.roll(v, -1, axis=0), strict=True):
             k = max(1, math.ceil(float(np.hypot(*(b - a))) / step))
@@ -68,12 +75,17 @@ class BodySensor:
         self.range = scn.sensing.range
         self.noise = scn.sensing.position_noise
         self.seed = scn.seed
+        self.dt = scn.time.dt
         self.walls = boundary_points(scn)
+        step = scn.sensing.boundary_spacing * scn.sph.h
+        self.movers = [(MoverPath(m), ring_points([m.polygon], step)) for m in scn.domain.movers]
 
     def sense(self, tick: int, true_x: np.ndarray) -> Bodies:
-        """Every robot's bodies within range of its true position true_x (n, 2), m."""
+        """Every robot's bodies within range of its true position true_x (n, 2), m: the
+        other robots, the walls' points, the movers' points where they are at `tick`."""
         n = len(true_x)
-        points = np.concatenate([true_x, self.walls])
+        moving = [pts + path.offset(tick * self.dt) for path, pts in self.movers]
+        points = np.concatenate([true_x, self.walls, *moving])
         near = cKDTree(points).query_ball_point(true_x, self.range * (1.0 + 1e-9))
         counts = np.fromiter((len(c) for c in near), np.int64, n)
         rows = np.repeat(np.arange(n), counts)
