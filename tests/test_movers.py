@@ -1,7 +1,8 @@
 """Moving obstacles (orchestrator/sim/movers.py, docs/scenarios.md `[[domain.movers]]`):
 the path in time, a mover that pushes a robot standing in its way (no overlap, the
-robot takes its normal velocity, one contact), the sensed points that move with it, and
-the refusals of a path that leaves the domain or a robot that starts inside one."""
+robot takes its normal velocity, one contact), the sensed points that move with it;
+the refusals, by key and value, of a path that leaves the domain, a robot that starts
+inside a mover, and a robot radius that does not fit the start."""
 
 from __future__ import annotations
 
@@ -97,3 +98,33 @@ def test_the_mover_is_sensed_where_it_is() -> None:
 def test_bad_movers_are_refused_by_key_and_value(mover: dict, match: str) -> None:
     with pytest.raises(ScenarioError, match=match):
         load_scenario(scenarios.path("fig3_circle_obstacle"), {"domain.movers": [mover]})
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"swarm.radius": 0.7}, r"swarm.radius \(0.7 m\) is larger than half the start spacing"),
+        (
+            {
+                "swarm.radius": 0.3,
+                "swarm.count": 2,
+                "swarm.start": {"kind": "points", "points": [[5, 5], [5.5, 5]]},
+            },
+            r"swarm.radius: robots 0 and 1 overlap at the start \(0.5 m apart, 2 x "
+            r"swarm.radius = 0.6 m\)",
+        ),
+        (
+            {
+                "swarm.radius": 0.3,
+                "swarm.count": 2,
+                "swarm.start": {"kind": "points", "points": [[0.2, 5], [5.5, 5]]},
+            },
+            r"swarm.radius: robot 0 at \(0.2, 5\) starts 0.2 m from a wall, closer than "
+            r"swarm.radius \(0.3 m\)",
+        ),
+        ({"swarm.radius": -1.0}, r"swarm.radius must be greater than or equal to 0, got -1.0"),
+    ],
+)
+def test_a_radius_that_does_not_fit_is_refused_by_key_and_value(change: dict, match: str) -> None:
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(scenarios.path("fig3_circle_obstacle"), change)

@@ -77,19 +77,29 @@ class BodySensor:
         self.seed = scn.seed
         self.dt = scn.time.dt
         self.walls = boundary_points(scn)
+        self._walls = cKDTree(self.walls) if len(self.walls) else None  # built once
         step = scn.sensing.boundary_spacing * scn.sph.h
         self.movers = [(MoverPath(m), ring_points([m.polygon], step)) for m in scn.domain.movers]
 
     def sense(self, tick: int, true_x: np.ndarray) -> Bodies:
         """Every robot's bodies within range of its true position true_x (n, 2), m: the
-        other robots, the walls' points, the movers' points where they are at `tick`."""
+        other robots, the walls' points, the movers' points where they are at `tick`.
+        Bodies are indexed robots first, then walls, then movers (the ties' order)."""
         n = len(true_x)
         moving = [pts + path.offset(tick * self.dt) for path, pts in self.movers]
         points = np.concatenate([true_x, self.walls, *moving])
-        near = cKDTree(points).query_ball_point(true_x, self.range * (1.0 + 1e-9))
-        counts = np.fromiter((len(c) for c in near), np.int64, n)
-        rows = np.repeat(np.arange(n), counts)
-        cols = np.fromiter((j for c in near for j in c), np.int64, int(counts.sum()))
+        reach = self.range * (1.0 + 1e-9)  # the exact cut is below, on d2
+        robots = cKDTree(true_x)
+        dynamic = cKDTree(np.concatenate([true_x, *moving])) if moving else robots
+        near = robots.sparse_distance_matrix(dynamic, reach, output_type="ndarray")
+        near["j"] = np.where(near["j"] < n, near["j"], near["j"] + len(self.walls))
+        found = [near]
+        if self._walls is not None:
+            walls = robots.sparse_distance_matrix(self._walls, reach, output_type="ndarray")
+            walls["j"] += n
+            found.append(walls)
+        pairs = np.concatenate(found)
+        rows, cols = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
         d = points[cols] - true_x[rows]
         d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
         keep = (cols != rows) & (d2 <= self.range * self.range)  # exact range, not self
