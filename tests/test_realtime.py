@@ -16,10 +16,11 @@ from procscan import live_children
 from fluidswarm.agent.controller import ControllerParams
 from fluidswarm.agent.law import control_one
 from fluidswarm.agent.radio import RadioModel
-from fluidswarm.agent.realtime import RealtimeRadio
+from fluidswarm.agent.realtime import RealtimeRadio, RealtimeRobot
 from fluidswarm.agent.receiver import RobotRadio
 from fluidswarm.common import messages, streams, wire
 from fluidswarm.common.geometry import start_positions
+from fluidswarm.common.robotconfig import RobotConfig
 from fluidswarm.common.scenario import Scenario, load_scenario, parse_override
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.emulation.realtime import RealtimeRobots
@@ -209,12 +210,14 @@ class FakeFleet:
         self.polls = 0
         self.published: list[int] = []
         self.noise: list[float] = []  # largest |sensed x - true x| of each state (m)
+        self.bodies: list[object] = []  # the Bodies of each state (None: none sensed)
         self._tick = -1
 
     def publish_newest(
         self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray, bodies: object
     ) -> None:
         self.published.append(tick)
+        self.bodies.append(bodies)
         self.noise.append(float(np.abs(x - true_x).max()))
         self._tick = tick
         self.clock.t += self.clock.stall_at.get(tick, 0.0)
@@ -290,6 +293,28 @@ def test_states_carry_the_sensing_noise_and_the_true_position() -> None:
     fleet = FakeFleet(scn, clock, {})
     realtime_engine(scn, fleet, clock).run(ticks=3)
     assert len(fleet.noise) == 3 and 0.0 < min(fleet.noise) and max(fleet.noise) < 0.5
+
+
+def test_states_carry_the_sensed_bodies_and_the_robot_reacts_to_them() -> None:
+    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in [*SMALL, "sensing.range=1.5"]))
+    clock = FakeClock()
+    fleet = FakeFleet(scn, clock, {})
+    realtime_engine(scn, fleet, clock).run(ticks=2)
+    first = fleet.bodies[0]
+    assert first is not None and first.robot(4)  # the middle robot senses its neighbours
+    # The robot process's side: a state with bodies within r0 gives another control.
+    config = RobotConfig.from_scenario(scn)
+    robot = RealtimeRobot(config, 4, (5.0, 5.0))
+    state = messages.State(0, -1, (5.0, 5.0), (0.0, 0.0), (5.0, 5.0), (5.0, 5.0),
+                           config.radio.channel, ((5.5, 5.0),))  # fmt: skip
+    robot.take(messages.decode_state(messages.encode_state(*state)))
+    robot.steer((1.0, 0.0))
+    u, _, _ = robot.step(0.0)
+    alone = control_one(config.controller, (5.0, 5.0, 0.0, 0.0), robot.rho, [], (1.0, 0.0))
+    with_body = control_one(
+        config.controller, (5.0, 5.0, 0.0, 0.0), robot.rho, [], (1.0, 0.0), ((5.5, 5.0),)
+    )
+    assert u == with_body[0] and u[0] < alone[0][0]  # pushed back from the body ahead
 
 
 def test_realtime_refuses_what_it_does_not_apply(tmp_path: Path) -> None:
