@@ -14,5 +14,10 @@ class ScenarioError(ValueError):
     as written in TOML and the problem; one line per problem."""
 
 
+class RecordError(ValueError):
+    """A run record that cannot be read for what was asked: the message says what is
+    missing and where (`runs/fig3: scenario.toml is missing: ...`)."""
+
+
 class EmulationError(RuntimeError):
     """A robot or the field service failed or never answered: the run cannot go on."""

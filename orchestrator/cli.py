@@ -12,7 +12,7 @@ import argparse
 import importlib
 import sys
 
-from fluidswarm.common.errors import EmulationError, ScenarioError
+from fluidswarm.common.errors import EmulationError, RecordError, ScenarioError
 
 # name -> (module with configure(parser) and main(args), one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -37,6 +37,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "deploy": (
         "fluidswarm.orchestrator.deploy.compose",
         "run a scenario as containers: one per robot (docker)",
+    ),
+    "render": (
+        "fluidswarm.orchestrator.commands.render",
+        "draw a run record's figures again (snapshots, convergence, GIF or MP4); CSV",
     ),
     "agent": (
         "fluidswarm.agent.process",
@@ -96,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(args._module)
     try:
         return int(module.main(args) or 0)
-    except ScenarioError as err:
+    except (ScenarioError, RecordError) as err:
         for line in str(err).splitlines():  # one problem a line, each named by command
             print(f"fluidswarm {args.command}: {line}", file=sys.stderr)
         return 2

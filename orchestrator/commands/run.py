@@ -25,6 +25,7 @@ from fluidswarm.orchestrator.engines import add_engine_options, open_engine, spe
 from fluidswarm.orchestrator.lab.figures import render_figures
 from fluidswarm.orchestrator.lab.metrics import compute_metrics
 from fluidswarm.orchestrator.lab.record import RunRecorder
+from fluidswarm.orchestrator.lab.states import robot_states
 from fluidswarm.orchestrator.sim.engine import RunSummary
 
 SUMMARY_KEYS = (
@@ -87,7 +88,8 @@ def main(args: argparse.Namespace) -> int:
         traj = recorder.close_trajectory()
         metrics = compute_metrics(scn, field, traj["t"], traj["x"], traj["v"], events(summary))
         recorder.finish(metrics, summary.ledger)
-    render_figures(args.out, scn, field, traj["t"], traj["x"], metrics, gif=args.gif)
+    states = robot_states(scn, summary.ledger, traj["tick"], traj["x"])
+    render_figures(args.out, scn, field, traj["t"], traj["x"], metrics, args.gif, states)
     if not args.quiet:
         print(summary_text(scn, metrics, args.out))
         print("\n".join(fault_report(summary.ledger)))

@@ -12,15 +12,18 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import shapely
-from matplotlib.animation import PillowWriter
+from matplotlib.animation import FFMpegWriter, PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 from matplotlib.patches import Polygon as PolygonPatch
 
 from fluidswarm.common.geometry import band_polygon, free_space
-from fluidswarm.fieldsvc.plot import draw_world
-from fluidswarm.orchestrator.lab.metrics import CONVERGED_FRACTION, in_band, in_band_series
+from fluidswarm.fieldsvc.plot import BAND, draw_world
+from fluidswarm.orchestrator.lab.metrics import CONVERGED_FRACTION, in_band_series
 from fluidswarm.orchestrator.lab.record import ANIMATION_GIF, CONVERGENCE_PNG, SNAPSHOTS_PNG
+from fluidswarm.orchestrator.lab.states import NAMES, robot_states
 from fluidswarm.orchestrator.sim.movers import MoverPath
 
 if TYPE_CHECKING:
@@ -32,6 +35,8 @@ GIF_FRAMES = 100
 GIF_INCHES, GIF_DPI, GIF_FPS = 4.0, 80, 12
 ROBOT_RADIUS_H = 0.25  # drawn robot dot radius, in h
 IN_BAND_COLOUR, OFF_BAND_COLOUR = "black", "tab:red"
+STATE_COLOURS = np.array([IN_BAND_COLOUR, OFF_BAND_COLOUR, "0.62", "tab:blue"])
+"""By orchestrator.lab.states code: in band, off band, dead, frozen."""
 ROBOT_ZORDER = 6  # above fieldsvc.plot.draw_world's layers (band 3, walls 4, curve 5)
 MOVER_COLOUR = "tab:purple"
 
@@ -48,22 +53,26 @@ def render_figures(
     x: np.ndarray,
     metrics: dict[str, Any],
     gif: bool = False,
+    states: np.ndarray | None = None,
 ) -> list[Path]:
     """Write snapshots.png, convergence.png and (gif=True) animation.gif into out_dir.
 
     `metrics` supplies split_frame and t95 (orchestrator.lab.metrics); `field` (with
     direction(xy (n, 2)) -> unit vectors (n, 2)) draws the faint background arrows and
-    may be None.
+    may be None; `states` (T, N) (orchestrator.lab.states: in band, off band, dead,
+    frozen) colours the robots, by default in band or not.
     """
     out_dir = Path(out_dir)
     t, x = np.asarray(t, dtype=float), np.asarray(x, dtype=float)
+    if states is None:
+        states = robot_states(scn, None, np.arange(len(t)), x)
     arrows = field_arrows(scn, field) if field is not None else None
     paths = [
-        snapshots(out_dir / SNAPSHOTS_PNG, scn, arrows, t, x, metrics),
+        snapshots(out_dir / SNAPSHOTS_PNG, scn, arrows, t, x, metrics, states),
         convergence(out_dir / CONVERGENCE_PNG, scn, t, x, metrics),
     ]
     if gif:
-        paths.append(animation(out_dir / ANIMATION_GIF, scn, arrows, t, x))
+        paths.append(animation(out_dir / ANIMATION_GIF, scn, arrows, t, x, states))
     return paths
 
 
@@ -99,8 +108,31 @@ def _dot_area(ax: Axes, scn: Scenario, fig_width_in: float) -> float:
     return float((2.0 * ROBOT_RADIUS_H * scn.sph.h * pt_per_m) ** 2)
 
 
-def _colours(scn: Scenario, xy: np.ndarray) -> np.ndarray:
-    return np.where(in_band(scn, xy), IN_BAND_COLOUR, OFF_BAND_COLOUR)
+def _legend(fig: Figure, scn: Scenario, states: np.ndarray, arrows: bool) -> None:
+    """What the marks mean: the robot states that occur, band, curve, movers, arrows."""
+    shown = sorted(set(np.unique(states).tolist()) | {0, 1})  # in and off band always
+    handles = [
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            ms=5,
+            color=STATE_COLOURS[k],
+            label=NAMES[k].replace("_", " "),
+        )
+        for k in shown
+    ]
+    handles += [
+        Patch(fc=BAND, alpha=0.35, ec=BAND, label="band"),
+        Line2D([], [], color="0.3", ls=":", label="pattern curve"),
+    ]
+    if scn.domain.movers:
+        handles.append(Patch(fc=MOVER_COLOUR, alpha=0.8, ec="black", label="moving obstacle"))
+    if arrows:
+        handles.append(Line2D([], [], color="0.55", marker=">", ms=4, label="field direction"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8,
+               frameon=False)  # fmt: skip
 
 
 def _panel_frames(t: np.ndarray, metrics: dict[str, Any]) -> list[tuple[int, str]]:
@@ -128,6 +160,30 @@ def _draw_movers(ax: Axes, scn: Scenario, t: float) -> list[tuple[MoverPath, Pol
     return out
 
 
+def describe(scn: Scenario, n: int) -> str:
+    """The scenario in words, for a figure's title."""
+    p = scn.pattern
+    shape = {"circle": "a circle", "star": "a star", "polygon": "a polygon"}.get(p.kind, p.kind)
+    parts = [f"{n} robots form {shape}"]
+    if scn.domain.obstacles:
+        k = len(scn.domain.obstacles)
+        parts.append(f"around {k} obstacle{'s' if k > 1 else ''}")
+    extra = []
+    if scn.failure.fraction > 0:
+        extra.append(f"{scn.failure.fraction:.0%} killed at {scn.failure.at:g} s")
+    if scn.domain.movers:
+        k = len(scn.domain.movers)
+        extra.append(f"{k} moving obstacle{'s' if k > 1 else ''}")
+    if scn.sensing.range > 0:
+        extra.append(f"sensing {scn.sensing.range / scn.sph.h:g} h")
+    if scn.swarm.radius > 0:
+        extra.append(f"radius {scn.swarm.radius / scn.sph.h:g} h")
+    if scn.network.loss > 0 or scn.network.latency > 0:
+        extra.append(f"loss {scn.network.loss:g}, latency {scn.network.latency} ticks")
+    tail = f" ({'; '.join(extra)})" if extra else ""
+    return f"{scn.name}: {' '.join(parts)}{tail}"
+
+
 def _aspect(scn: Scenario) -> float:
     xmin, ymin, xmax, ymax = shapely.bounds(shapely.Polygon(scn.domain.outer))
     return (ymax - ymin) / (xmax - xmin)
@@ -140,9 +196,10 @@ def snapshots(
     t: np.ndarray,
     x: np.ndarray,
     metrics: dict[str, Any],
+    states: np.ndarray,
 ) -> Path:
-    """Three panels like the paper's Fig. 3: start, widest split, end. Robots in band
-    are black, the others red."""
+    """Three panels like the paper's Fig. 3: start, widest split, end; robots coloured
+    by state (in band black, off band red, dead grey, frozen blue), with a legend."""
     panels = _panel_frames(t, metrics)
     fig = Figure(
         figsize=(PANEL_INCHES * 3, PANEL_INCHES * _aspect(scn) + 0.7), layout="constrained"
@@ -154,11 +211,10 @@ def snapshots(
         _draw_movers(ax, scn, float(t[frame]))
         xy = x[frame]
         ax.scatter(xy[:, 0], xy[:, 1], s=_dot_area(ax, scn, PANEL_INCHES * 0.8),
-                   c=_colours(scn, xy), lw=0, zorder=ROBOT_ZORDER)  # fmt: skip
+                   c=STATE_COLOURS[states[frame]], lw=0, zorder=ROBOT_ZORDER)  # fmt: skip
         ax.set_title(f"{label}, t = {t[frame]:.1f} s", fontsize=9)
-    movers = ", purple: moving obstacles" if scn.domain.movers else ""
-    title = f"{scn.name}: {x.shape[1]} robots (black: in band, red: off band{movers})"
-    fig.suptitle(title, fontsize=10)
+    _legend(fig, scn, states[[f for f, _ in panels]], arrows is not None)
+    fig.suptitle(describe(scn, x.shape[1]), fontsize=10)
     fig.savefig(path, dpi=110)
     return path
 
@@ -193,23 +249,27 @@ def animation(
     arrows: tuple[np.ndarray, np.ndarray] | None,
     t: np.ndarray,
     x: np.ndarray,
+    states: np.ndarray,
+    frames: int = GIF_FRAMES,
+    inches: float = GIF_INCHES,
 ) -> Path:
-    """About GIF_FRAMES frames evenly spaced in the record, small and palette-friendly."""
-    frames = np.unique(np.linspace(0, len(t) - 1, min(GIF_FRAMES, len(t))).round().astype(int))
-    fig = Figure(figsize=(GIF_INCHES, GIF_INCHES * _aspect(scn) + 0.3))
+    """About `frames` frames evenly spaced in the record, `inches` wide, small and
+    palette-friendly: a GIF, or an MP4 if the path ends in .mp4 (needs ffmpeg)."""
+    picked = np.unique(np.linspace(0, len(t) - 1, min(frames, len(t))).round().astype(int))
+    fig = Figure(figsize=(inches, inches * _aspect(scn) + 0.3))
     ax = fig.subplots()
     draw_world(ax, scn)
     _draw_arrows(ax, arrows)
     movers = _draw_movers(ax, scn, float(t[0]))
     fig.tight_layout()
-    dots = ax.scatter(x[0, :, 0], x[0, :, 1], s=_dot_area(ax, scn, GIF_INCHES * 0.85),
-                      c=_colours(scn, x[0]), lw=0, zorder=ROBOT_ZORDER)  # fmt: skip
+    dots = ax.scatter(x[0, :, 0], x[0, :, 1], s=_dot_area(ax, scn, inches * 0.85),
+                      c=STATE_COLOURS[states[0]], lw=0, zorder=ROBOT_ZORDER)  # fmt: skip
     title = ax.set_title("", fontsize=8)
-    writer = PillowWriter(fps=GIF_FPS)
+    writer = FFMpegWriter(fps=GIF_FPS) if Path(path).suffix == ".mp4" else PillowWriter(fps=GIF_FPS)
     with writer.saving(fig, str(path), dpi=GIF_DPI):
-        for f in frames:
+        for f in picked:
             dots.set_offsets(x[f])
-            dots.set_color(_colours(scn, x[f]))
+            dots.set_color(STATE_COLOURS[states[f]])
             for path, patch in movers:
                 patch.set_xy(path.vertices(float(t[f])))
             title.set_text(f"{scn.name}, t = {t[f]:.1f} s")
