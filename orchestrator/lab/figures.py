@@ -236,7 +236,7 @@ def convergence(
     ax.set_xlabel("time (s)")
     ax.set_ylabel("fraction of robots in band")
     reached = "" if t95 is not None else f" ({CONVERGED_FRACTION:g} never reached)"
-    ax.set_title(f"{scn.name}: convergence{reached}", fontsize=10)
+    ax.set_title(f"{describe(scn, x.shape[1])}\nconvergence{reached}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     fig.savefig(path, dpi=110)

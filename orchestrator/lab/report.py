@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
 from fluidswarm.orchestrator.lab.layout import (
@@ -53,6 +54,39 @@ PLOTTED = (
     "min_pair_distance",
     "final_components",
 )
+TITLES = {
+    "in_band_fraction": ("in band at the end", "fraction of robots"),
+    "mean_curve_distance": ("mean distance to the curve", "m"),
+    "t95": ("time to 95% in band", "s"),
+    "arc_count_cv": ("spread along the curve (CV of arc counts)", "1"),
+    "min_pair_distance": ("closest two robots, whole run", "m"),
+    "final_components": ("groups at the end", "count"),
+}
+"""Each plotted metric's title and unit (docs/metrics.md)."""
+COUNTS = ("final_components",)
+"""Metrics that are whole numbers: integer y axes."""
+KEY_UNITS = {
+    "network.loss": "probability",
+    "network.latency": "ticks",
+    "network.jitter": "ticks",
+    "network.latency_ms": "ms",
+    "network.jitter_ms": "ms",
+    "network.max_beacon_age": "ticks",
+    "failure.fraction": "fraction of robots",
+    "failure.at": "s",
+    "sensing.position_noise": "m",
+    "sensing.velocity_noise": "m/s",
+    "sensing.range": "m",
+    "swarm.radius": "m",
+    "swarm.count": "robots",
+    "control.period": "s",
+    "control.comm_range": "m",
+    "time.dt": "s",
+    "seed": "",
+}
+"""Units of the keys a study sweeps most (docs/scenarios.md); others are shown bare."""
+TICK_KEYS = ("network.latency", "network.jitter", "network.max_beacon_age")
+"""Swept in ticks: also shown in ms (x dt) on a second axis."""
 CONFIDENCE = 0.95
 MAX_LINES = 6  # more combinations of the other axes than this: pool them in one line
 PANEL_INCHES = (3.7, 2.9)
@@ -242,8 +276,8 @@ def _panels(n: int) -> tuple[Figure, list[Any]]:
 def metric_figure(
     path: Path, sweep: dict[str, Any], runs: list[Run], which: int
 ) -> tuple[Path, bool]:
-    """PLOTTED metrics against swept axis `which`: mean over seeds and its 95 % band, one
-    line per combination of the other axes' values, or (more than MAX_LINES of them)
+    """PLOTTED metrics against swept axis `which`: mean over seeds and its 95 % interval, one
+    series per combination of the other axes' values, or (more than MAX_LINES of them)
     one line pooling them all. Returns (path, pooled)."""
     axes = sweep["axes"]
     axis = axes[which]
@@ -263,10 +297,13 @@ def metric_figure(
     order = _order(axis)
     numeric = _numeric_axis(axis)
     xs = [float(axis["values"][i]) for i in order] if numeric else list(range(len(order)))
+    dt = _dt(runs)
     fig, panels = _panels(len(PLOTTED))
     for ax, key in zip(panels, PLOTTED, strict=True):
         if all(_metric(r, key) is None for r in runs):
             _no_values(ax)
+        spread_seen: list[float] = []
+        drawn: list[float] = []
         for label, combo in groups:
             mean, half = [], []
             for i in order:
@@ -281,22 +318,81 @@ def metric_figure(
                 mean.append(m)
                 half.append(h)
             mu, hw = np.asarray(mean), np.asarray(half)
-            (line,) = ax.plot(xs, mu, marker="o", ms=3.5, label=label or None)
-            ax.fill_between(xs, mu - hw, mu + hw, color=line.get_color(), alpha=0.2, lw=0)
-        ax.set_title(key, fontsize=9)
-        ax.set_xlabel(axis["key"], fontsize=8)
+            # Markers and their bands, no lines: a line would draw a trend across a jump
+            # (the latency cliff) that no run has.
+            ax.errorbar(xs, mu, yerr=np.nan_to_num(hw), fmt="o", ms=3.5, capsize=3, elinewidth=1,
+                        label=label or None)  # fmt: skip
+            spread_seen += [h for h in hw.tolist() if math.isfinite(h)]
+            drawn += [m for m in mu.tolist() if math.isfinite(m)]
+        title, unit = TITLES.get(key, (key, ""))
+        ax.set_title(f"{title}\n({key}, {unit})" if unit else title, fontsize=8)
+        ax.set_xlabel(_axis_label(axis["key"]), fontsize=8)
         ax.tick_params(labelsize=7)
         if not numeric:
             ax.set_xticks(xs, [_wrapped(axis["labels"][i]) for i in order], fontsize=6)
+        elif axis["key"] in TICK_KEYS and dt is not None:
+            ms = dt * 1000.0
+            top = ax.secondary_xaxis(
+                "top", functions=(lambda k, ms=ms: k * ms, lambda v, ms=ms: v / ms)
+            )
+            top.set_xlabel("ms", fontsize=7)
+            top.tick_params(labelsize=6)
+        if key in COUNTS:
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        _constant_note(ax, drawn, spread_seen, key in COUNTS)
         ax.grid(alpha=0.3)
     if any(label for label, _ in groups):
         handles, labels = panels[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=7)
     fig.suptitle(
-        f"against {axis['key']}: mean over seeds, {CONFIDENCE:.0%} Student-t band", fontsize=10
+        f"against {_axis_label(axis['key'])}: mean over {_seeds(runs)}, "
+        f"{CONFIDENCE:.0%} Student-t interval",
+        fontsize=10,
     )
     fig.savefig(path, dpi=DPI)
     return path, pooled
+
+
+def _axis_label(key: str) -> str:
+    unit = KEY_UNITS.get(key)
+    return f"{key} ({unit})" if unit else key
+
+
+def _dt(runs: list[Run]) -> float | None:
+    """The tick (s) of the runs, from a complete run's duration and ticks."""
+    for r in runs:
+        if r.complete and r.metrics and r.metrics.get("ticks"):
+            return float(r.metrics["duration"]) / float(r.metrics["ticks"])
+    return None
+
+
+def _seeds(runs: list[Run]) -> str:
+    """How many seeds each point is over ("4 seeds", or "2-4 seeds" where runs failed)."""
+    per: dict[tuple[int, ...], int] = {}
+    for r in runs:
+        if r.complete:
+            per[r.index] = per.get(r.index, 0) + 1
+    if not per:
+        return "no seeds"
+    lo, hi = min(per.values()), max(per.values())
+    n = f"{lo}" if lo == hi else f"{lo}-{hi}"
+    return f"{n} seed{'s' if hi > 1 else ''} per point"
+
+
+def _constant_note(ax: Any, values: list[float], spread: list[float], count: bool) -> None:
+    """A series that does not change is shown as one, not blown up to fill the panel,
+    and a band of width 0 is said (it cannot be seen)."""
+    notes = []
+    if values and max(values) - min(values) <= 1e-12 * max(1.0, abs(values[0])):
+        v = values[0]
+        pad = 1.0 if count else max(0.1 * abs(v), 0.05)
+        ax.set_ylim(v - pad, v + pad)
+        notes.append("the same at every point")
+    if spread and max(spread) == 0.0:
+        notes.append("no spread over seeds")
+    if notes:
+        ax.text(0.5, 0.04, "; ".join(notes), transform=ax.transAxes, ha="center",
+                va="bottom", fontsize=6, color="0.35")  # fmt: skip
 
 
 def heatmap_figure(path: Path, sweep: dict[str, Any], runs: list[Run], a: int, b: int) -> Path:
@@ -324,11 +420,15 @@ def heatmap_figure(path: Path, sweep: dict[str, Any], runs: list[Run], a: int, b
                 ax.text(col, row, f"{value:.3g}", ha="center", va="center", fontsize=6, c=colour)
         ax.set_xticks(range(len(oa)), [_wrapped(ax_a["labels"][i], 14) for i in oa], fontsize=6)
         ax.set_yticks(range(len(ob)), [_wrapped(ax_b["labels"][j], 14) for j in ob], fontsize=6)
-        ax.set_xlabel(ax_a["key"], fontsize=8)
-        ax.set_ylabel(ax_b["key"], fontsize=8)
+        ax.set_xlabel(_axis_label(ax_a["key"]), fontsize=8)
+        ax.set_ylabel(_axis_label(ax_b["key"]), fontsize=8)
         ax.tick_params(labelsize=7)
-        ax.set_title(key, fontsize=9)
-    fig.suptitle(f"mean over seeds: {ax_b['key']} against {ax_a['key']}", fontsize=10)
+        title, unit = TITLES.get(key, (key, ""))
+        ax.set_title(f"{title}\n({key}, {unit})" if unit else title, fontsize=8)
+    fig.suptitle(
+        f"mean over {_seeds(runs)}: {_axis_label(ax_b['key'])} against {_axis_label(ax_a['key'])}",
+        fontsize=10,
+    )
     fig.savefig(path, dpi=DPI)
     return path
 
@@ -408,14 +508,14 @@ def report_text(
     lines += ["", "## Metrics against each swept parameter", ""]
     if figures:
         lines.append(
-            f"Each point is the mean over the seeds of a cell, the band its {CONFIDENCE:.0%} "
-            "confidence interval (mean ± t(0.975, n-1) s/√n, Student t, s the sample standard "
-            "deviation; no band where n < 2). Runs whose metric is null are left out of that "
-            "metric's mean: `t95` is averaged over the runs that reached 95 % in band only "
-            "(see the table of runs that did not converge). With other swept axes, each "
-            f"combination of their values is its own line, unless there are more than "
-            f"{MAX_LINES} combinations: then one line pools them (the band then also spans "
-            "the other axes)."
+            f"Each point is the mean over the seeds of a cell, its error bar the "
+            f"{CONFIDENCE:.0%} confidence interval (mean ± t(0.975, n-1) s/√n, Student t, "
+            "s the sample standard deviation; no bar where n < 2). Runs whose metric is "
+            "null are left out of that metric's mean: `t95` is averaged over the runs that "
+            "reached 95 % in band only (see the table of runs that did not converge). With "
+            "other swept axes, each combination of their values is its own series, unless "
+            f"there are more than {MAX_LINES} combinations: then one series pools them (its "
+            "bars then also span the other axes)."
         )
         lines.append("")
         for key, path, pooled in figures:
