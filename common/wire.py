@@ -168,6 +168,18 @@ def field_key(run: str) -> str:
     return f"{_run(run)}/field"
 
 
+VIEW_TOPICS = ("frame", "rate", "scene", "status")
+"""The live view's keys (docs/view.md): frames and status from the orchestrator, rate
+requests from viewers, the scene as the orchestrator's queryable."""
+
+
+def view_key(run: str, topic: str) -> str:
+    """A key of the live view of run `run`."""
+    if topic not in VIEW_TOPICS:
+        raise ValueError(f"view topic {topic!r} must be one of {', '.join(VIEW_TOPICS)}")
+    return f"{_run(run)}/view/{topic}"
+
+
 # ---------------------------------------------------------------- generic payloads
 
 

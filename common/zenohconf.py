@@ -178,6 +178,14 @@ def client_config(
     return conf
 
 
+def local_config() -> zenoh.Config:
+    """A peer that listens nowhere and looks for no one: a session that only talks to
+    itself (the in-process engine's live view, orchestrator.view.live)."""
+    conf = _base("peer", None)
+    conf.insert_json5("listen/endpoints", "[]")
+    return conf
+
+
 def _base(mode: str, lease_ms: int | None) -> zenoh.Config:
     # zenoh's own log (lease expiries, closed links) goes to the process's stderr, its log
     # file, when RUST_LOG is set (e.g. RUST_LOG=warn); otherwise zenoh stays silent.

@@ -42,6 +42,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "fluidswarm.orchestrator.commands.render",
         "draw a run record's figures again (snapshots, convergence, GIF or MP4); CSV",
     ),
+    "view": (
+        "fluidswarm.orchestrator.commands.view",
+        "the swarm in a web browser: replay a record, or attach to a running emulation",
+    ),
     "agent": (
         "fluidswarm.agent.process",
         "one robot process (run --engine processes starts them; or start them yourself)",

@@ -9,6 +9,8 @@ Tiers are markers, registered in pyproject.toml:
   debootstrap to build the base image) it is skipped, with the reason and how to get one;
   nothing is ever installed from here. Under FLUIDSWARM_REQUIRE_DOCKER=1 (.ci/run) that
   skip is a failure, and so is a session in which no docker test ran.
+- `browser`: the test drives Debian's chromium through selenium; skipped without them,
+  a failure under FLUIDSWARM_REQUIRE_BROWSER=1 (.ci/run).
 
 pytest's summary ends with a line counting the docker tests that ran (.ci/run reads it).
 """
@@ -66,6 +68,8 @@ def pytest_runtest_protocol(
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if marked(item, "docker") and (reason := tiers.docker_missing()) is not None:
         tiers.skip_or_fail(reason)
+    if marked(item, "browser") and (reason := tiers.browser_missing()) is not None:
+        tiers.skip_or_fail_browser(reason)
 
 
 TALLY = tiers.DockerTally()

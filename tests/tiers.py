@@ -4,6 +4,8 @@
 - `docker_missing`: why the docker tier cannot run on this machine, with how to fix it.
 - `skip_or_fail`: a docker test that cannot run is skipped, or fails under
   FLUIDSWARM_REQUIRE_DOCKER=1 (.ci/run).
+- `browser_missing`, `skip_or_fail_browser`: the same for the browser tests (chromium),
+  failed under FLUIDSWARM_REQUIRE_BROWSER=1 (.ci/run).
 - `DockerTally`: what became of each docker test; its `line()` ends pytest's summary.
 """
 
@@ -20,6 +22,11 @@ from typing import Protocol
 import pytest
 
 REQUIRE_DOCKER_ENV = "FLUIDSWARM_REQUIRE_DOCKER"
+REQUIRE_BROWSER_ENV = "FLUIDSWARM_REQUIRE_BROWSER"
+HOW_TO_GET_BROWSER = (
+    "`sudo apt-get install chromium chromium-driver` and `pip install -e '.[test]'` "
+    "(selenium), or run `bash .ci/run`"
+)
 HOW_TO_GET_DOCKER = "`sudo bash docker/setup-host.sh` installs and starts it, or run `bash .ci/run`"
 
 
@@ -63,6 +70,27 @@ def docker_missing() -> str | None:
     if not (shutil.which("debootstrap") or _answers(["docker", "image", "inspect", LOCAL_BASE])):
         return f"needs debootstrap to build the base image {LOCAL_BASE}: {HOW_TO_GET_DOCKER}"
     return None
+
+
+@functools.cache
+def browser_missing() -> str | None:
+    """Why the browser tests cannot run here, None if they can: selenium (the test
+    extra), Debian's chromium and its chromedriver."""
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        return f"needs selenium: {HOW_TO_GET_BROWSER}"
+    for program in ("chromium", "chromedriver"):
+        if shutil.which(program) is None:
+            return f"needs {program} (not on PATH): {HOW_TO_GET_BROWSER}"
+    return None
+
+
+def skip_or_fail_browser(reason: str) -> None:
+    """A browser test that cannot run: skipped, or failed where a browser is required."""
+    if os.environ.get(REQUIRE_BROWSER_ENV, "") not in ("", "0"):
+        pytest.fail(f"{REQUIRE_BROWSER_ENV}=1 and the browser test {reason}", pytrace=False)
+    pytest.skip(reason)
 
 
 def docker_required() -> bool:

@@ -25,15 +25,14 @@ from typing import Any
 import numpy as np
 
 from fluidswarm.common.errors import RecordError
-from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator.lab import figures
 from fluidswarm.orchestrator.lab.metrics import compute_metrics
 from fluidswarm.orchestrator.lab.record import (
     ANIMATION_GIF,
     LEDGER_JSON,
     METRICS_JSON,
-    SCENARIO_TOML,
     load_trajectory,
+    record_scenario,
 )
 from fluidswarm.orchestrator.lab.states import NAMES, robot_states
 
@@ -65,7 +64,7 @@ def main(args: argparse.Namespace) -> int:
         raise RecordError("--frames must be >= 2 and --size > 0")
     if args.mp4 and shutil.which("ffmpeg") is None:
         raise RecordError("--mp4 needs ffmpeg on PATH (apt-get install ffmpeg); --gif needs none")
-    scn = _scenario(record)
+    scn = record_scenario(record)
     traj = load_trajectory(record)
     if not traj["complete"]:
         print(f"fluidswarm render: {record} is not complete: the run stopped; drawing the "
@@ -95,15 +94,6 @@ def main(args: argparse.Namespace) -> int:
     for p in paths:
         print(f"fluidswarm render: wrote {p}")
     return 0
-
-
-def _scenario(record: Path) -> Any:
-    if not record.is_dir():
-        raise RecordError(f"{record}: no such run record (a directory fluidswarm run --out wrote)")
-    path = record / SCENARIO_TOML
-    if not path.is_file():
-        raise RecordError(f"{record}: {SCENARIO_TOML} is missing: this is not a run record")
-    return load_scenario(path)
 
 
 def _json(path: Path) -> dict[str, Any] | None:

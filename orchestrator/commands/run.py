@@ -11,8 +11,10 @@ key (dotted, TOML value); the record shows the resolved values.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,12 +23,18 @@ from tqdm import tqdm
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.fieldsvc.field import Field
 from fluidswarm.orchestrator.commands.options import add_scenario_options, resolve
-from fluidswarm.orchestrator.engines import add_engine_options, open_engine, spec_from_args
+from fluidswarm.orchestrator.engines import (
+    EngineSpec,
+    add_engine_options,
+    open_engine,
+    spec_from_args,
+)
 from fluidswarm.orchestrator.lab.figures import render_figures
 from fluidswarm.orchestrator.lab.metrics import compute_metrics
 from fluidswarm.orchestrator.lab.record import RunRecorder
 from fluidswarm.orchestrator.lab.states import robot_states
-from fluidswarm.orchestrator.sim.engine import RunSummary
+from fluidswarm.orchestrator.sim.engine import Engine, FrameSink, RunSummary, Tee
+from fluidswarm.orchestrator.view.address import DEFAULT_PORT, LOOPBACK
 
 SUMMARY_KEYS = (
     "in_band_fraction",
@@ -53,6 +61,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--record-every", type=int, default=10, metavar="N", help="keep every N-th tick (10)"
     )
     parser.add_argument("--gif", action="store_true", help="also write animation.gif")
+    add_view_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
 
 
@@ -71,11 +80,13 @@ def main(args: argparse.Namespace) -> int:
         scenario_file = args.out / "scenario.toml"  # the recorder wrote the resolved one
         with (
             open_engine(spec, scn, field, args.out, scenario_file, recorder.write_log) as engine,
+            viewed(args, spec, engine, scn, field, recorder.write_log) as view,
             tqdm(
                 total=scn.ticks, unit="tick", disable=args.quiet, desc=scn.name, leave=False
             ) as bar,
         ):
-            summary = engine.run(sink=recorder, progress=bar.update)
+            sink = recorder if view is None else Tee(recorder, view)
+            summary = engine.run(sink=sink, progress=bar.update)
         recorder.write_log(
             f"{summary.ticks} ticks in {summary.wall_seconds:.2f} s "
             f"({summary.ticks_per_second:.0f} ticks/s)"
@@ -94,6 +105,55 @@ def main(args: argparse.Namespace) -> int:
         print(summary_text(scn, metrics, args.out))
         print("\n".join(fault_report(summary.ledger)))
     return 0
+
+
+def add_view_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--view", nargs="?", type=int, const=DEFAULT_PORT, metavar="PORT",
+        help=f"show the run in a browser: serve the live view on PORT ({DEFAULT_PORT}; 0: "
+        "any free port) and print its address (docs/view.md)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--view-host", default=LOOPBACK, metavar="ADDRESS",
+        help=f"--view: the address to serve on ({LOOPBACK}: this machine only)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--view-wait", type=float, default=0.0, metavar="S",
+        help="--view: wait up to S wall seconds for a browser tab before the run starts",
+    )  # fmt: skip
+
+
+@contextlib.contextmanager
+def viewed(
+    args: argparse.Namespace,
+    spec: EngineSpec,
+    engine: Engine,
+    scn: Scenario,
+    field: Field,
+    log: Callable[[str], None],
+) -> Iterator[FrameSink | None]:
+    """The live view's FrameSink: with --view, served here; an emulation on its own
+    router publishes frames for `fluidswarm view --connect` even without (no cost while
+    nobody asks)."""
+    if args.view is None and not (spec.engine == "processes" and not spec.connect):
+        yield None
+        return
+    from fluidswarm.orchestrator.view import live
+
+    def say(line: str) -> None:
+        log(line)
+        if not args.quiet or args.view is not None:
+            print(f"fluidswarm run: {line}", file=sys.stderr)
+
+    if args.view is None:
+        with live.published(engine, scn, field) as publisher:
+            yield publisher
+    else:
+        with live.attached(engine, scn, field, args.view_host, args.view, args.view_wait, say) as (
+            publisher,
+            _,
+        ):
+            yield publisher
 
 
 def fault_report(ledger: dict[str, Any]) -> list[str]:

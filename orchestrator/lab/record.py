@@ -38,6 +38,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fluidswarm.common.errors import RecordError
+
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
 
@@ -265,6 +267,19 @@ def read_json(path: Path) -> Any:
         return json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
+
+
+def record_scenario(record: Path) -> Scenario:
+    """The resolved scenario of a run record, or RecordError saying why there is none."""
+    record = Path(record)
+    if not record.is_dir():
+        raise RecordError(f"{record}: no such run record (a directory fluidswarm run --out wrote)")
+    path = record / SCENARIO_TOML
+    if not path.is_file():
+        raise RecordError(f"{record}: {SCENARIO_TOML} is missing: this is not a run record")
+    from fluidswarm.common.scenario import load_scenario  # pydantic, only when asked for
+
+    return load_scenario(path)
 
 
 def read_status(out_dir: Path) -> dict[str, Any]:

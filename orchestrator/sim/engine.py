@@ -58,6 +58,17 @@ class FrameSink(Protocol):
     ) -> None: ...
 
 
+class Tee:
+    """A FrameSink handing every frame to several (a record and a live view)."""
+
+    def __init__(self, *sinks: FrameSink) -> None:
+        self.sinks = sinks
+
+    def append(self, tick: int, t: float, x: np.ndarray, v: np.ndarray, rho: np.ndarray) -> None:
+        for sink in self.sinks:
+            sink.append(tick, t, x, v, rho)
+
+
 @dataclass
 class Frames:
     """An in-memory FrameSink keeping every `every`-th tick and the last one."""

@@ -1,0 +1,493 @@
+// fluidswarm live view: draws what the server sends on /ws (protocol: docs/view.md).
+// Plain script, no libraries: it ships in the Python package and must work offline.
+"use strict";
+(function () {
+  const HEADER = 36;
+  const MAGIC = [0x46, 0x53, 0x56, 0x31]; // "FSV1"
+  const MAX_N = 65536, MAX_M = 64, MAX_STATE = 3, NO_COMPONENTS = 65535;
+  const STATE_COLOURS = ["#000000", "#d62728", "#9e9e9e", "#1f77b4"]; // in, off, dead, frozen
+  const STATE_ORDER = [0, 1, 2, 3]; // faults (dead, frozen) last, on top: they are what one looks for
+  const BAND_FILL = "rgba(70,160,90,0.35)", BAND_EDGE = "rgba(70,160,90,0.8)";
+  const MOVER_FILL = "rgba(128,60,170,0.8)";
+  const OBSTACLE_FILL = "#c4c4c4", WALL = "#444", CURVE = "#333", ARROW = "rgba(120,120,120,0.55)";
+  const MAX_LIVE_EVENTS = 200, MAX_IDS = 12, MARGIN_PX = 12, HUD_MS = 100;
+  const TAU = 2 * Math.PI;
+  // Typed arrays use the machine's byte order; frames are little-endian (every usual CPU).
+  const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
+
+  const $ = (id) => document.getElementById(id);
+  const params = new URLSearchParams(location.search);
+  const loop = params.get("loop") === "1";
+  let autoplayPending = params.get("autoplay") === "1";
+
+  // What automated tests read; kept up to date in place.
+  const view = (window.fluidswarmView = {
+    connected: false, mode: null, scene: null, n: 0, framesReceived: 0, framesDrawn: 0,
+    drawnRobots: 0, tick: null, t: null, fps: 0, malformed: 0, serverMalformed: 0,
+    status: null, events: [], playing: false, loaded: false, frameIndex: 0,
+  });
+
+  const canvas = $("canvas"), ctx = canvas.getContext("2d");
+  const bg = document.createElement("canvas"); // static layer, redrawn only on resize/scene/toggle
+  const ui = {
+    play: $("play"), rate: $("rate"), speed: $("speed"), slider: $("slider"), time: $("time"),
+    arrows: $("arrows"), events: $("events"), notes: $("notes"),
+  };
+
+  let ws = null;
+  let errors = [];        // connection problems, shown with the scene's notes
+  let frames = [], times = []; // replay: every valid frame, and a non-decreasing time per frame
+  let latest = null;      // live: the newest valid frame
+  let previous = null;    // the previous valid frame, to find the faults
+  let shown = null, shownIndex = -1; // the frame on the canvas
+  let simTime = 0, lastWall = 0;     // replay clock (s of simulated time, ms of performance.now)
+  let speed = 1;
+  let geom = null;        // world -> device pixels: px = ox + x s, py = oy - y s
+  let sizeDirty = true, bgDirty = true, redraw = false, hudDirty = true, lastHud = 0;
+  let sawAge = false, receivedRate = 0, lastCounts = {drawn: 0, received: 0};
+
+  // ---- frames -------------------------------------------------------------------------
+
+  function floats(buf, dv, at, count) {
+    if (LITTLE_ENDIAN) return new Float32Array(buf, at, count); // a view, no copy (36 is 4-aligned)
+    const a = new Float32Array(count);
+    for (let i = 0; i < count; i++) a[i] = dv.getFloat32(at + 4 * i, true);
+    return a;
+  }
+
+  function allFinite(a) {
+    for (let i = 0; i < a.length; i++) if (!Number.isFinite(a[i])) return false;
+    return true;
+  }
+
+  // The frame in `buf`, or null when it is malformed (the checks of docs/view.md, plus a
+  // finite t, as the server's decoder asks: playback needs it).
+  function parseFrame(buf) {
+    if (!(buf instanceof ArrayBuffer) || buf.byteLength < HEADER || !view.scene) return null;
+    const head = new Uint8Array(buf, 0, 4);
+    for (let i = 0; i < 4; i++) if (head[i] !== MAGIC[i]) return null;
+    const dv = new DataView(buf);
+    const n = dv.getUint32(16, true), m = dv.getUint16(20, true);
+    if (n < 1 || n > MAX_N || m > MAX_M || n !== view.n) return null;
+    if (buf.byteLength !== HEADER + 9 * n + 8 * m) return null;
+    const t = dv.getFloat64(8, true);
+    const x = floats(buf, dv, HEADER, n), y = floats(buf, dv, HEADER + 4 * n, n);
+    const off = floats(buf, dv, HEADER + 8 * n, 2 * m);
+    const state = new Uint8Array(buf, HEADER + 8 * n + 8 * m, n);
+    if (!Number.isFinite(t) || !allFinite(x) || !allFinite(y) || !allFinite(off)) return null;
+    for (let i = 0; i < n; i++) if (state[i] > MAX_STATE) return null;
+    return {
+      tick: dv.getUint32(4, true), t, n, m, components: dv.getUint16(22, true),
+      inBand: dv.getFloat32(24, true), tps: dv.getFloat32(28, true), age: dv.getFloat32(32, true),
+      x, y, off, state,
+    };
+  }
+
+  function acceptFrame(f) {
+    view.framesReceived++;
+    if (Number.isFinite(f.age)) sawAge = true;
+    const index = frames.length; // replay: the index this frame gets
+    if (previous) findFaults(previous, f, view.mode === "replay" ? index : -1);
+    previous = f;
+    if (view.mode === "replay") {
+      frames.push(f);
+      times.push(index ? Math.max(f.t, times[index - 1]) : f.t); // monotone, for the search
+      ui.slider.max = String(frames.length - 1);
+      if (autoplayPending) { autoplayPending = false; play(); }
+    } else {
+      latest = f;
+    }
+    hudDirty = true;
+  }
+
+  // ---- faults: state changes between consecutive valid frames ---------------------------
+
+  function robotList(ids) {
+    const head = ids.slice(0, MAX_IDS).join(", ");
+    const more = ids.length > MAX_IDS ? ` and ${ids.length - MAX_IDS} more` : "";
+    return (ids.length === 1 ? "robot " : "robots ") + head + more;
+  }
+
+  function findFaults(a, b, index) {
+    const dead = [], frozen = [], back = [];
+    for (let i = 0; i < b.n; i++) {
+      const p = a.state[i], q = b.state[i];
+      if (p === q) continue;
+      if (q === 2) dead.push(i);
+      else if (q === 3) frozen.push(i);
+      else if (p >= 2) back.push(i); // from dead or frozen to in or off band
+    }
+    const when = `t ${b.t.toFixed(2)} s (tick ${b.tick}): `;
+    if (dead.length) addEvent(when + robotList(dead) + " dead", index);
+    if (frozen.length) addEvent(when + robotList(frozen) + " frozen", index);
+    if (back.length) addEvent(when + robotList(back) + " back", index);
+  }
+
+  // Newest on top. Live keeps the last MAX_LIVE_EVENTS; a replay keeps all, and a click
+  // on one shows its frame.
+  function addEvent(text, index) {
+    view.events.unshift(text);
+    const li = document.createElement("li");
+    li.textContent = text;
+    if (index >= 0) { li.dataset.index = String(index); li.className = "jump"; }
+    ui.events.prepend(li);
+    if (index < 0 && view.events.length > MAX_LIVE_EVENTS) {
+      view.events.length = MAX_LIVE_EVENTS;
+      ui.events.lastElementChild.remove();
+    }
+  }
+
+  // ---- messages -----------------------------------------------------------------------
+
+  function validScene(s) {
+    const b = s.bounds;
+    return Number.isInteger(s.n) && s.n >= 1 && s.n <= MAX_N && Array.isArray(b) && b.length === 4 &&
+      b.every(Number.isFinite) && b[2] > b[0] && b[3] > b[1];
+  }
+
+  function setScene(s) {
+    if (!validScene(s)) { view.malformed++; errors.push("the server sent a scene the page cannot draw"); renderNotes(); return; }
+    // A new scene starts over: its frames are not comparable with the old ones.
+    view.scene = s; view.n = s.n; view.mode = s.mode === "replay" ? "replay" : "live";
+    view.loaded = false; view.frameIndex = 0; view.events.length = 0;
+    frames = []; times = []; latest = previous = shown = null; shownIndex = -1;
+    ui.events.textContent = "";
+    const replay = view.mode === "replay";
+    view.playing = !replay; // live draws at once; a replay waits for play (or ?autoplay=1)
+    $("live-controls").hidden = replay;
+    $("replay-controls").hidden = !replay;
+    ui.slider.max = "0"; ui.slider.value = "0";
+    const run = String(s.run || "run");
+    document.title = `${run} · fluidswarm view`;
+    $("title").textContent = run;
+    // describe() titles start with the run's name, already shown: do not say it twice.
+    let title = s.title ? String(s.title) : "";
+    if (title.startsWith(run + ": ")) title = title.slice(run.length + 2);
+    $("subtitle").textContent = title;
+    $("hud-run").textContent = run;
+    $("hud-title").textContent = title;
+    bgDirty = true; hudDirty = true;
+    renderNotes(); updateButton(); sendRate();
+  }
+
+  function setStatus(s) {
+    view.status = s;
+    if (Number.isFinite(s.malformed)) view.serverMalformed = s.malformed;
+    if (s.state === "loaded") view.loaded = true;
+    hudDirty = true;
+  }
+
+  function onText(text) {
+    let msg = null;
+    try { msg = JSON.parse(text); } catch (e) { msg = null; }
+    if (!msg || typeof msg !== "object" || typeof msg.type !== "string") { view.malformed++; hudDirty = true; return; }
+    if (msg.type === "scene") setScene(msg);
+    else if (msg.type === "status") setStatus(msg);
+  }
+
+  function onMessage(ev) {
+    try { // whatever arrives, the page keeps going
+      if (typeof ev.data === "string") { onText(ev.data); return; }
+      const f = parseFrame(ev.data);
+      if (f) acceptFrame(f); else { view.malformed++; hudDirty = true; }
+    } catch (e) {
+      view.malformed++; hudDirty = true;
+    }
+  }
+
+  function sendRate() {
+    if (view.mode !== "live" || !ws || ws.readyState !== WebSocket.OPEN) return;
+    ws.send(JSON.stringify({type: "rate", hz: Number(ui.rate.value)}));
+  }
+
+  function connect() {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    try {
+      ws = new WebSocket(`${scheme}://${location.host}/ws`);
+    } catch (e) {
+      errors.push("cannot open a connection to the server"); renderNotes(); return;
+    }
+    ws.binaryType = "arraybuffer";
+    ws.onopen = () => { view.connected = true; hudDirty = true; sendRate(); };
+    ws.onmessage = onMessage;
+    ws.onclose = (ev) => {
+      const wasOpen = view.connected;
+      view.connected = false; hudDirty = true;
+      let text = wasOpen && ev.wasClean ? "connection closed" : "lost connection to the server";
+      if (view.mode === "replay" && view.loaded) text += " (the record is loaded and still plays)";
+      else text += " (reload the page to try again)";
+      errors.push(text); renderNotes();
+    };
+  }
+
+  // ---- drawing ------------------------------------------------------------------------
+
+  function resize() {
+    sizeDirty = false;
+    const dpr = window.devicePixelRatio || 1, r = canvas.getBoundingClientRect();
+    const w = Math.max(1, Math.round(r.width * dpr)), h = Math.max(1, Math.round(r.height * dpr));
+    if (w !== canvas.width || h !== canvas.height) { canvas.width = w; canvas.height = h; }
+    bgDirty = true;
+  }
+
+  // Fit the scene's bounds (plus a margin) into the canvas, same scale on both axes, y up.
+  function fit() {
+    const dpr = window.devicePixelRatio || 1, [x0, y0, x1, y1] = view.scene.bounds;
+    const pad = 0.02 * Math.max(x1 - x0, y1 - y0), m = MARGIN_PX * dpr;
+    const bw = x1 - x0 + 2 * pad, bh = y1 - y0 + 2 * pad;
+    const s = Math.max(1e-9, Math.min((canvas.width - 2 * m) / bw, (canvas.height - 2 * m) / bh));
+    geom = {
+      s, dpr,
+      ox: (canvas.width - bw * s) / 2 - (x0 - pad) * s,
+      oy: (canvas.height - bh * s) / 2 + (y1 + pad) * s,
+    };
+  }
+
+  // Adds one polygon ring (points [[x, y], ...], shifted by dx, dy) to the current path.
+  function ring(g, pts, dx, dy, close) {
+    if (!Array.isArray(pts)) return;
+    let first = true;
+    for (const p of pts) {
+      if (!Array.isArray(p) || !Number.isFinite(p[0]) || !Number.isFinite(p[1])) continue;
+      const px = geom.ox + (p[0] + dx) * geom.s, py = geom.oy - (p[1] + dy) * geom.s;
+      if (first) { g.moveTo(px, py); first = false; } else g.lineTo(px, py);
+    }
+    if (close && !first) g.closePath();
+  }
+
+  function drawArrows(g, arrows) {
+    const {s, ox, oy, dpr} = geom;
+    g.beginPath();
+    for (const a of arrows) {
+      if (!Array.isArray(a) || !a.slice(0, 4).every(Number.isFinite)) continue;
+      const x = ox + a[0] * s, y = oy - a[1] * s, dx = a[2] * s, dy = -a[3] * s; // tail at (x, y)
+      const len = Math.hypot(dx, dy);
+      if (len < 1) continue;
+      const ux = dx / len, uy = dy / len, head = Math.min(Math.max(0.3 * len, 2 * dpr), 6 * dpr);
+      const tx = x + dx, ty = y + dy;
+      g.moveTo(x, y); g.lineTo(tx, ty);
+      g.moveTo(tx - head * (ux - 0.5 * uy), ty - head * (uy + 0.5 * ux));
+      g.lineTo(tx, ty);
+      g.lineTo(tx - head * (ux + 0.5 * uy), ty - head * (uy - 0.5 * ux));
+    }
+    g.strokeStyle = ARROW; g.lineWidth = dpr; g.stroke();
+  }
+
+  function buildBackground() {
+    bgDirty = false; redraw = true;
+    bg.width = canvas.width; bg.height = canvas.height;
+    const g = bg.getContext("2d"), s = view.scene;
+    g.fillStyle = "#fff"; g.fillRect(0, 0, bg.width, bg.height);
+    if (!s) return;
+    fit();
+    const dpr = geom.dpr;
+    g.lineJoin = "round";
+    if (ui.arrows.checked && Array.isArray(s.arrows)) drawArrows(g, s.arrows);
+    if (Array.isArray(s.band)) {
+      g.beginPath();
+      for (const r of s.band) ring(g, r, 0, 0, true); // exterior and holes: one even-odd path
+      g.fillStyle = BAND_FILL; g.fill("evenodd");
+      g.strokeStyle = BAND_EDGE; g.lineWidth = dpr; g.stroke();
+    }
+    for (const o of Array.isArray(s.obstacles) ? s.obstacles : []) {
+      g.beginPath(); ring(g, o, 0, 0, true);
+      g.fillStyle = OBSTACLE_FILL; g.fill();
+      g.strokeStyle = WALL; g.lineWidth = dpr; g.stroke();
+    }
+    g.beginPath(); ring(g, s.domain, 0, 0, true);
+    g.strokeStyle = WALL; g.lineWidth = 2 * dpr; g.stroke();
+    if (s.curve && Array.isArray(s.curve.points)) {
+      g.beginPath(); ring(g, s.curve.points, 0, 0, !!s.curve.closed);
+      g.setLineDash([2 * dpr, 3 * dpr]);
+      g.strokeStyle = CURVE; g.lineWidth = 1.5 * dpr; g.stroke();
+      g.setLineDash([]);
+    }
+  }
+
+  // The background, then the frame's movers and robots. Robots are batched by state (one
+  // path and one fill per colour) so 1,000s of them cost little.
+  function draw(f) {
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.drawImage(bg, 0, 0);
+    if (!f || !geom) return;
+    const {s, ox, oy, dpr} = geom, movers = Array.isArray(view.scene.movers) ? view.scene.movers : [];
+    for (let k = 0; k < Math.min(f.m, movers.length); k++) {
+      ctx.beginPath(); ring(ctx, movers[k], f.off[2 * k], f.off[2 * k + 1], true);
+      ctx.fillStyle = MOVER_FILL; ctx.fill();
+      ctx.strokeStyle = "#000"; ctx.lineWidth = dpr; ctx.stroke();
+    }
+    const radius = Number.isFinite(view.scene.radius) ? view.scene.radius : 0;
+    const r = Math.max(radius * s, 1.5 * dpr);
+    const {x, y, state, n} = f;
+    for (const st of STATE_ORDER) {
+      ctx.beginPath();
+      let any = false;
+      for (let i = 0; i < n; i++) {
+        if (state[i] !== st) continue;
+        const px = ox + x[i] * s, py = oy - y[i] * s;
+        ctx.moveTo(px + r, py); // no line from the previous circle
+        ctx.arc(px, py, r, 0, TAU);
+        any = true;
+      }
+      if (any) { ctx.fillStyle = STATE_COLOURS[st]; ctx.fill(); }
+    }
+    view.drawnRobots = n; view.tick = f.tick; view.t = f.t;
+  }
+
+  // ---- replay clock -------------------------------------------------------------------
+
+  // The last frame index with time <= t (times are non-decreasing).
+  function frameAt(t) {
+    let lo = 0, hi = times.length - 1;
+    if (t < times[0]) return 0;
+    while (lo < hi) {
+      const mid = (lo + hi + 1) >> 1;
+      if (times[mid] <= t) lo = mid; else hi = mid - 1;
+    }
+    return lo;
+  }
+
+  function advance(now) {
+    if (!view.playing || !frames.length) return;
+    simTime += (Math.min(now - lastWall, 250) / 1000) * speed; // a hidden tab does not jump ahead
+    lastWall = now;
+    const tEnd = times[times.length - 1];
+    if (simTime >= tEnd) {
+      if (!view.loaded) simTime = tEnd;                    // wait for the frames still coming
+      else if (loop && simTime > tEnd) simTime = times[0]; // start over
+      else if (!loop) { simTime = tEnd; pause(); }
+    }
+    view.frameIndex = frameAt(simTime);
+  }
+
+  function play() {
+    if (view.mode === "replay" && frames.length) {
+      const last = frames.length - 1;
+      if (view.loaded && view.frameIndex >= last) view.frameIndex = 0; // at the end: from the start
+      simTime = times[view.frameIndex];
+      lastWall = performance.now();
+    }
+    view.playing = true; updateButton();
+  }
+
+  function pause() { view.playing = false; updateButton(); }
+
+  function showIndex(i) {
+    if (!frames.length) return;
+    pause();
+    view.frameIndex = Math.min(Math.max(0, i), frames.length - 1);
+    simTime = times[view.frameIndex];
+  }
+
+  function updateButton() { ui.play.textContent = view.playing ? "pause" : "play"; }
+
+  // ---- HUD and notes ------------------------------------------------------------------
+
+  const num = (v, digits) => (Number.isFinite(v) ? v.toFixed(digits) : "–");
+
+  function renderHud() {
+    hudDirty = false;
+    const f = shown, st = view.status;
+    $("hud-tick").textContent = f ? String(f.tick) : "–";
+    $("hud-t").textContent = f ? `${num(f.t, 2)} s` : "–";
+    $("hud-band").textContent = f && Number.isFinite(f.inBand) ? `${(100 * f.inBand).toFixed(1)} %` : "–";
+    $("hud-comps").textContent = f && f.components !== NO_COMPONENTS ? String(f.components) : "–";
+    $("hud-tps").textContent = f ? num(f.tps, f.tps < 10 ? 1 : 0) : "–";
+    $("hud-age-row").hidden = !sawAge;
+    $("hud-age").textContent = f && Number.isFinite(f.age) ? `${f.age.toFixed(1)} ms` : "–";
+    $("hud-frames").textContent = `${view.framesReceived} (${receivedRate}/s)`;
+    $("hud-fps").textContent = `${view.fps}/s`;
+    $("hud-malformed").textContent = `${view.malformed} in the page, ${view.serverMalformed} at the server`;
+    const state = st ? String(st.state || "?") + (st.message ? `: ${st.message}` : "") : "–";
+    $("hud-server").textContent = (view.connected ? "" : "disconnected; ") + state;
+    if (view.mode === "replay") {
+      const total = Number.isInteger(view.scene.frames) ? view.scene.frames : "?";
+      const end = times.length ? `${num(times[times.length - 1], 2)} s` : "–";
+      ui.time.textContent = `${f ? num(f.t, 2) : "–"} s / ${end}` +
+        (view.loaded ? "" : ` (loading ${frames.length}/${total})`);
+    }
+  }
+
+  function renderNotes() {
+    const notes = (view.scene && Array.isArray(view.scene.notes) ? view.scene.notes : []).concat(errors);
+    ui.notes.hidden = notes.length === 0;
+    ui.notes.textContent = "";
+    const ul = document.createElement("ul");
+    for (const note of notes) {
+      const li = document.createElement("li");
+      li.textContent = String(note); // server text is shown as text, never as HTML
+      ul.append(li);
+    }
+    ui.notes.append(ul);
+  }
+
+  // ---- the loop -----------------------------------------------------------------------
+
+  function tick(now) {
+    requestAnimationFrame(tick);
+    if (sizeDirty) resize();
+    if (bgDirty) buildBackground();
+    let next = null;
+    if (view.mode === "live") {
+      if (view.playing && latest && latest !== shown) next = latest;
+    } else if (view.mode === "replay" && frames.length) {
+      advance(now);
+      if (view.frameIndex !== shownIndex) next = frames[view.frameIndex];
+    }
+    if (next) {
+      draw(next);
+      shown = next; shownIndex = view.frameIndex;
+      view.framesDrawn++;
+      if (view.mode === "replay") ui.slider.value = String(view.frameIndex);
+      hudDirty = true;
+    } else if (redraw) {
+      draw(shown); // the same frame again after a resize: not counted as a draw
+    }
+    redraw = false;
+    if (hudDirty && now - lastHud >= HUD_MS) { lastHud = now; renderHud(); }
+  }
+
+  // Once a second: the rates over the last second, and the live rate request (the server
+  // forgets a request after 5 s).
+  setInterval(() => {
+    view.fps = view.framesDrawn - lastCounts.drawn;
+    receivedRate = view.framesReceived - lastCounts.received;
+    lastCounts = {drawn: view.framesDrawn, received: view.framesReceived};
+    hudDirty = true;
+    sendRate();
+  }, 1000);
+
+  // ---- controls -----------------------------------------------------------------------
+
+  ui.play.addEventListener("click", () => (view.playing ? pause() : play()));
+  ui.rate.addEventListener("change", sendRate);
+  ui.speed.addEventListener("change", () => { speed = Number(ui.speed.value); });
+  ui.slider.addEventListener("input", () => showIndex(Number(ui.slider.value)));
+  ui.arrows.addEventListener("change", () => { bgDirty = true; });
+  ui.events.addEventListener("click", (ev) => {
+    const li = ev.target.closest("li.jump");
+    if (li) showIndex(Number(li.dataset.index));
+  });
+  document.addEventListener("keydown", (ev) => {
+    if (ev.target.closest && ev.target.closest("input, select, button, textarea")) return; // they handle their keys
+    if (ev.key === " ") { ev.preventDefault(); ui.play.click(); }
+    else if (view.mode === "replay" && ev.key === "ArrowLeft") showIndex(view.frameIndex - 1);
+    else if (view.mode === "replay" && ev.key === "ArrowRight") showIndex(view.frameIndex + 1);
+  });
+  window.addEventListener("resize", () => { sizeDirty = true; });
+  if (window.ResizeObserver) new ResizeObserver(() => { sizeDirty = true; }).observe($("stage"));
+
+  // ?speed=S: any positive speed, added to the list when it is not one of its choices.
+  const asked = Number(params.get("speed"));
+  if (params.has("speed") && Number.isFinite(asked) && asked > 0) {
+    if (![...ui.speed.options].some((o) => Number(o.value) === asked)) {
+      ui.speed.add(new Option(`${asked}×`, String(asked)));
+    }
+    ui.speed.value = [...ui.speed.options].find((o) => Number(o.value) === asked).value;
+  }
+  speed = Number(ui.speed.value);
+
+  updateButton();
+  connect();
+  requestAnimationFrame(tick);
+})();

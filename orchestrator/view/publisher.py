@@ -1,0 +1,135 @@
+"""The orchestrator's side of the live view (docs/view.md, "How frames travel").
+
+`ViewPublisher` is a FrameSink: at each recorded tick it looks whether a viewer has asked
+for frames in the last RATE_LEASE_S and whether the next one is due at the largest rate
+asked for; only then does it compute the frame (robot states, in-band fraction,
+components) and put it with congestion control DROP at low priority, so a viewer costs
+the physics next to nothing and can never make it wait. It answers the scene on its
+queryable and says on `view/status` when the run starts and ends.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import zenoh
+
+from fluidswarm.common import wire
+from fluidswarm.common.scenario import Scenario
+from fluidswarm.orchestrator.lab.metrics import COMPONENT_RADIUS_H, components, in_band
+from fluidswarm.orchestrator.lab.states import DEAD, FROZEN, IN_BAND, OFF_BAND
+from fluidswarm.orchestrator.sim.movers import MoverPath
+from fluidswarm.orchestrator.view.frame import Frame, decode_rate, encode_frame
+from fluidswarm.orchestrator.view.scene import mover_offsets
+
+if TYPE_CHECKING:
+    from fluidswarm.orchestrator.sim.engine import Engine
+
+RATE_LEASE_S = 5.0
+"""A rate request holds this long; a viewer repeats it every second."""
+PUT = {"congestion_control": zenoh.CongestionControl.DROP, "priority": zenoh.Priority.DATA_LOW}
+
+
+def encode_status(state: str, message: str = "") -> bytes:
+    return wire.encode({"state": state, "message": message})
+
+
+class ViewPublisher:
+    """Frames of `engine`'s run on `session`, for whoever asks (a FrameSink)."""
+
+    def __init__(
+        self, session: zenoh.Session, scn: Scenario, scene: dict[str, Any], engine: Engine
+    ) -> None:
+        self.session, self.scn, self.engine = session, scn, engine
+        self.run = scn.name
+        self._scene = json.dumps(scene).encode()
+        self._asked: dict[float, float] = {}  # Hz -> monotonic time the request ends
+        self._lock = threading.Lock()
+        self._due = 0.0
+        self._last: tuple[int, float] | None = None  # tick, monotonic time of the last frame
+        self._ages: np.ndarray | None = None
+        self.rate_requests = wire.MessageCounts()
+        self.published = 0
+        self._movers = [MoverPath(m) for m in scn.domain.movers]
+        self._queryable = session.declare_queryable(
+            wire.view_key(self.run, "scene"), self._answer_scene
+        )
+        self._rates = session.declare_subscriber(wire.view_key(self.run, "rate"), self._rate)
+        self._frames = session.declare_publisher(wire.view_key(self.run, "frame"), **PUT)
+        self.status("running")
+
+    def _answer_scene(self, query: zenoh.Query) -> None:
+        query.reply(wire.view_key(self.run, "scene"), self._scene)
+
+    def _rate(self, sample: zenoh.Sample) -> None:
+        hz = self.rate_requests.take(decode_rate, bytes(sample.payload))
+        if hz is not None:
+            with self._lock:
+                self._asked[hz] = time.monotonic() + RATE_LEASE_S
+
+    def rate(self, now: float) -> float:
+        """The largest rate a viewer asks for now (Hz; 0: nobody is watching)."""
+        with self._lock:
+            self._asked = {hz: end for hz, end in self._asked.items() if end > now}
+            return max(self._asked, default=0.0)
+
+    def status(self, state: str, message: str = "") -> None:
+        self.session.put(wire.view_key(self.run, "status"), encode_status(state, message), **PUT)
+
+    def append(self, tick: int, t: float, x: np.ndarray, v: np.ndarray, rho: np.ndarray) -> None:
+        now = time.monotonic()
+        if now < self._due:
+            return
+        hz = self.rate(now)
+        if hz == 0.0:
+            self._due = now + 0.2  # look again soon, not on every tick
+            return
+        self._due = now + 1.0 / hz
+        self._frames.put(encode_frame(self.frame(tick, t, x, now)))
+        self.published += 1
+
+    def frame(self, tick: int, t: float, x: np.ndarray, now: float) -> Frame:
+        scn, engine = self.scn, self.engine
+        state = np.where(in_band(scn, x), IN_BAND, OFF_BAND).astype(np.uint8)
+        if not engine.schedule.empty:
+            state[engine.schedule.frozen_at(tick, len(x))] = FROZEN
+        state[~engine.alive] = DEAD
+        count, _ = components(x, COMPONENT_RADIUS_H * scn.sph.h)
+        tps = None
+        if self._last is not None and now > self._last[1]:
+            tps = (tick - self._last[0]) / (now - self._last[1])
+        self._last = (tick, now)
+        return Frame(
+            tick=tick, t=t, x=x, state=state, movers=mover_offsets(self._movers, t),
+            components=count, in_band=_alive_fraction(state == IN_BAND, engine.alive),
+            ticks_per_second=tps, control_age_ms=self._control_age(),
+        )  # fmt: skip
+
+    def _control_age(self) -> float | None:
+        """Real time: p95 of the controls' ages held since the previous frame (ms)."""
+        robots = self.engine.robots
+        ages = getattr(robots, "ages", None)
+        if ages is None:
+            return None
+        fresh = ages - self._ages if self._ages is not None else ages.copy()
+        self._ages = ages.copy()
+        total = int(fresh.sum())
+        if total == 0:
+            return None
+        p95 = int(np.searchsorted(np.cumsum(fresh), 0.95 * total))
+        return p95 * robots.tick_s * 1e3
+
+    def close(self, message: str = "run over") -> None:
+        """Say the run ended, and let go of the keys."""
+        self.status("ended", message)
+        for entity in (self._frames, self._rates, self._queryable):
+            entity.undeclare()
+
+
+def _alive_fraction(mask: np.ndarray, alive: np.ndarray) -> float | None:
+    """The fraction of the robots alive for which `mask` holds (None: none alive)."""
+    return float(mask[alive].mean()) if alive.any() else None

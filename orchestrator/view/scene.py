@@ -1,0 +1,75 @@
+"""What a view draws once: the domain, obstacles, band, curve, field arrows and movers'
+shapes, as the JSON of docs/view.md ("Scene"). World frame, metres."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import shapely
+
+from fluidswarm.common.geometry import band_polygon, pattern_curve
+from fluidswarm.common.scenario import Scenario
+from fluidswarm.orchestrator.lab.figures import ROBOT_RADIUS_H, DirectionField, describe
+from fluidswarm.orchestrator.lab.figures import field_arrows as arrow_grid
+from fluidswarm.orchestrator.lab.metrics import COMPONENT_RADIUS_H
+from fluidswarm.orchestrator.lab.states import NAMES
+from fluidswarm.orchestrator.sim.movers import MoverPath
+
+
+def _points(xy: Any) -> list[list[float]]:
+    return np.asarray(xy, dtype=float).round(6).tolist()
+
+
+def _rings(geom: shapely.Geometry) -> list[list[list[float]]]:
+    """Every ring (exteriors and holes) of a polygon or multipolygon."""
+    rings = []
+    for g in getattr(geom, "geoms", [geom]):
+        if g.is_empty:
+            continue
+        rings.append(_points(g.exterior.coords))
+        rings += [_points(r.coords) for r in g.interiors]
+    return rings
+
+
+def build_scene(
+    scn: Scenario,
+    mode: str,
+    field: DirectionField | None = None,
+    frames: int | None = None,
+    notes: list[str] | None = None,
+) -> dict[str, Any]:
+    """The scene of a run of `scn`; mode "live" or "replay" (then `frames`, how many
+    frames the page will get); arrows where `field` is given."""
+    outer = np.asarray(scn.domain.outer, dtype=float)
+    curve, closed = pattern_curve(scn)
+    arrows: list[list[float]] = []
+    if field is not None:
+        p, d = arrow_grid(scn, field)
+        arrows = _points(np.column_stack([p, d])) if len(p) else []
+    h = scn.sph.h
+    return {
+        "type": "scene",
+        "mode": mode,
+        "run": scn.name,
+        "title": describe(scn, scn.swarm.count),
+        "n": scn.swarm.count,
+        "dt": scn.time.dt,
+        "bounds": [*outer.min(axis=0).tolist(), *outer.max(axis=0).tolist()],
+        "domain": _points(outer),
+        "obstacles": [_points(o) for o in scn.domain.obstacles],
+        "band": _rings(band_polygon(scn)),
+        "curve": {"points": _points(curve), "closed": bool(closed)},
+        "arrows": arrows,
+        "movers": [_points(MoverPath(m).polygon) for m in scn.domain.movers],
+        "radius": max(scn.swarm.radius, ROBOT_RADIUS_H * h),
+        "comm_range": COMPONENT_RADIUS_H * h,
+        "states": list(NAMES),
+        "frames": frames,
+        "notes": list(notes or []),
+    }
+
+
+def mover_offsets(paths: list[MoverPath], t: float) -> np.ndarray:
+    """(m, 2) reference points of the movers at t (s)."""
+    return np.array([p.offset(t) for p in paths], dtype=float).reshape(len(paths), 2)

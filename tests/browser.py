@@ -1,0 +1,59 @@
+"""A headless chromium driven by selenium, for the view's browser tests and benchmark:
+Debian's chromium and chromedriver, a fresh profile, nothing that reaches the network."""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+FLAGS = (
+    "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--window-size=1280,900",
+)  # fmt: skip
+
+
+@contextlib.contextmanager
+def chromium() -> Iterator[Any]:
+    """A selenium WebDriver of a fresh headless chromium; quit (and its profile deleted)
+    on leaving."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    profile = tempfile.mkdtemp(prefix="fluidswarm-chromium-")
+    options = webdriver.ChromeOptions()
+    options.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
+    for flag in (*FLAGS, f"--user-data-dir={profile}"):
+        options.add_argument(flag)
+    service = Service(executable_path=shutil.which("chromedriver") or "/usr/bin/chromedriver")
+    driver = webdriver.Chrome(service=service, options=options)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def view_state(driver: Any) -> dict[str, Any]:
+    """The page's window.fluidswarmView (docs/view.md), without its scene."""
+    return driver.execute_script(
+        "const v = window.fluidswarmView; if (!v) return null;"
+        "const {scene, ...rest} = v; return rest;"
+    )
+
+
+def wait_for(driver: Any, ok: Callable[[dict[str, Any]], bool], timeout: float) -> dict[str, Any]:
+    """The page's state once ok(state) holds; AssertionError with the last state if it
+    does not within `timeout` seconds."""
+    end = time.monotonic() + timeout
+    state: dict[str, Any] | None = None
+    while time.monotonic() < end:
+        state = view_state(driver)
+        if state is not None and ok(state):
+            return state
+        time.sleep(0.1)
+    raise AssertionError(f"the page did not get there in {timeout:g} s: {state}")

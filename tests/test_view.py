@@ -1,0 +1,242 @@
+"""The live view's server side (docs/view.md), without a browser: the frame layout and
+its strict decoding, the page and the WebSocket, a live run's frames (with the view
+attached the trajectory keeps its bits), a record replayed, and bad input: malformed
+frames counted and skipped, a slow tab losing frames, a damaged record said, a run that
+is not there named within 5 s. tests/test_view_browser.py drives the page itself."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from loopback import free_endpoint
+from websockets.asyncio.client import connect
+
+from fluidswarm.common import wire, zenohconf
+from fluidswarm.common.errors import RecordError
+from fluidswarm.common.scenario import load_scenario
+from fluidswarm.common.wire import MalformedMessage
+from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.sim.engine import Frames, Tee
+from fluidswarm.orchestrator.sim.inproc import inproc_engine
+from fluidswarm.orchestrator.view import frame as vf
+from fluidswarm.orchestrator.view.live import attached
+from fluidswarm.orchestrator.view.server import Tab, ViewServer
+from fluidswarm.orchestrator.view.sources import RecordSource
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
+SMALL = ["swarm.count=20", "swarm.start.rows=5", "swarm.start.cols=4", "time.duration=2"]
+KILL = 'faults=[{kind="kill", at=1.0, robots=[3, 7]}]'
+
+
+def a_frame(n: int = 5, m: int = 1) -> vf.Frame:
+    rng = np.random.default_rng(1)
+    return vf.Frame(
+        tick=42, t=0.42, x=rng.normal(size=(n, 2)), state=np.arange(n, dtype=np.uint8) % 4,
+        movers=np.ones((m, 2)), components=3, in_band=0.5, ticks_per_second=12.5,
+    )  # fmt: skip
+
+
+def test_a_frame_goes_through_its_bytes_and_back() -> None:
+    f = a_frame()
+    payload = vf.encode_frame(f)
+    assert len(payload) == vf.frame_bytes(5, 1) == 36 + 9 * 5 + 8
+    g = vf.decode_frame(payload, 5)
+    assert (g.tick, g.t, g.components, g.in_band, g.ticks_per_second) == (42, 0.42, 3, 0.5, 12.5)
+    assert g.control_age_ms is None  # NaN on the wire: not real time
+    assert np.array_equal(g.x, f.x.astype(np.float32)) and np.array_equal(g.state, f.state)
+    assert np.array_equal(g.movers, f.movers)
+
+
+def _bad_frames() -> dict[str, bytes]:
+    good = vf.encode_frame(a_frame())
+    head = bytearray(good)
+    nan_x = bytearray(good)
+    nan_x[36:40] = np.float32(np.nan).tobytes()
+    bad_state = bytearray(good)
+    bad_state[-1] = 4
+    head[0:4] = b"XSV1"
+    return {
+        "short": good[:20],
+        "long": good + b"\0",
+        "truncated": good[:-1],
+        "magic": bytes(head),
+        "not finite": bytes(nan_x),
+        "state": bytes(bad_state),
+        "robots": vf.encode_frame(a_frame(n=6)),
+    }
+
+
+@pytest.mark.parametrize("kind", list(_bad_frames()))
+def test_a_malformed_frame_is_refused_with_a_reason(kind: str) -> None:
+    with pytest.raises(MalformedMessage) as err:
+        vf.decode_frame(_bad_frames()[kind], 5)
+    assert str(err.value)
+
+
+def test_rate_requests_are_checked_and_clipped() -> None:
+    assert vf.decode_rate(vf.encode_rate(10)) == 10.0
+    assert vf.decode_rate(vf.encode_rate(1000)) == vf.MAX_HZ
+    for bad in (wire.encode({"hz": True}), wire.encode({"hz": -1.0}), b"\xc1", b""):
+        with pytest.raises(MalformedMessage):
+            vf.decode_rate(bad)
+
+
+class FakeSocket:
+    def __init__(self) -> None:
+        self.sent: list[bytes | str] = []
+
+    async def send(self, message: bytes | str) -> None:
+        self.sent.append(message)
+
+
+def test_a_slow_tab_loses_frames_and_keeps_every_status() -> None:
+    async def go() -> FakeSocket:
+        ws = FakeSocket()
+        tab = Tab(ws)  # type: ignore[arg-type]
+        for k in range(5):  # five frames before the tab's pump runs: only the newest goes
+            tab.offer(bytes([k]))
+        tab.say({"type": "status", "state": "running"})
+        tab.hear('{"type": "rate", "hz": 25}')
+        tab.hear("not json")
+        pump = asyncio.create_task(tab.pump())
+        await asyncio.sleep(0.05)
+        pump.cancel()
+        assert (tab.dropped, tab.hz, tab.malformed) == (4, 25.0, 1)
+        return ws
+
+    sent = asyncio.run(go()).sent
+    assert sent == ['{"type": "status", "state": "running"}', bytes([4])]
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("record")
+    argv = ["run", str(SCENARIO), "--out", str(out), "--quiet", "--record-every", "5"]
+    assert cli.main(argv + [a for s in (*SMALL, KILL) for a in ("--set", s)]) == 0
+    return out
+
+
+async def _receive(url: str, until: float, stop_after: int | None = None) -> list[bytes | str]:
+    got: list[bytes | str] = []
+    async with connect(url) as ws:
+        await ws.send(json.dumps({"type": "rate", "hz": 30}))
+        while time.monotonic() < until and (stop_after is None or len(got) < stop_after):
+            try:
+                got.append(await asyncio.wait_for(ws.recv(), until - time.monotonic()))
+            except (TimeoutError, Exception):
+                break
+    return got
+
+
+def test_a_record_replays_every_frame_with_the_states_of_the_figures(record: Path) -> None:
+    server = ViewServer(RecordSource(record), port=0)
+    url = server.start()
+    try:
+        assert server.host == "127.0.0.1"  # loopback unless --host
+        page = urllib.request.urlopen(url, timeout=10).read().decode()
+        assert "view.js" in page
+        assert b"WebSocket" in urllib.request.urlopen(url + "view.js", timeout=10).read()
+        with pytest.raises(urllib.error.HTTPError) as missing:
+            urllib.request.urlopen(url + "nothing", timeout=10)
+        assert missing.value.code == 404
+        got = asyncio.run(_receive(url.replace("http", "ws") + "ws", time.monotonic() + 30, 43))
+    finally:
+        server.stop()
+    scene = json.loads(got[0])
+    traj = load_trajectory(record)
+    assert (scene["type"], scene["mode"], scene["n"], scene["frames"]) == (
+        "scene", "replay", 20, len(traj["t"]),
+    )  # fmt: skip
+    frames = [vf.decode_frame(b, 20) for b in got[1:-1]]
+    assert [f.tick for f in frames] == traj["tick"].tolist()
+    assert np.array_equal(frames[-1].x, traj["x"][-1].astype(np.float32))
+    assert frames[0].state[3] != 2 and frames[-1].state[3] == 2 == frames[-1].state[7]  # killed
+    assert json.loads(got[-1])["state"] == "loaded"
+
+
+def test_a_damaged_record_says_what_is_missing_and_shows_what_it_can(
+    record: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(RecordError, match=r"scenario\.toml is missing"):
+        RecordSource(tmp_path)
+    damaged = tmp_path / "damaged"
+    damaged.mkdir()
+    for name in ("scenario.toml", "status.json"):
+        (damaged / name).write_bytes((record / name).read_bytes())
+    (damaged / "trajectory.npz").write_bytes((record / "trajectory.npz").read_bytes()[:300])
+    source = RecordSource(damaged)
+    notes = " ".join(source.scene["notes"])
+    assert "trajectory could not be read" in notes and "ledger.json is missing" in notes
+    assert source.frames == [] and source.scene["n"] == 20 and source.scene["domain"]
+
+
+def test_a_live_run_streams_frames_and_keeps_its_bits() -> None:
+    """The in-process engine with a viewer attached asking 30 frames/s: the frames come,
+    a malformed one put on the frame key is counted and never reaches the tab, the run
+    says it ended; the trajectory is that of the run without a view, bit for bit."""
+    scn = load_scenario(SCENARIO, {"swarm.count": 20, "swarm.start.rows": 5,
+                                   "swarm.start.cols": 4, "time.duration": 6})  # fmt: skip
+    from fluidswarm.fieldsvc.field import Field
+
+    field = Field.from_scenario(scn)
+    plain, alone = Frames(every=10), inproc_engine(scn, field)
+    for _ in range(6):  # the same run() calls as below, so the same frames are kept
+        alone.run(ticks=100, sink=plain)
+
+    viewed = Frames(every=10)
+    engine = inproc_engine(scn, field)
+    got: list[bytes | str] = []
+    with attached(engine, scn, field, "127.0.0.1", 0, log=lambda line: None) as (publisher, srv):
+        url = f"ws://127.0.0.1:{srv.port}/ws"
+        client = threading.Thread(
+            target=lambda: got.extend(asyncio.run(_receive(url, time.monotonic() + 60)))
+        )
+        client.start()
+        while publisher.rate(time.monotonic()) == 0.0:  # the tab's first request came
+            time.sleep(0.02)
+        publisher.session.put(wire.view_key(scn.name, "frame"), b"FSV1 not a frame")
+        for _ in range(6):
+            engine.run(ticks=100, sink=Tee(viewed, publisher))
+            time.sleep(0.05)  # let frames out at the asked rate
+    client.join(timeout=60)
+    assert np.array_equal(viewed.arrays(0.01)["x"], plain.arrays(0.01)["x"])
+    frames = [vf.decode_frame(m, 20) for m in got if isinstance(m, bytes)]
+    statuses = [json.loads(m) for m in got[1:] if isinstance(m, str)]
+    assert len(frames) >= 5 and all(f.x.shape == (20, 2) for f in frames)
+    ticks = [f.tick for f in frames]
+    assert ticks == sorted(ticks) and ticks[-1] > ticks[0]
+    assert all(f.components is not None and 0 <= f.in_band <= 1 for f in frames)
+    assert max(s["malformed"] for s in statuses) == 1
+    assert statuses[-1]["state"] == "ended"
+
+
+def test_attaching_to_a_run_that_is_not_there_says_so_within_5_s(capsys) -> None:
+    endpoint = free_endpoint()
+    router = zenoh.open(zenohconf.router_config([endpoint]))
+    try:
+        start = time.monotonic()
+        code = cli.main(["view", "--connect", endpoint, "--run", "nobody", "--port", "0"])
+        took = time.monotonic() - start
+    finally:
+        router.close()
+    assert code == 1
+    assert f"no run nobody at {endpoint}" in capsys.readouterr().err
+    assert took < 6.5
+
+
+def test_view_arguments_are_checked(capsys) -> None:
+    assert cli.main(["view"]) == 2
+    assert "give a RECORD" in capsys.readouterr().err
+    assert cli.main(["view", "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert "--connect needs --run" in capsys.readouterr().err
