@@ -81,10 +81,11 @@ def keep_off_walls(
     reach: float,
     shift: np.ndarray | None = None,
     wall_v: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Robots that moved x0 -> x1 (M, 2) with velocity v (M, 2), each at least `reach`
-    (m) from every wall at x0: their positions and velocities after the walls, and which
-    of them touched one (M,) bool. `shift` (2,), m: the walls moved by it in this step
+    (m) from every wall at x0: their positions and velocities after the walls, which
+    of them touched one (M,) bool, and the distance (M,) from each new position to the
+    walls (m), as Walls.closest. `shift` (2,), m: the walls moved by it in this step
     (a mover, at its new place in `walls`) with velocity wall_v (2,), m/s: the robot's
     motion relative to them is x0 + shift -> x1, and a robot they hit takes their
     normal velocity."""
@@ -132,7 +133,7 @@ def keep_off_walls(
         vn -= (normal * wall_v).sum(axis=1)  # relative to the moving wall
     into = touched & (vn < 0.0)
     v[into] -= vn[into, None] * normal[into]
-    return x, v, touched
+    return x, v, touched, dist
 
 
 def separate(

@@ -160,16 +160,18 @@ class World:
         self.outer = Polygon(scn.domain.outer)
         self.obstacles = [Polygon(o) for o in scn.domain.obstacles]
         n = len(self.x)
-        self.log = CollisionLog(wall_contacts=np.zeros(n, np.int64))
-        self.log.robot_contacts = np.zeros(n, np.int64)
-        self.log.mover_contacts = np.zeros(n, np.int64)
+        self.log = CollisionLog(
+            wall_contacts=np.zeros(n, np.int64),
+            robot_contacts=np.zeros(n, np.int64),
+            mover_contacts=np.zeros(n, np.int64),
+        )
         self._in_obstacle = self._inside_obstacles(self.x)
         self._outside = ~self.outer.contains(self.x)
         scale = max(1.0, float(np.abs(self.outer.a).max()))
         self._slack = 1e-9 * scale  # far above the rounding of distances and of motion
+        self.walls = Walls([scn.domain.outer, *scn.domain.obstacles])
         self._clearance = self._wall_distance(self.x)
         self.radius = scn.swarm.radius
-        self.walls = Walls([scn.domain.outer, *scn.domain.obstacles])
         self.reach = max(self.radius, CONTACT_SKIN_H * scn.sph.h)  # kept off the walls by
         self._watch = self.reach + WATCH_H * scn.sph.h
         self._on_wall = np.zeros(n, bool)
@@ -180,10 +182,7 @@ class World:
 
     def _wall_distance(self, p: np.ndarray) -> np.ndarray:
         """A lower bound (M,) of each point's distance to every wall and obstacle edge."""
-        d = self.outer.distance(p)
-        for poly in self.obstacles:
-            d = np.minimum(d, poly.distance(p))
-        return d - self._slack
+        return self.walls.closest(p)[0] - self._slack
 
     def _inside_obstacles(self, p: np.ndarray) -> np.ndarray:
         inside = np.zeros(len(p), bool)
@@ -209,12 +208,14 @@ class World:
         near = np.flatnonzero(self._clearance < self._watch)
         on_wall = np.zeros(len(x1), bool)
         if near.size:
-            xn, vn, touched = keep_off_walls(self.walls, x0[near], x1[near], v[near], self.reach)
+            xn, vn, touched, dist = keep_off_walls(
+                self.walls, x0[near], x1[near], v[near], self.reach
+            )
             if touched.any():
                 x1[near], v[near] = xn, vn
                 on_wall[near] = touched
             self._account(near, x0[near], xn)
-            exact = self._wall_distance(xn)
+            exact = dist - self._slack  # _wall_distance(xn), measured by keep_off_walls
             self._clearance[near] = exact
             surface = float(exact.min()) + self._slack - self.radius
             self.log.min_wall_clearance = min(self.log.min_wall_clearance, surface)
@@ -239,18 +240,19 @@ class World:
             if not near.size:
                 continue
             walls = Walls([after])
-            xn, vn, touched = keep_off_walls(
+            xn, vn, touched, dist = keep_off_walls(
                 walls, x0[near], x1[near], v[near], self.reach, shift, shift / self.dt
             )
             inside = np.flatnonzero(Polygon(after).contains(xn))
             if inside.size:  # only if squeezed: take the way out nearest to it
-                dist, foot = walls.closest(xn[inside])
-                out = (foot - xn[inside]) / np.maximum(dist, 1e-300)[:, None]
+                depth, foot = walls.closest(xn[inside])
+                out = (foot - xn[inside]) / np.maximum(depth, 1e-300)[:, None]
                 xn[inside] = foot + self.reach * out
                 touched[inside] = True
+                dist[inside] = walls.closest(xn[inside])[0]
             x1[near], v[near] = xn, vn
             on[near] |= touched
-            gap = float(walls.closest(xn)[0].min()) - self.radius
+            gap = float(dist.min()) - self.radius
             self.log.min_wall_clearance = min(self.log.min_wall_clearance, gap)
         self.log.mover_contacts += on & ~self._on_mover
         self._on_mover = on
