@@ -29,7 +29,7 @@ from typing import Any
 
 from fluidswarm.common import wire
 
-ROLES = ("orchestrator", "fieldsvc", "robot")
+ROLES = ("orchestrator", "fieldsvc", "robot", "viewer")
 """The user names of the users file; each is one subject of the ACL."""
 ROUTER_USER = "router"
 """What a router presents when it links to another (one router per host): the only user
@@ -76,6 +76,8 @@ def acl_rules(run: str, link_interfaces: tuple[str, ...] = ()) -> dict[str, Any]
     control, beacon, join = f"{base}/control/*", f"{base}/beacon/**", f"{base}/join/*"
     hello = f"{base}/hello/*"
     ingress, egress = ["ingress"], ["egress"]
+    frame, status = wire.view_key(run, "frame"), wire.view_key(run, "status")
+    rate, scene = wire.view_key(run, "rate"), wire.view_key(run, "scene")
     rules = [
         # robot: publish hellos, beacons and controls; receive beacons, states and
         # assignments. Never hellos or controls (they carry the slot secrets): no
@@ -107,6 +109,24 @@ def acl_rules(run: str, link_interfaces: tuple[str, ...] = ()) -> dict[str, Any]
         _rule("fieldsvc_queryable", ["declare_queryable"], ingress, [field]),
         _rule("fieldsvc_query", ["query"], egress, [field]),
         _rule("fieldsvc_reply", ["reply"], ingress, [field]),
+        # the live view (docs/view.md): the orchestrator publishes frames and its status
+        # and answers the scene; a viewer asks for the scene, frames at a rate, and
+        # receives them. A viewer sees positions and states only (what the page shows),
+        # never a state message, a control or a secret.
+        _rule("orch_view_put", ["put"], ingress, [frame, status]),
+        _rule("orch_view_receive", ["put"], egress, [rate]),
+        _rule("orch_view_subscribe", ["declare_subscriber"], ingress, [rate]),
+        _rule("orch_view_sub_info", ["declare_subscriber"], egress, [frame, status]),
+        _rule("orch_view_queryable", ["declare_queryable"], ingress, [scene]),
+        _rule("orch_view_query", ["query"], egress, [scene]),
+        _rule("orch_view_reply", ["reply"], ingress, [scene]),
+        _rule("viewer_put", ["put"], ingress, [rate]),
+        _rule("viewer_receive", ["put"], egress, [frame, status]),
+        _rule("viewer_subscribe", ["declare_subscriber"], ingress, [frame, status]),
+        _rule("viewer_sub_info", ["declare_subscriber"], egress, [rate]),
+        _rule("viewer_ask", ["query"], ingress, [scene]),
+        _rule("viewer_answer_back", ["reply"], egress, [scene]),
+        _rule("viewer_queryable_info", ["declare_queryable"], egress, [scene]),
     ]
     grants = {
         "robot": [
@@ -129,8 +149,24 @@ def acl_rules(run: str, link_interfaces: tuple[str, ...] = ()) -> dict[str, Any]
             "field_ask",
             "field_answer_back",
             "field_queryable_info",
+            "orch_view_put",
+            "orch_view_receive",
+            "orch_view_subscribe",
+            "orch_view_sub_info",
+            "orch_view_queryable",
+            "orch_view_query",
+            "orch_view_reply",
         ],
         "fieldsvc": ["fieldsvc_queryable", "fieldsvc_query", "fieldsvc_reply"],
+        "viewer": [
+            "viewer_put",
+            "viewer_receive",
+            "viewer_subscribe",
+            "viewer_sub_info",
+            "viewer_ask",
+            "viewer_answer_back",
+            "viewer_queryable_info",
+        ],
     }
     rules.append(_rule("router_link", LINK_MESSAGES, ["ingress", "egress"], [f"{base}/**"]))
     subjects = [{"id": role, "usernames": [role]} for role in ROLES]

@@ -7,6 +7,7 @@
 #                         `fluidswarm router --users DIR/users.txt --acl RUN`
 # DIR/<role>.env          FLUIDSWARM_USER / FLUIDSWARM_PASSWORD for that role's
 #                         containers (compose `env_file:`), roles: orchestrator fieldsvc robot,
+#                         viewer (`fluidswarm view --connect`, `fluidswarm deploy --view`),
 #                         and router (what a linked router presents to the one it links to,
 #                         docker/compose.two-routers.yaml; no ACL grants it anything else)
 #
@@ -30,11 +31,11 @@ umask 077
 tmp="$users.tmp.$$"
 trap 'rm -f "$tmp"' EXIT
 : >"$tmp"
-for role in orchestrator fieldsvc robot router; do
+for role in orchestrator fieldsvc robot viewer router; do
     password=$(od -An -N16 -tx1 /dev/urandom | tr -d ' \n')
     printf '%s:%s\n' "$role" "$password" >>"$tmp"
     printf 'FLUIDSWARM_USER=%s\nFLUIDSWARM_PASSWORD=%s\n' "$role" "$password" >"$dir/$role.env"
 done
 mv "$tmp" "$users"
 trap - EXIT
-echo "wrote $users and $dir/{orchestrator,fieldsvc,robot,router}.env"
+echo "wrote $users and $dir/{orchestrator,fieldsvc,robot,viewer,router}.env"

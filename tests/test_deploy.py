@@ -4,7 +4,8 @@ project is left; Ctrl-C mid-run also leaves nothing and keeps a partial record. 
 stack runs its router with per-deploy credentials and the run's ACL: a client without
 them is refused. A robot container killed mid-run is noticed (liveliness) and the run
 completes; so does a run whose router is restarted mid-run. Two routers linked
-router-to-router with 20 robot containers split between them converge; the impairment
+router-to-router with 20 robot containers split between them keep the in-process bits;
+a real-time stack is watched live through its published router (--view); the impairment
 override really drops packets inside the robot containers. Deploy works from a wheel
 installed in a fresh virtualenv, run from a folder that is neither the checkout nor the
 installation, and writes into neither.
@@ -24,7 +25,9 @@ are unchanged.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import base64
+import contextlib
 import hashlib
 import importlib.metadata
 import json
@@ -42,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator.commands import run as run_command
@@ -49,6 +54,7 @@ from fluidswarm.orchestrator.deploy import compose, image
 from fluidswarm.orchestrator.deploy.compose import PROJECT_LABEL, leftovers
 from fluidswarm.orchestrator.engines import TIMINGS, spec_from_args
 from fluidswarm.orchestrator.lab.record import load_trajectory
+from fluidswarm.orchestrator.view.frame import decode_frame
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -60,6 +66,9 @@ FIG3_20 = [
     "swarm.start.origin=[1.12,17.56]",
     "time.duration=40",
 ]
+FIG3_20_SHORT = [*FIG3_20[:-1], "time.duration=12"]
+"""The same 20 robots for 1,200 ticks: across two routers, the bits of the in-process run
+are the claim (that run converges: the single-router test checks it on 4,000 ticks)."""
 ROBOTS = 20
 DEPLOY_TIMEOUT_S = 1500
 
@@ -185,6 +194,18 @@ class Deploying:
             self.proc.wait()
 
 
+async def watch(url: str, seconds: float) -> list[bytes | str]:
+    """What a tab of the live view at `url` gets in `seconds` (or until it is closed)."""
+    got: list[bytes | str] = []
+    end = time.monotonic() + seconds
+    async with connect(url) as ws:
+        await ws.send(json.dumps({"type": "rate", "hz": 10}))
+        with contextlib.suppress(TimeoutError, ConnectionClosed):
+            while (left := end - time.monotonic()) > 0:
+                got.append(await asyncio.wait_for(ws.recv(), left))
+    return got
+
+
 def containers(project: str, service: str) -> list[str]:
     """Ids of the running containers of one service of the compose project."""
     argv = ["docker", "ps", "-q", "--filter", f"label={PROJECT_LABEL}={project}"]
@@ -231,8 +252,8 @@ def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Pa
     assert_same_as_inproc(out, tmp_path / "inproc")
 
 
-def assert_same_as_inproc(out: Path, ref: Path) -> None:
-    """Lock-step over containers gives the in-process trajectory of FIG3_20, bit for bit."""
+def assert_same_as_inproc(out: Path, ref: Path, overrides: list[str] = FIG3_20) -> None:
+    """Lock-step over containers gives the in-process trajectory, bit for bit."""
     argv = [
         sys.executable,
         "-m",
@@ -242,7 +263,7 @@ def assert_same_as_inproc(out: Path, ref: Path) -> None:
         "--out",
         str(ref),
     ]
-    argv += ["--quiet", *[a for s in [f"swarm.count={ROBOTS}", *FIG3_20] for a in ("--set", s)]]
+    argv += ["--quiet", *[a for s in [f"swarm.count={ROBOTS}", *overrides] for a in ("--set", s)]]
     subprocess.run(argv, check=True, timeout=600)
     a, b = load_trajectory(out), load_trajectory(ref)
     assert a["complete"] and a["x"].shape == b["x"].shape
@@ -347,10 +368,10 @@ def test_router_restart_mid_run_is_survived(tmp_path: Path) -> None:
 
 
 @docker_tier
-def test_two_linked_routers_with_20_robot_containers_converge(tmp_path: Path) -> None:
+def test_two_linked_routers_with_20_robot_containers_keep_the_bits(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
     done = subprocess.run(
-        [*deploy_argv(out, ROBOTS, FIG3_20), "--routers", "2"],
+        [*deploy_argv(out, ROBOTS, FIG3_20_SHORT), "--routers", "2"],
         capture_output=True,
         text=True,
         timeout=DEPLOY_TIMEOUT_S,
@@ -362,12 +383,11 @@ def test_two_linked_routers_with_20_robot_containers_converge(tmp_path: Path) ->
     metrics, status, ledger = record(out)
     assert status["state"] == "complete"
     assert metrics["n_robots"] == ROBOTS
-    assert metrics["in_band_fraction"] >= 0.9
     assert metrics["obstacle_penetrations"] == 0
     assert ledger["faults"]["totals"]["alive_at_end"] == ROBOTS
     assert ledger["messages"]["deadline_misses"] == 0
     assert sum(ledger["messages"]["robots_late_beacons"]) == 0  # ordering held across the link
-    assert_same_as_inproc(out, tmp_path / "inproc")
+    assert_same_as_inproc(out, tmp_path / "inproc", FIG3_20_SHORT)
 
 
 @docker_tier
@@ -403,11 +423,23 @@ def test_realtime_mode_runs_the_containers_on_the_wall_clock(tmp_path: Path) -> 
     own loops; the physics keeps its schedule at time scale 0.5 (10 s in ~20 s)."""
     out = tmp_path / "deploy"
     argv = deploy_argv(out, 6, ["swarm.start.rows=2", "swarm.start.cols=3", "time.duration=10"])
-    argv += ["--mode", "realtime", "--time-scale", "0.5"]
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=DEPLOY_TIMEOUT_S)
-    output = done.stdout + done.stderr
+    argv += ["--mode", "realtime", "--time-scale", "0.5", "--view", "0"]
+    run = Deploying(argv)
+    try:
+        url = run.wait_for(r"deploy: view on (http://127\.0\.0\.1:\d+/) \(loopback only").group(1)
+        got = asyncio.run(watch(url.replace("http", "ws") + "ws", seconds=30))
+        code = run.finish()
+    finally:
+        run.kill()
+    output = run.output
     assert_nothing_left(project_of(output))
-    assert done.returncode == 0, output
+    assert code == 0, output
+    # The live view through the published router, as the viewer role: the scene, and
+    # frames of the 6 robots with the real-time control age.
+    scene = json.loads(got[0])
+    assert scene["mode"] == "live" and scene["n"] == 6
+    frames = [decode_frame(m, 6) for m in got if isinstance(m, bytes)]
+    assert frames and any(f.control_age_ms is not None for f in frames), got[:3]
     metrics, status, ledger = record(out)
     assert status["state"] == "complete"
     assert "realtime: time scale 0.5" in output

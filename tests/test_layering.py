@@ -35,7 +35,11 @@ FORBIDDEN = {
     "orchestrator": set(),
 }
 # Inside orchestrator: subpackage -> subpackages it must not import.
-ROOMS = {"sim": {"emulation", "lab", "deploy", "commands"}, "lab": {"emulation", "deploy"}}
+ROOMS = {
+    "sim": {"emulation", "lab", "deploy", "commands", "view"},
+    "lab": {"emulation", "deploy", "view"},
+    "view": {"emulation", "deploy", "commands"},
+}
 
 
 def module_name(path: Path) -> str:

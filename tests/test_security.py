@@ -309,6 +309,63 @@ def test_a_robot_cannot_answer_field_queries_but_the_field_service_can(router: R
 
 
 @pytest.mark.processes
+def test_a_viewer_gets_frames_and_the_scene_and_nothing_else(router: Router) -> None:
+    """The live view's keys (docs/view.md): the viewer's rate reaches the orchestrator, the
+    orchestrator's frames and scene reach the viewer; a robot sees no frame and cannot
+    forge one; a viewer cannot forge a frame, nor hear a state or a control."""
+    frame, rate = wire.view_key(RUN, "frame"), wire.view_key(RUN, "rate")
+    with ExitStack() as stack:
+        orch = router.open(stack, "orchestrator")
+        viewer = router.open(stack, "viewer")
+        robot = router.open(stack, "robot")
+        forger = router.open(stack, "viewer")  # another viewer (a session hears its own puts)
+        fifo = zenoh.handlers.FifoChannel
+        at_viewer = [
+            viewer.declare_subscriber(k, fifo(256))
+            for k in (frame, wire.state_key(RUN, 1), wire.control_key(RUN, 1))
+        ]
+        at_orch = [orch.declare_subscriber(rate, fifo(256))]
+        at_robot = [robot.declare_subscriber(frame, fifo(256))]
+        orch.declare_queryable(
+            wire.view_key(RUN, "scene"),
+            lambda q: q.reply(wire.view_key(RUN, "scene"), b"scene"),
+            complete=True,
+        )
+        seen = {"viewer": [], "orch": [], "robot": []}  # type: dict[str, list[tuple[str, bytes]]]
+
+        def tick() -> None:
+            orch.put(frame, b"from orchestrator")
+            orch.put(wire.state_key(RUN, 1), b"from orchestrator")
+            robot.put(wire.control_key(RUN, 1), b"from robot")
+            robot.put(frame, b"from robot")
+            forger.put(frame, b"from viewer")
+            viewer.put(rate, b"from viewer")
+            for name, subs in (("viewer", at_viewer), ("orch", at_orch), ("robot", at_robot)):
+                for sub in subs:
+                    drain(sub, seen[name])
+
+        assert until(
+            lambda: (
+                (frame, b"from orchestrator") in seen["viewer"]
+                and (rate, b"from viewer") in seen["orch"]
+            ),
+            tick,
+        ), seen
+        end = time.monotonic() + SETTLE_S
+        while time.monotonic() < end:
+            tick()
+            time.sleep(0.05)
+        assert set(seen["viewer"]) == {(frame, b"from orchestrator")}
+        assert {p for _, p in seen["robot"]} <= {b"from robot"}  # its own, never another's
+        replies = [
+            bytes(r.ok.payload)
+            for r in viewer.get(wire.view_key(RUN, "scene"), timeout=5)
+            if r.ok is not None
+        ]
+        assert replies == [b"scene"]
+
+
+@pytest.mark.processes
 def test_a_robot_joins_with_a_liveliness_token_the_orchestrator_sees(router: Router) -> None:
     with ExitStack() as stack:
         orch = router.open(stack, "orchestrator")
@@ -416,7 +473,7 @@ def test_acl_rules_name_only_the_run_keys_and_deny_by_default() -> None:
 
 def test_users_file_is_private_and_rejects_bad_names(tmp_path: Path) -> None:
     creds = security.make_credentials()
-    assert set(creds) == set(security.ROLES) and len(set(creds.values())) == 3
+    assert set(creds) == set(security.ROLES) and len(set(creds.values())) == len(security.ROLES)
     path = security.write_users_file(tmp_path / "users.txt", creds)
     assert path.stat().st_mode & 0o777 == 0o600
     assert path.read_text().splitlines() == [f"{u}:{p}" for u, p in creds.items()]

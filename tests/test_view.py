@@ -215,7 +215,7 @@ def test_a_live_run_streams_frames_and_keeps_its_bits() -> None:
     statuses = [json.loads(m) for m in got[1:] if isinstance(m, str)]
     assert len(frames) >= 5 and all(f.x.shape == (20, 2) for f in frames)
     ticks = [f.tick for f in frames]
-    assert ticks == sorted(ticks) and ticks[-1] > ticks[0]
+    assert ticks == sorted(ticks) and ticks[-1] == 600  # the last state goes at the end
     assert all(f.components is not None and 0 <= f.in_band <= 1 for f in frames)
     assert max(s["malformed"] for s in statuses) == 1
     assert statuses[-1]["state"] == "ended"

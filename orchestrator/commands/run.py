@@ -132,10 +132,10 @@ def viewed(
     field: Field,
     log: Callable[[str], None],
 ) -> Iterator[FrameSink | None]:
-    """The live view's FrameSink: with --view, served here; an emulation on its own
-    router publishes frames for `fluidswarm view --connect` even without (no cost while
-    nobody asks)."""
-    if args.view is None and not (spec.engine == "processes" and not spec.connect):
+    """The live view's FrameSink: with --view, served here; an emulation publishes frames
+    for `fluidswarm view --connect` and `fluidswarm deploy --view` even without (no cost
+    while nobody asks)."""
+    if args.view is None and spec.engine != "processes":
         yield None
         return
     from fluidswarm.orchestrator.view import live

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fluidswarm.common.errors import EmulationError, RecordError
+from fluidswarm.common.errors import RecordError
 from fluidswarm.orchestrator.view.address import DEFAULT_PORT, LOOPBACK, announce
 
 
@@ -84,21 +84,13 @@ def _replay(args: argparse.Namespace) -> Any:
 
 
 def _attach(args: argparse.Namespace, closers: list[Any]) -> Any:
-    import zenoh
-
-    from fluidswarm.common import wire, zenohconf
-    from fluidswarm.orchestrator.view.sources import SCENE_TIMEOUT_S, LiveSource
+    from fluidswarm.common import wire
+    from fluidswarm.orchestrator.view.remote import open_remote
 
     if not wire.is_key_chunk(args.run):
         raise RecordError(f"--run {args.run!r}: a run name is letters, digits, _ and - only")
-    try:
-        conf = zenohconf.client_config([args.connect], timeout_ms=int(SCENE_TIMEOUT_S * 1000))
-        session = zenoh.open(conf)
-    except (zenoh.ZError, ValueError) as err:
-        raise EmulationError(f"no zenoh router answers at {args.connect}: {err}") from None
-    closers.append(session.close)
-    source = LiveSource(session, args.run, where=args.connect)
-    closers.insert(0, source.close)
+    session, source = open_remote(args.connect, args.run)
+    closers += [source.close, session.close]
     return source
 
 

@@ -35,6 +35,7 @@ import json
 import os
 import secrets
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -53,11 +54,13 @@ from fluidswarm.orchestrator.engines import (
     time_scale,
 )
 from fluidswarm.orchestrator.supervision import ignoring_signals, sigterm_interrupts
+from fluidswarm.orchestrator.view.address import DEFAULT_PORT, LOOPBACK
 
 COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
 TWO_ROUTERS_FILE = DOCKER_DIR / "compose.two-routers.yaml"
 """Override: router_b on a second network, linked to router; robots split between them."""
 IMPAIR_FILE = DOCKER_DIR / "compose.impair.yaml"
+VIEW_FILE = DOCKER_DIR / "compose.view.yaml"
 """Override: iptables packet drop inside every robot container (FS_IMPAIR_LOSS)."""
 ROUTER = "tcp/router:7447"
 """The run's router as its clients reach it: the `router` service of compose.yaml."""
@@ -132,6 +135,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout", type=float, default=3600.0, metavar="S", help="wall seconds for the run"
     )
+    parser.add_argument(
+        "--view", nargs="?", type=int, const=DEFAULT_PORT, metavar="PORT",
+        help=f"show the run in a browser on PORT ({DEFAULT_PORT}; 0: any free port): the "
+        "router is published on this host's loopback and a viewer attaches to it "
+        "(docker/compose.view.yaml, docs/view.md)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--view-host", default=LOOPBACK, metavar="ADDRESS",
+        help=f"--view: the address the page is served on ({LOOPBACK}: this machine only)",
+    )  # fmt: skip
 
 
 def main(args: argparse.Namespace) -> int:
@@ -182,6 +195,17 @@ def deploy(args: argparse.Namespace) -> int:
         if args.impair_loss is not None:
             files.append(IMPAIR_FILE)
             env["FS_IMPAIR_LOSS"] = f"{args.impair_loss:g}"
+        view = None
+        if args.view is not None:
+            from fluidswarm.orchestrator.view.remote import BackgroundView  # zenoh, websockets
+
+            files.append(VIEW_FILE)
+            env["FS_VIEW_ROUTER_PORT"] = str(free_loopback_port())
+            view = BackgroundView(
+                f"tcp/127.0.0.1:{env['FS_VIEW_ROUTER_PORT']}", scn.name, args.view_host,
+                args.view, role_credentials(credentials, "viewer"),
+                lambda line: print(f"deploy: {line}", flush=True),
+            )  # fmt: skip
         stack = Stack(compose, project, env, files)
         with sigterm_interrupts():
             try:
@@ -196,12 +220,16 @@ def deploy(args: argparse.Namespace) -> int:
                 if args.impair_loss is not None:
                     print(f"deploy: robot containers drop packets with p = {args.impair_loss:g}")
                 stack.up(scale)
+                if view is not None:
+                    view.start()
                 code = stack.wait(scn.ticks, args.timeout)
             except KeyboardInterrupt:
                 print("\ndeploy: interrupted: stopping the run", file=sys.stderr)
                 code = 130
             finally:
                 with ignoring_signals():
+                    if view is not None:
+                        view.stop()
                     stack.stop_orchestrator()
                     copied = stack.copy_record(out)
                     stack.down()
@@ -241,6 +269,21 @@ def orchestrator_options(args: argparse.Namespace) -> list[str]:
     if any(" " in o or not o for o in options):
         raise DeployError(f"an orchestrator option has a space, FS_ARGS cannot carry it: {options}")
     return options
+
+
+def free_loopback_port() -> int:
+    """A TCP port of 127.0.0.1 free right now (the published router port of --view)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def role_credentials(directory: Path, role: str) -> tuple[str, str]:
+    """The user and password of `role` in make_credentials' env files."""
+    values = dict(
+        line.split("=", 1) for line in (directory / f"{role}.env").read_text().splitlines() if line
+    )
+    return values["FLUIDSWARM_USER"], values["FLUIDSWARM_PASSWORD"]
 
 
 def make_credentials(directory: Path) -> Path:

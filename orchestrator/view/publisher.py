@@ -50,6 +50,8 @@ class ViewPublisher:
         self._asked: dict[float, float] = {}  # Hz -> monotonic time the request ends
         self._lock = threading.Lock()
         self._due = 0.0
+        self._seen: tuple[int, float, np.ndarray] | None = None  # the newest tick appended
+        self._sent = -1  # and the newest published
         self._last: tuple[int, float] | None = None  # tick, monotonic time of the last frame
         self._ages: np.ndarray | None = None
         self.rate_requests = wire.MessageCounts()
@@ -82,6 +84,7 @@ class ViewPublisher:
 
     def append(self, tick: int, t: float, x: np.ndarray, v: np.ndarray, rho: np.ndarray) -> None:
         now = time.monotonic()
+        self._seen = (tick, t, x)  # the engine's arrays: the newest state until the next tick
         if now < self._due:
             return
         hz = self.rate(now)
@@ -89,7 +92,11 @@ class ViewPublisher:
             self._due = now + 0.2  # look again soon, not on every tick
             return
         self._due = now + 1.0 / hz
+        self._publish(tick, t, x, now)
+
+    def _publish(self, tick: int, t: float, x: np.ndarray, now: float) -> None:
         self._frames.put(encode_frame(self.frame(tick, t, x, now)))
+        self._sent = tick
         self.published += 1
 
     def frame(self, tick: int, t: float, x: np.ndarray, now: float) -> Frame:
@@ -124,7 +131,11 @@ class ViewPublisher:
         return p95 * robots.tick_s * 1e3
 
     def close(self, message: str = "run over") -> None:
-        """Say the run ended, and let go of the keys."""
+        """Publish the final frame (if a viewer is there and it has not gone yet), say the
+        run ended, and let go of the keys."""
+        now = time.monotonic()
+        if self._seen is not None and self._seen[0] != self._sent and self.rate(now) > 0:
+            self._publish(*self._seen, now)
         self.status("ended", message)
         for entity in (self._frames, self._rates, self._queryable):
             entity.undeclare()

@@ -157,9 +157,11 @@ def decode_status(payload: bytes) -> dict[str, Any]:
     return {"state": message["state"], "message": message["message"]}
 
 
-def fetch_scene(session: zenoh.Session, run: str, where: str) -> dict[str, Any]:
-    """The scene run `run`'s orchestrator answers, or EmulationError within the timeout."""
-    deadline = time.monotonic() + SCENE_TIMEOUT_S
+def fetch_scene(
+    session: zenoh.Session, run: str, where: str, wait_s: float = SCENE_TIMEOUT_S
+) -> dict[str, Any]:
+    """The scene run `run`'s orchestrator answers, or EmulationError after wait_s."""
+    deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline:
         left = max(0.1, deadline - time.monotonic())
         for reply in session.get(wire.view_key(run, "scene"), timeout=min(1.0, left)):
@@ -176,7 +178,7 @@ def fetch_scene(session: zenoh.Session, run: str, where: str) -> dict[str, Any]:
         time.sleep(0.1)
     raise EmulationError(
         f"no run {run} at {where} (no orchestrator answered its scene within "
-        f"{SCENE_TIMEOUT_S:g} s; is the run started with --engine processes, and its name "
+        f"{wait_s:g} s; is the run started with --engine processes, and its name "
         "the scenario's name?)"
     )
 

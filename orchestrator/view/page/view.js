@@ -10,7 +10,7 @@
   const BAND_FILL = "rgba(70,160,90,0.35)", BAND_EDGE = "rgba(70,160,90,0.8)";
   const MOVER_FILL = "rgba(128,60,170,0.8)";
   const OBSTACLE_FILL = "#c4c4c4", WALL = "#444", CURVE = "#333", ARROW = "rgba(120,120,120,0.55)";
-  const MAX_LIVE_EVENTS = 200, MAX_IDS = 12, MARGIN_PX = 12, HUD_MS = 100;
+  const MAX_LIVE_EVENTS = 200, MAX_IDS = 12, MARGIN_PX = 12, HUD_MS = 250;
   const TAU = 2 * Math.PI;
   // Typed arrays use the machine's byte order; frames are little-endian (every usual CPU).
   const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
@@ -209,14 +209,14 @@
     }
     ws.binaryType = "arraybuffer";
     ws.onopen = () => { view.connected = true; hudDirty = true; sendRate(); };
-    ws.onmessage = onMessage;
+    ws.onmessage = (ev) => { onMessage(ev); schedule(); };
     ws.onclose = (ev) => {
       const wasOpen = view.connected;
       view.connected = false; hudDirty = true;
       let text = wasOpen && ev.wasClean ? "connection closed" : "lost connection to the server";
       if (view.mode === "replay" && view.loaded) text += " (the record is loaded and still plays)";
       else text += " (reload the page to try again)";
-      errors.push(text); renderNotes();
+      errors.push(text); renderNotes(); schedule();
     };
   }
 
@@ -387,6 +387,7 @@
 
   function renderHud() {
     hudDirty = false;
+    if (view.mode === "replay") ui.slider.value = String(view.frameIndex);
     const f = shown, st = view.status;
     $("hud-tick").textContent = f ? String(f.tick) : "–";
     $("hud-t").textContent = f ? `${num(f.t, 2)} s` : "–";
@@ -423,8 +424,21 @@
 
   // ---- the loop -----------------------------------------------------------------------
 
+  // The loop runs only while there is something to draw: a browser tab that watches an
+  // emulation on the same cores should cost it nothing between frames.
+  let scheduled = false, hudTimer = 0;
+  function schedule() {
+    if (!scheduled) { scheduled = true; requestAnimationFrame(tick); }
+  }
+
+  function busy() {
+    if (sizeDirty || bgDirty || redraw) return true;
+    if (view.mode === "replay") return view.playing;
+    return view.mode === "live" && view.playing && latest !== null && latest !== shown;
+  }
+
   function tick(now) {
-    requestAnimationFrame(tick);
+    scheduled = false;
     if (sizeDirty) resize();
     if (bgDirty) buildBackground();
     let next = null;
@@ -438,13 +452,16 @@
       draw(next);
       shown = next; shownIndex = view.frameIndex;
       view.framesDrawn++;
-      if (view.mode === "replay") ui.slider.value = String(view.frameIndex);
-      hudDirty = true;
+      hudDirty = true; // the slider moves with the HUD (a range input costs a repaint)
     } else if (redraw) {
       draw(shown); // the same frame again after a resize: not counted as a draw
     }
     redraw = false;
     if (hudDirty && now - lastHud >= HUD_MS) { lastHud = now; renderHud(); }
+    if (busy()) schedule();
+    else if (hudDirty && !hudTimer) { // the HUD's turn comes later: wake then, not every frame
+      hudTimer = setTimeout(() => { hudTimer = 0; schedule(); }, HUD_MS - (now - lastHud));
+    }
   }
 
   // Once a second: the rates over the last second, and the live rate request (the server
@@ -455,6 +472,7 @@
     lastCounts = {drawn: view.framesDrawn, received: view.framesReceived};
     hudDirty = true;
     sendRate();
+    schedule();
   }, 1000);
 
   // ---- controls -----------------------------------------------------------------------
@@ -474,8 +492,15 @@
     else if (view.mode === "replay" && ev.key === "ArrowLeft") showIndex(view.frameIndex - 1);
     else if (view.mode === "replay" && ev.key === "ArrowRight") showIndex(view.frameIndex + 1);
   });
-  window.addEventListener("resize", () => { sizeDirty = true; });
-  if (window.ResizeObserver) new ResizeObserver(() => { sizeDirty = true; }).observe($("stage"));
+  window.addEventListener("resize", () => { sizeDirty = true; schedule(); });
+  if (window.ResizeObserver) new ResizeObserver(() => { sizeDirty = true; schedule(); }).observe($("stage"));
+  for (const kind of ["click", "input", "change", "keydown"]) document.addEventListener(kind, schedule);
+
+  // ?hz=H: the live rate to ask for (one of the select's), e.g. for a benchmark. The
+  // default, 4 frames/s, keeps a browser on the emulation's own cores cheap: headless
+  // chromium spends ~25 ms of CPU on a frame (docs/benchmarks.md).
+  const hz = params.get("hz");
+  if (hz !== null && [...ui.rate.options].some((o) => o.value === hz)) ui.rate.value = hz;
 
   // ?speed=S: any positive speed, added to the list when it is not one of its choices.
   const asked = Number(params.get("speed"));
@@ -489,5 +514,5 @@
 
   updateButton();
   connect();
-  requestAnimationFrame(tick);
+  schedule();
 })();

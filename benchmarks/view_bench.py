@@ -1,0 +1,245 @@
+"""The live view's costs (issue 13), in headless chromium (tests/browser.py):
+
+1. overhead (`windows`, the default): one long lock-step emulation of fig3 (81 robot
+   processes) with a browser tab on its view (`fluidswarm run --view`, --hz frames/s)
+   and without, in alternate windows, ticks/s compared; (`overhead`) whole runs with and
+   without, alternated, the engine loop's wall time (metrics.json `wall_seconds`);
+2. replay: a 1,000-robot record (scenarios/swarm1000.toml, in process) replayed with
+   `fluidswarm view RECORD` at ?speed=32&loop=1: the distinct frames drawn per second,
+   counted in the page;
+3. the screenshot of docs/view.md: the live view of an in-process fig3 run.
+
+    python benchmarks/view_bench.py --only windows --windows 6 --hz 4
+    python benchmarks/view_bench.py --only overhead --ticks 400 --pairs 4 --hz 4
+    python benchmarks/view_bench.py --only replay
+
+Needs chromium, chromedriver and selenium (like the browser tests). Prints JSON lines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+from browser import chromium, view_state, wait_for  # noqa: E402
+from loopback import free_port  # noqa: E402
+from websockets.asyncio.client import connect  # noqa: E402
+
+from fluidswarm.orchestrator.view.frame import decode_frame  # noqa: E402
+
+FIG3 = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
+SWARM1000 = ROOT / "scenarios" / "swarm1000.toml"
+SCREENSHOT = ROOT / "docs" / "img" / "view_fig3.png"
+
+
+def fluidswarm(*argv: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+
+
+def served(url: str, proc: subprocess.Popen, timeout: float = 300) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise SystemExit(f"exited with {proc.returncode}: {proc.stdout.read()}")
+        try:
+            urllib.request.urlopen(url, timeout=2).read()
+            return
+        except OSError:
+            time.sleep(0.2)
+    raise SystemExit(f"{url} did not answer in {timeout:g} s")
+
+
+def lockstep(out: Path, ticks: int, view: bool, hz: int) -> float:
+    """The engine loop's wall seconds of a fig3 lock-step emulation of `ticks` ticks."""
+    argv = ["run", str(FIG3), "--out", str(out), "--quiet", "--engine", "processes"]
+    argv += ["--set", f"time.duration={ticks / 100:g}"]
+    if not view:
+        proc = fluidswarm(*argv)
+        output, _ = proc.communicate()
+    else:
+        port = free_port()
+        proc = fluidswarm(*argv, "--view", str(port), "--view-wait", "300")
+        served(f"http://127.0.0.1:{port}/", proc)
+        with chromium() as driver:
+            driver.get(f"http://127.0.0.1:{port}/?hz={hz}")
+            output, _ = proc.communicate()
+            state = view_state(driver)
+            print(json.dumps({"view_frames_drawn": state["framesDrawn"]}), flush=True)
+    if proc.returncode != 0:
+        raise SystemExit(output)
+    return json.loads((out / "metrics.json").read_text())["wall_seconds"]
+
+
+def overhead(ticks: int, pairs: int, hz: int) -> None:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(pairs):
+            order = (False, True) if k % 2 == 0 else (True, False)
+            wall = {v: lockstep(Path(tmp) / f"r{k}{v}", ticks, v, hz) for v in order}
+            rows.append(wall[True] / wall[False])
+            print(json.dumps({"pair": k, "plain_s": wall[False], "viewed_s": wall[True],
+                              "ratio": rows[-1]}), flush=True)  # fmt: skip
+    print(json.dumps({"hz": hz, "overhead_median": statistics.median(rows) - 1.0, "pairs": pairs}))
+
+
+def overhead_windows(windows: int, window_s: float, hz: int) -> None:
+    """One long lock-step fig3 emulation; a chromium tab on its view for `window_s`, then
+    on about:blank for as long, `windows` times: the run's ticks/s in the windows with the
+    tab against those without (a probe asking 1 frame/s reads the tick throughout; its
+    cost is in both). Windows side by side in one run cancel the machine's drift."""
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/"
+    with tempfile.TemporaryDirectory() as tmp:
+        run = fluidswarm("run", str(FIG3), "--out", str(Path(tmp) / "fig3"), "--quiet",
+                         "--engine", "processes", "--set", "time.duration=10000",
+                         "--view", str(port), "--view-wait", "600")  # fmt: skip
+        samples: list[tuple[float, int]] = []
+        try:
+            served(url, run)
+            probe = threading.Thread(target=_probe, args=(url, samples), daemon=True)
+            probe.start()
+            while len(samples) < 3:
+                time.sleep(0.5)
+            spans: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+            with chromium() as driver:
+                for k in range(2 * windows):
+                    viewed = k % 2 == 0
+                    driver.get(f"{url}?hz={hz}" if viewed else "about:blank")
+                    start = time.monotonic()
+                    time.sleep(window_s)
+                    spans[viewed].append((start + 2.0, time.monotonic()))  # 2 s to settle
+        finally:
+            run.send_signal(signal.SIGINT)
+            try:
+                run.communicate(timeout=120)
+            except subprocess.TimeoutExpired:
+                run.kill()
+                run.communicate()
+    rate = {v: [_rate(samples, a, b) for a, b in spans[v]] for v in spans}
+    print(
+        json.dumps(
+            {
+                "hz": hz,
+                "windows": windows,
+                "window_s": window_s,
+                "ticks_per_s_viewed": rate[True],
+                "ticks_per_s_plain": rate[False],
+            }
+        )
+    )
+    slowdown = statistics.median(rate[False]) / statistics.median(rate[True]) - 1.0
+    print(json.dumps({"hz": hz, "overhead_windows_median": slowdown}))  # fmt: skip
+
+
+def _probe(url: str, samples: list[tuple[float, int]]) -> None:
+    """(monotonic time, tick) of every frame a 1-frame/s tab gets, until the run ends."""
+
+    async def watch() -> None:
+        async with connect(url.replace("http", "ws") + "ws") as ws:
+            await ws.send(json.dumps({"type": "rate", "hz": 1}))
+            last = time.monotonic()
+            async for message in ws:
+                if isinstance(message, bytes):
+                    samples.append((time.monotonic(), decode_frame(message).tick))
+                if time.monotonic() - last > 1.0:  # the request lasts 5 s: renew it
+                    await ws.send(json.dumps({"type": "rate", "hz": 1}))
+                    last = time.monotonic()
+
+    with contextlib.suppress(Exception):
+        asyncio.run(watch())
+
+
+def _rate(samples: list[tuple[float, int]], a: float, b: float) -> float:
+    """Ticks per second between the first and last sample inside [a, b]."""
+    inside = [(t, k) for t, k in samples if a <= t <= b]
+    (t0, k0), (t1, k1) = inside[0], inside[-1]
+    return (k1 - k0) / (t1 - t0)
+
+
+def replay(seconds: float) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        record = Path(tmp) / "swarm1000"
+        run = fluidswarm("run", str(SWARM1000), "--out", str(record), "--quiet",
+                         "--set", "time.duration=10")  # fmt: skip
+        output, _ = run.communicate()
+        if run.returncode != 0:
+            raise SystemExit(output)
+        port = free_port()
+        server = fluidswarm("view", str(record), "--port", str(port), "--no-arrows")
+        try:
+            served(f"http://127.0.0.1:{port}/", server)
+            with chromium() as driver:
+                driver.get(f"http://127.0.0.1:{port}/?autoplay=1&speed=32&loop=1")
+                wait_for(driver, lambda s: s["loaded"] and s["framesDrawn"] > 10, 120)
+                fps = []
+                for _ in range(int(seconds)):
+                    time.sleep(1.0)
+                    fps.append(view_state(driver)["fps"])
+                state = view_state(driver)
+        finally:
+            server.terminate()
+            server.wait()
+    print(json.dumps({"replay_robots": state["drawnRobots"], "frames": state["framesReceived"],
+                      "fps_median": statistics.median(fps), "fps_min": min(fps)}))  # fmt: skip
+
+
+def screenshot(at_tick: int) -> None:
+    port = free_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        run = fluidswarm("run", str(FIG3), "--out", str(Path(tmp) / "fig3"), "--quiet",
+                         "--view", str(port), "--view-wait", "300")  # fmt: skip
+        try:
+            served(f"http://127.0.0.1:{port}/", run)
+            with chromium() as driver:
+                driver.set_window_size(1400, 900)
+                driver.get(f"http://127.0.0.1:{port}/")
+                wait_for(driver, lambda s: (s["tick"] or 0) >= at_tick, 300)
+                driver.save_screenshot(str(SCREENSHOT))
+            run.communicate()
+        finally:
+            if run.poll() is None:
+                run.kill()
+                run.wait()
+    print(json.dumps({"screenshot": str(SCREENSHOT.relative_to(ROOT)), "tick": at_tick}))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=("overhead", "windows", "replay", "screenshot"))
+    parser.add_argument("--windows", type=int, default=6, help="windows: tab on/off pairs (6)")
+    parser.add_argument("--window-s", type=float, default=15.0, help="windows: seconds each")
+    parser.add_argument("--ticks", type=int, default=400, help="lock-step ticks per run (400)")
+    parser.add_argument("--pairs", type=int, default=2, help="runs with and without (2)")
+    parser.add_argument("--hz", type=int, default=4, help="overhead: the rate the tab asks (4)")
+    parser.add_argument("--seconds", type=float, default=10, help="replay: seconds counted")
+    parser.add_argument("--at-tick", type=int, default=3000, help="screenshot: the tick (3000)")
+    args = parser.parse_args()
+    if args.only in (None, "screenshot"):
+        screenshot(args.at_tick)
+    if args.only in (None, "replay"):
+        replay(args.seconds)
+    if args.only in (None, "windows"):
+        overhead_windows(args.windows, args.window_s, args.hz)
+    if args.only == "overhead":
+        overhead(args.ticks, args.pairs, args.hz)
+
+
+if __name__ == "__main__":
+    main()
