@@ -22,6 +22,8 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
+import os
 import signal
 import statistics
 import subprocess
@@ -99,7 +101,7 @@ def overhead(ticks: int, pairs: int, hz: int) -> None:
     print(json.dumps({"hz": hz, "overhead_median": statistics.median(rows) - 1.0, "pairs": pairs}))
 
 
-def overhead_windows(windows: int, window_s: float, hz: int) -> None:
+def overhead_windows(windows: int, window_s: float, hz: int, nice: int, client: str) -> None:
     """One long lock-step fig3 emulation; a chromium tab on its view for `window_s`, then
     on about:blank for as long, `windows` times: the run's ticks/s in the windows with the
     tab against those without (a probe asking 1 frame/s reads the tick throughout; its
@@ -118,13 +120,21 @@ def overhead_windows(windows: int, window_s: float, hz: int) -> None:
             while len(samples) < 3:
                 time.sleep(0.5)
             spans: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
-            with chromium() as driver:
+            cores: dict[bool, list[float]] = {True: [], False: []}  # the browser's CPU
+            with contextlib.ExitStack() as stack:
+                driver = stack.enter_context(chromium(nice)) if client == "chromium" else None
                 for k in range(2 * windows):
                     viewed = k % 2 == 0
-                    driver.get(f"{url}?hz={hz}" if viewed else "about:blank")
-                    start = time.monotonic()
-                    time.sleep(window_s)
+                    start, cpu0 = time.monotonic(), browser_cpu()
+                    if driver is not None:
+                        driver.get(f"{url}?hz={hz}" if viewed else "about:blank")
+                        time.sleep(window_s)
+                    elif viewed:  # a tab that only receives: the server's and publisher's side
+                        _probe(url, [], hz, window_s)
+                    else:
+                        time.sleep(window_s)
                     spans[viewed].append((start + 2.0, time.monotonic()))  # 2 s to settle
+                    cores[viewed].append((browser_cpu() - cpu0) / (time.monotonic() - start))
         finally:
             run.send_signal(signal.SIGINT)
             try:
@@ -141,29 +151,50 @@ def overhead_windows(windows: int, window_s: float, hz: int) -> None:
                 "window_s": window_s,
                 "ticks_per_s_viewed": rate[True],
                 "ticks_per_s_plain": rate[False],
+                "browser_cores_viewed": cores[True],
+                "browser_cores_plain": cores[False],
             }
         )
     )
     slowdown = statistics.median(rate[False]) / statistics.median(rate[True]) - 1.0
-    print(json.dumps({"hz": hz, "overhead_windows_median": slowdown}))  # fmt: skip
+    print(json.dumps({"hz": hz, "client": client, "overhead_windows_median": slowdown}))
 
 
-def _probe(url: str, samples: list[tuple[float, int]]) -> None:
-    """(monotonic time, tick) of every frame a 1-frame/s tab gets, until the run ends."""
+def _probe(
+    url: str, samples: list[tuple[float, int]], hz: float = 1.0, seconds: float = math.inf
+) -> None:
+    """(monotonic time, tick) of every frame a tab asking `hz` gets, for `seconds` or until
+    the run ends."""
 
     async def watch() -> None:
+        end = time.monotonic() + seconds
         async with connect(url.replace("http", "ws") + "ws") as ws:
-            await ws.send(json.dumps({"type": "rate", "hz": 1}))
+            await ws.send(json.dumps({"type": "rate", "hz": hz}))
             last = time.monotonic()
-            async for message in ws:
+            while (left := end - time.monotonic()) > 0:
+                message = await asyncio.wait_for(ws.recv(), min(left, 2.0))
                 if isinstance(message, bytes):
                     samples.append((time.monotonic(), decode_frame(message).tick))
                 if time.monotonic() - last > 1.0:  # the request lasts 5 s: renew it
-                    await ws.send(json.dumps({"type": "rate", "hz": 1}))
+                    await ws.send(json.dumps({"type": "rate", "hz": hz}))
                     last = time.monotonic()
 
     with contextlib.suppress(Exception):
         asyncio.run(watch())
+
+
+def browser_cpu() -> float:
+    """CPU seconds (user + system) of every chromium process so far."""
+    total = 0
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if b"chrom" not in Path(f"/proc/{pid}/cmdline").read_bytes().split(b" ")[0]:
+                continue
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])
+    return total / os.sysconf("SC_CLK_TCK")
 
 
 def _rate(samples: list[tuple[float, int]], a: float, b: float) -> float:
@@ -224,6 +255,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=("overhead", "windows", "replay", "screenshot"))
     parser.add_argument("--windows", type=int, default=6, help="windows: tab on/off pairs (6)")
+    parser.add_argument("--nice", type=int, default=0, help="windows: the browser's niceness")
+    parser.add_argument(
+        "--client",
+        choices=("chromium", "python"),
+        default="chromium",
+        help="windows: the tab, chromium or a receive-only websocket client",
+    )
     parser.add_argument("--window-s", type=float, default=15.0, help="windows: seconds each")
     parser.add_argument("--ticks", type=int, default=400, help="lock-step ticks per run (400)")
     parser.add_argument("--pairs", type=int, default=2, help="runs with and without (2)")
@@ -236,7 +274,7 @@ def main() -> None:
     if args.only in (None, "replay"):
         replay(args.seconds)
     if args.only in (None, "windows"):
-        overhead_windows(args.windows, args.window_s, args.hz)
+        overhead_windows(args.windows, args.window_s, args.hz, args.nice, args.client)
     if args.only == "overhead":
         overhead(args.ticks, args.pairs, args.hz)
 

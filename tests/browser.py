@@ -8,6 +8,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 FLAGS = (
@@ -18,15 +19,22 @@ FLAGS = (
 
 
 @contextlib.contextmanager
-def chromium() -> Iterator[Any]:
+def chromium(nice: int = 0) -> Iterator[Any]:
     """A selenium WebDriver of a fresh headless chromium; quit (and its profile deleted)
-    on leaving."""
+    on leaving. nice > 0: the browser runs at that niceness (it yields the cores to an
+    emulation on the same machine)."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
     profile = tempfile.mkdtemp(prefix="fluidswarm-chromium-")
     options = webdriver.ChromeOptions()
-    options.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
+    binary = shutil.which("chromium") or "/usr/bin/chromium"
+    if nice > 0:
+        wrapper = Path(profile).with_suffix(".sh")
+        wrapper.write_text(f'#!/bin/sh\nexec nice -n {nice} {binary} "$@"\n')
+        wrapper.chmod(0o755)
+        binary = str(wrapper)
+    options.binary_location = binary
     for flag in (*FLAGS, f"--user-data-dir={profile}"):
         options.add_argument(flag)
     service = Service(executable_path=shutil.which("chromedriver") or "/usr/bin/chromedriver")
@@ -36,6 +44,7 @@ def chromium() -> Iterator[Any]:
     finally:
         driver.quit()
         shutil.rmtree(profile, ignore_errors=True)
+        Path(profile).with_suffix(".sh").unlink(missing_ok=True)
 
 
 def view_state(driver: Any) -> dict[str, Any]:

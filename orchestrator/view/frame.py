@@ -23,8 +23,9 @@ NO_COMPONENTS = 0xFFFF
 """The components field when it is not known."""
 STATES = 4
 """State codes 0..3 (orchestrator.lab.states: in band, off band, dead, frozen)."""
-MIN_HZ, MAX_HZ, DEFAULT_HZ = 0.5, 30.0, 10.0
-"""Frames per second a viewer may ask for."""
+MIN_HZ, MAX_HZ, DEFAULT_HZ = 0.5, 30.0, 4.0
+"""Frames per second a viewer may ask for; the page asks DEFAULT_HZ unless told otherwise
+(docs/view.md, "What it costs")."""
 MAX_RATE_BYTES = 256
 
 

@@ -29,8 +29,9 @@ from fluidswarm.orchestrator.view.scene import mover_offsets
 if TYPE_CHECKING:
     from fluidswarm.orchestrator.sim.engine import Engine
 
-RATE_LEASE_S = 5.0
-"""A rate request holds this long; a viewer repeats it every second."""
+RATE_LEASE_S = 2.5
+"""A rate request holds this long; a viewer repeats it every second (so a lower rate
+asked for takes effect within 2.5 s, and a lost request or two changes nothing)."""
 PUT = {"congestion_control": zenoh.CongestionControl.DROP, "priority": zenoh.Priority.DATA_LOW}
 
 

@@ -10,7 +10,7 @@
   const BAND_FILL = "rgba(70,160,90,0.35)", BAND_EDGE = "rgba(70,160,90,0.8)";
   const MOVER_FILL = "rgba(128,60,170,0.8)";
   const OBSTACLE_FILL = "#c4c4c4", WALL = "#444", CURVE = "#333", ARROW = "rgba(120,120,120,0.55)";
-  const MAX_LIVE_EVENTS = 200, MAX_IDS = 12, MARGIN_PX = 12, HUD_MS = 250;
+  const MAX_LIVE_EVENTS = 200, MAX_IDS = 12, MARGIN_PX = 12, HUD_MS = 1000, REPLAY_HUD_MS = 250;
   const TAU = 2 * Math.PI;
   // Typed arrays use the machine's byte order; frames are little-endian (every usual CPU).
   const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
@@ -28,7 +28,9 @@
   });
 
   const canvas = $("canvas"), ctx = canvas.getContext("2d");
-  const bg = document.createElement("canvas"); // static layer, redrawn only on resize/scene/toggle
+  // The static layer (redrawn only on resize, a new scene or the arrows toggle), copied
+  // under the robots of every frame: one canvas, so one layer for the browser to compose.
+  const bg = document.createElement("canvas");
   const ui = {
     play: $("play"), rate: $("rate"), speed: $("speed"), slider: $("slider"), time: $("time"),
     arrows: $("arrows"), events: $("events"), notes: $("notes"),
@@ -385,22 +387,31 @@
 
   const num = (v, digits) => (Number.isFinite(v) ? v.toFixed(digits) : "–");
 
+  // A text is replaced only when it changed: every change costs the browser a layout and
+  // a paint of the panel, which on a machine without a GPU is most of a frame's cost.
+  const shownText = new Map();
+  function setText(id, text) {
+    if (shownText.get(id) === text) return;
+    shownText.set(id, text);
+    $(id).textContent = text;
+  }
+
   function renderHud() {
     hudDirty = false;
     if (view.mode === "replay") ui.slider.value = String(view.frameIndex);
     const f = shown, st = view.status;
-    $("hud-tick").textContent = f ? String(f.tick) : "–";
-    $("hud-t").textContent = f ? `${num(f.t, 2)} s` : "–";
-    $("hud-band").textContent = f && Number.isFinite(f.inBand) ? `${(100 * f.inBand).toFixed(1)} %` : "–";
-    $("hud-comps").textContent = f && f.components !== NO_COMPONENTS ? String(f.components) : "–";
-    $("hud-tps").textContent = f ? num(f.tps, f.tps < 10 ? 1 : 0) : "–";
-    $("hud-age-row").hidden = !sawAge;
-    $("hud-age").textContent = f && Number.isFinite(f.age) ? `${f.age.toFixed(1)} ms` : "–";
-    $("hud-frames").textContent = `${view.framesReceived} (${receivedRate}/s)`;
-    $("hud-fps").textContent = `${view.fps}/s`;
-    $("hud-malformed").textContent = `${view.malformed} in the page, ${view.serverMalformed} at the server`;
+    setText("hud-tick", f ? String(f.tick) : "–");
+    setText("hud-t", f ? `${num(f.t, 2)} s` : "–");
+    setText("hud-band", f && Number.isFinite(f.inBand) ? `${(100 * f.inBand).toFixed(1)} %` : "–");
+    setText("hud-comps", f && f.components !== NO_COMPONENTS ? String(f.components) : "–");
+    setText("hud-tps", f ? num(f.tps, f.tps < 10 ? 1 : 0) : "–");
+    if ($("hud-age-row").hidden === sawAge) $("hud-age-row").hidden = !sawAge;
+    setText("hud-age", f && Number.isFinite(f.age) ? `${f.age.toFixed(1)} ms` : "–");
+    setText("hud-frames", `${view.framesReceived} (${receivedRate}/s)`);
+    setText("hud-fps", `${view.fps}/s`);
+    setText("hud-malformed", `${view.malformed} in the page, ${view.serverMalformed} at the server`);
     const state = st ? String(st.state || "?") + (st.message ? `: ${st.message}` : "") : "–";
-    $("hud-server").textContent = (view.connected ? "" : "disconnected; ") + state;
+    setText("hud-server", (view.connected ? "" : "disconnected; ") + state);
     if (view.mode === "replay") {
       const total = Number.isInteger(view.scene.frames) ? view.scene.frames : "?";
       const end = times.length ? `${num(times[times.length - 1], 2)} s` : "–";
@@ -457,10 +468,15 @@
       draw(shown); // the same frame again after a resize: not counted as a draw
     }
     redraw = false;
-    if (hudDirty && now - lastHud >= HUD_MS) { lastHud = now; renderHud(); }
+    // Every picture the browser composes costs it ~25 ms of CPU here (software rendering):
+    // live, the HUD changes with a frame drawn (a few a second), a replay's at most every
+    // REPLAY_HUD_MS (it may draw 60 frames a second), and on its own at most every HUD_MS
+    // when no frame comes (a paused page, a run that stalls, a status).
+    const withFrame = next && now - lastHud >= (view.mode === "live" ? 0 : REPLAY_HUD_MS);
+    if (hudDirty && (withFrame || now - lastHud >= HUD_MS)) { lastHud = now; renderHud(); }
     if (busy()) schedule();
-    else if (hudDirty && !hudTimer) { // the HUD's turn comes later: wake then, not every frame
-      hudTimer = setTimeout(() => { hudTimer = 0; schedule(); }, HUD_MS - (now - lastHud));
+    else if (hudDirty && !hudTimer) {
+      hudTimer = setTimeout(() => { hudTimer = 0; schedule(); }, HUD_MS);
     }
   }
 
