@@ -203,12 +203,12 @@ def test_a_live_run_streams_frames_and_keeps_its_bits() -> None:
             target=lambda: got.extend(asyncio.run(_receive(url, time.monotonic() + 60)))
         )
         client.start()
-        while publisher.rate(time.monotonic()) == 0.0:  # the tab's first request came
+        while publisher.rate(time.monotonic()) < 30.0:  # the tab's request came
             time.sleep(0.02)
         publisher.session.put(wire.view_key(scn.name, "frame"), b"FSV1 not a frame")
         for _ in range(6):
             engine.run(ticks=100, sink=Tee(viewed, publisher))
-            time.sleep(0.05)  # let frames out at the asked rate
+            time.sleep(0.1)  # frames go at most 30 a second
     client.join(timeout=60)
     assert np.array_equal(viewed.arrays(0.01)["x"], plain.arrays(0.01)["x"])
     frames = [vf.decode_frame(m, 20) for m in got if isinstance(m, bytes)]

@@ -63,6 +63,7 @@ class Tab:
         self._texts: deque[str] = deque()
         self._wake = asyncio.Event()
         self._sending = asyncio.Lock()
+        self.rate_changed = asyncio.Event()  # the source asks the run again at once
 
     def offer(self, frame: bytes) -> None:
         if self._frame is not None:
@@ -80,9 +81,13 @@ class Tab:
 
     def hear(self, text: str | bytes) -> None:
         try:
-            self.hz = decode_tab_message(text)
+            hz = decode_tab_message(text)
         except MalformedMessage:
             self.malformed += 1
+            return
+        if hz != self.hz:
+            self.hz = hz
+            self.rate_changed.set()
 
     async def pump(self) -> None:
         """Send what is queued and the newest frame, whenever there is something."""

@@ -9,6 +9,7 @@ tab every frame of the record in order.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import threading
 import time
@@ -50,6 +51,7 @@ class Client(Protocol):
     """One browser tab, as the server keeps it."""
 
     hz: float
+    rate_changed: asyncio.Event
 
     def offer(self, frame: bytes) -> None:
         """The newest frame: replaces one the tab has not taken yet."""
@@ -136,11 +138,13 @@ class LiveSource:
         self._clients.add(client)
         try:
             client.say(self.status())
-            while True:  # the rate request, and the counts, every second
+            while True:  # the rate request and the counts: every second, and at a new rate
                 hz = max((c.hz for c in self._clients), default=DEFAULT_HZ)
                 self.session.put(wire.view_key(self.run, "rate"), encode_rate(hz))
                 client.say(self.status())
-                await asyncio.sleep(1.0)
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(client.rate_changed.wait(), 1.0)
+                client.rate_changed.clear()
         finally:
             self._clients.discard(client)
 
