@@ -21,7 +21,7 @@ from loopback import free_endpoint
 from websockets.asyncio.client import connect
 
 from fluidswarm.common import wire, zenohconf
-from fluidswarm.common.errors import RecordError
+from fluidswarm.common.errors import EmulationError, RecordError
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.common.wire import MalformedMessage
 from fluidswarm.orchestrator import cli
@@ -240,3 +240,18 @@ def test_view_arguments_are_checked(capsys) -> None:
     assert "give a RECORD" in capsys.readouterr().err
     assert cli.main(["view", "--connect", "tcp/127.0.0.1:1"]) == 2
     assert "--connect needs --run" in capsys.readouterr().err
+
+
+def test_a_port_in_use_is_an_error_that_names_it(record: Path) -> None:
+    first = ViewServer(RecordSource(record), port=0)
+    first.start()
+    try:
+        with pytest.raises(EmulationError, match=f"port {first.port}"):
+            ViewServer(RecordSource(record), port=first.port).start()
+    finally:
+        first.stop()
+
+
+def test_the_page_asks_the_default_rate_of_the_server() -> None:
+    page = (ROOT / "orchestrator" / "view" / "page" / "index.html").read_text()
+    assert f'<option value="{vf.DEFAULT_HZ:g}" selected>' in page
