@@ -21,3 +21,9 @@ class RecordError(ValueError):
 
 class EmulationError(RuntimeError):
     """A robot or the field service failed or never answered: the run cannot go on."""
+
+
+class ClusterError(ValueError):
+    """A cluster that cannot run a sweep (`fluidswarm sweep --cluster`): the message
+    names the address, what is wrong (no scheduler answers, a worker of another version,
+    a worker that does not see the sweep directory) and how to put it right."""

@@ -12,7 +12,7 @@ import argparse
 import importlib
 import sys
 
-from fluidswarm.common.errors import EmulationError, RecordError, ScenarioError
+from fluidswarm.common.errors import ClusterError, EmulationError, RecordError, ScenarioError
 
 # name -> (module with configure(parser) and main(args), one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(args._module)
     try:
         return int(module.main(args) or 0)
-    except (ScenarioError, RecordError) as err:
+    except (ScenarioError, RecordError, ClusterError) as err:
         for line in str(err).splitlines():  # one problem a line, each named by command
             print(f"fluidswarm {args.command}: {line}", file=sys.stderr)
         return 2

@@ -73,7 +73,7 @@ class Zygote:
             stderr=log,
             text=True,
             start_new_session=True,
-            preexec_fn=_die_with_parent,
+            preexec_fn=die_with_parent,
             env=_child_env(),
         )
         self.robots: dict[int, Forked] = {}
@@ -161,7 +161,7 @@ class Children:
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
-            preexec_fn=_die_with_parent,
+            preexec_fn=die_with_parent,
             env=_child_env(),
         )
         if not stops_itself and name not in self._services:
@@ -242,14 +242,21 @@ def _child_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k not in secret}
 
 
-def _die_with_parent() -> None:
-    """In the child, before exec: Linux sends it SIGKILL when the orchestrator dies
-    (PR_SET_PDEATHSIG), so even a SIGKILLed orchestrator leaves no child behind."""
+def die_with_parent() -> None:
+    """In the child, before exec: Linux sends it SIGKILL when the thread that started it
+    dies (PR_SET_PDEATHSIG; with its process, so even a SIGKILLed orchestrator or sweep
+    worker leaves no child behind)."""
     with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 PR_SET_PDEATHSIG = 1
+# Loaded here, not in the child: a forked child of a process with threads (a Dask
+# worker) must not take the dynamic loader's lock that another thread may have held.
+try:
+    _LIBC = ctypes.CDLL(None, use_errno=True)
+except (OSError, TypeError):  # no C library to load: children do not die with us
+    _LIBC = None
 
 
 def escalate(

@@ -22,7 +22,7 @@ from PIL import Image
 from procscan import processes_with
 
 from fluidswarm.orchestrator import cli
-from fluidswarm.orchestrator.lab import layout, sweep
+from fluidswarm.orchestrator.lab import executors, layout
 from fluidswarm.orchestrator.lab.report import TIMING_KEYS, flatten, load_runs, mean_ci
 from fluidswarm.orchestrator.lab.sweep import expand, parse_axes, seed_list, split_top_level
 
@@ -356,14 +356,14 @@ def test_an_interrupted_sweep_keeps_finished_cells_and_resumes(
 def test_a_failed_cell_is_reported_and_the_others_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:
-    real = sweep.cell_argv
+    real = executors.fluidswarm_command
 
-    def argv(scenario, cell, cell_dir, args):  # seed 2 fails, like a crashing run would
-        if cell.seed == 2:
+    def command(*args: str) -> list[str]:  # seed 2 fails, like a crashing run would
+        if args[args.index("--seed") + 1] == "2":
             return [sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"]
-        return real(scenario, cell, cell_dir, args)
+        return real(*args)
 
-    monkeypatch.setattr(sweep, "cell_argv", argv)
+    monkeypatch.setattr(executors, "fluidswarm_command", command)
     monkeypatch.setattr(sys, "argv", ["fluidswarm"])  # cli.main rewrites sys.argv[1:]
     out = tmp_path / "fail"
     assert cli.main(sweep_args(out, "--seeds", "2")) == 1

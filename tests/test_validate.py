@@ -228,9 +228,9 @@ def test_sweep_refuses_an_unstable_cell_before_any_run(tmp_path: Path) -> None:
 def test_sweep_and_deploy_pass_allow_unstable_on_to_their_runs(tmp_path: Path) -> None:
     cell = sweep.expand(sweep.parse_axes(["time.dt=0.5"]), [1])[0]
     args = argparse.Namespace(engine="inproc", record_every=10, allow_unstable=True)
-    assert "--allow-unstable" in sweep.cell_argv(tmp_path / "s.toml", cell, tmp_path, args)
+    assert "--allow-unstable" in sweep.cell_args(tmp_path / "s.toml", cell, tmp_path, args)
     args.allow_unstable = False
-    assert "--allow-unstable" not in sweep.cell_argv(tmp_path / "s.toml", cell, tmp_path, args)
+    assert "--allow-unstable" not in sweep.cell_args(tmp_path / "s.toml", cell, tmp_path, args)
     args = argparse.Namespace(mode="lockstep", deadline=10.0, time_scale=None, allow_unstable=True)
     assert compose.orchestrator_options(args)[-1] == "--allow-unstable"
     args.allow_unstable = False

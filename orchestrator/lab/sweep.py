@@ -8,33 +8,32 @@ Each `--set KEY=V1,V2,...` is one axis (values are TOML, split on top-level comm
 only, so `{a=1, b=2}` and `[1, 2]` are one value each); a `--set` with one value is a
 fixed override. The grid is the Cartesian product of the axes (first axis slowest)
 times the seeds (seed-base + 0 .. seeds-1, innermost). Every cell is a normal run
-record `DIR/<cell name>/` written by a `fluidswarm run` subprocess; DIR/sweep.json
-describes the grid and orchestrator.lab.report writes DIR/summary.csv and DIR/report.md.
-orchestrator.lab.layout names the files and says when a cell is done (layout.cell_done);
-anything else found in a cell directory is removed and the cell is run again.
+record `DIR/<cell name>/` written by a `fluidswarm run` subprocess, started here
+(orchestrator.lab.executors, --jobs) or by the workers of a Dask cluster
+(orchestrator.lab.cluster, --cluster); DIR/sweep.json describes the grid and
+orchestrator.lab.report writes DIR/summary.csv and DIR/report.md. orchestrator.lab.layout
+names the files and says when a cell is done (layout.cell_done); anything else found in
+a cell directory is removed and the cell is run again.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import os
 import re
 import shlex
 import shutil
-import signal
-import subprocess
 import sys
-import time
-from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
+from fluidswarm.common.errors import ClusterError
 from fluidswarm.common.scenario import (
     ScenarioError,
     cfl_problem,
@@ -44,29 +43,24 @@ from fluidswarm.common.scenario import (
 )
 from fluidswarm.orchestrator.commands.options import SCENARIO_HELP, add_allow_unstable
 from fluidswarm.orchestrator.engines import ENGINES, EngineSpec
+from fluidswarm.orchestrator.lab.executors import (
+    LOCAL_CLUSTER,
+    Executor,
+    Job,
+    LocalProcesses,
+    SweepInterrupted,
+)
 from fluidswarm.orchestrator.lab.layout import (
     CELL_OUTPUT,
     SWEEP_JSON,
     cell_done,
     cell_name,
     note,
-    write_marker,
 )
 from fluidswarm.orchestrator.lab.record import write_json
-from fluidswarm.orchestrator.supervision import (
-    STOP_GRACE_S,
-    escalate,
-    fluidswarm_command,
-    stop_requests,
-)
+from fluidswarm.orchestrator.supervision import stop_requests
 
-POLL_S = 0.05  # how often running children are polled
-INTERRUPT_GRACE_S = 15.0  # after SIGINT: a processes-engine run stops its robots (<= 10 s)
 _BARE = re.compile(r"^[A-Za-z0-9_.+-]+$")
-
-
-class SweepInterrupted(Exception):
-    """Ctrl-C or SIGTERM reached the sweep while runs were left."""
 
 
 # ----------------------------------------------------------------------------- the grid
@@ -223,10 +217,11 @@ def resolved_toml(scenario: Path, cell: Cell, check_cfl: bool = False) -> str:
 # -------------------------------------------------------------------------- the runs
 
 
-def cell_argv(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespace) -> list[str]:
-    """The child's command line: one `fluidswarm run` of the cell."""
+def cell_args(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespace) -> list[str]:
+    """The `fluidswarm` arguments of the cell's run, `run ... --out cell_dir` (the
+    executor puts the interpreter of the host that runs it in front)."""
     sets = [x for o in cell.overrides for x in ("--set", o)]
-    return fluidswarm_command(
+    return [
         "run",
         str(scenario),
         "--out",
@@ -239,81 +234,19 @@ def cell_argv(scenario: Path, cell: Cell, cell_dir: Path, args: argparse.Namespa
         "--quiet",
         *(["--allow-unstable"] if args.allow_unstable else []),
         *sets,
-    )
+    ]
 
 
-@dataclass
-class Running:
-    cell: Cell
-    proc: subprocess.Popen
-    output: Any
-    t0: float
+def open_executor(
+    cluster: str | None, jobs: int, shared: list[Path]
+) -> contextlib.AbstractContextManager[Executor]:
+    """Where the runs run: `jobs` local children, or the Dask cluster `cluster` (its
+    workers checked against the files in `shared`). Dask is loaded only for a cluster."""
+    if cluster is None:
+        return contextlib.nullcontext(LocalProcesses(jobs))
+    from fluidswarm.orchestrator.lab import cluster as dask_cluster
 
-
-def _start(argv: list[str], cell: Cell, cell_dir: Path) -> Running:
-    cell_dir.mkdir(parents=True, exist_ok=True)
-    output = open(cell_dir / CELL_OUTPUT, "wb")
-    try:
-        # Own session: a terminal's Ctrl-C reaches the sweep only, which then stops
-        # each child itself (SIGINT, so the child marks its record interrupted).
-        proc = subprocess.Popen(
-            argv,
-            stdin=subprocess.DEVNULL,
-            stdout=output,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    except BaseException:
-        output.close()
-        raise
-    return Running(cell, proc, output, time.monotonic())
-
-
-def _stop(running: list[Running]) -> None:
-    """SIGINT every child (so it marks its record interrupted), then SIGTERM, then
-    SIGKILL, each after a grace period; note in each one's output how it ended."""
-    escalate(
-        [r.proc for r in running],
-        [(signal.SIGINT, INTERRUPT_GRACE_S), (signal.SIGTERM, STOP_GRACE_S)],
-    )
-    for r in running:
-        r.output.write(note(f"stopped (exit status {r.proc.returncode})"))
-        r.output.close()
-
-
-def run_cells(
-    todo: list[Cell],
-    out: Path,
-    jobs: int,
-    argv: Callable[[Cell], list[str]],
-    bar: tqdm,
-    on_done: Callable[[Cell, int], None],
-    stopped: Callable[[], bool],
-) -> None:
-    """Run `todo` at most `jobs` at a time; on_done(cell, exit status) after each.
-    When stopped() turns true, stop the running children and raise SweepInterrupted
-    (the children are stopped on any exception too). A second Ctrl-C while they stop
-    is only noted: stopping is bounded by the grace periods anyway."""
-    pending = deque(todo)
-    running: list[Running] = []
-    try:
-        while (pending or running) and not stopped():
-            while pending and len(running) < jobs and not stopped():
-                cell = pending.popleft()
-                running.append(_start(argv(cell), cell, out / cell.name))
-            for r in [r for r in running if r.proc.poll() is not None]:
-                running.remove(r)
-                r.output.close()
-                rc = r.proc.returncode
-                write_marker(out / r.cell.name, rc, time.monotonic() - r.t0)
-                on_done(r.cell, rc)
-                bar.update(1)
-            time.sleep(POLL_S)
-        left = bool(pending or running)
-    finally:
-        _stop(running)
-    if left:
-        raise SweepInterrupted
+    return dask_cluster.opened(cluster, jobs, shared)
 
 
 # ---------------------------------------------------------------------------- command
@@ -353,6 +286,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--engine processes, whose every run already starts a process per robot)",
     )
     parser.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="run on the Dask cluster whose scheduler is at ADDRESS (tcp://HOST:8786; the "
+        "sweep directory and the scenario on a file system its workers share), or "
+        "'local' for a local one of --jobs workers (docs/sweeps.md)",
+    )
+    parser.add_argument(
         "--record-every", type=int, default=10, metavar="N", help="keep every N-th tick (10)"
     )
     parser.add_argument(
@@ -363,16 +303,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_allow_unstable(parser)
 
 
-def main(args: argparse.Namespace) -> int:
+def build_report(out: Path) -> dict[str, Path]:
+    """summary.csv, timing.csv, the figures and report.md of the sweep in `out`."""
     # Lazily, and only this way round (report imports nothing of the sweep): matplotlib
-    # and scipy.stats load only when there is something to report.
+    # and scipy.stats load only when there is something to report, not before the runs
+    # (a --cluster that does not answer is said in seconds).
     from fluidswarm.orchestrator.lab import report
 
+    return report.build(out)
+
+
+def main(args: argparse.Namespace) -> int:
     out: Path = args.out
     if args.report_only:
         if not (out / SWEEP_JSON).is_file():
             raise ScenarioError(f"{out}: no {SWEEP_JSON} (not a sweep directory)")
-        paths = report.build(out)
+        paths = build_report(out)
         print(report_note(paths))
         return 0
     if args.scenario is None:
@@ -381,6 +327,11 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--seeds must be >= 1, got {args.seeds}")
     if args.record_every < 1:
         raise ScenarioError(f"--record-every must be >= 1, got {args.record_every}")
+    if args.cluster not in (None, LOCAL_CLUSTER) and args.jobs is not None:
+        raise ClusterError(
+            f"--jobs with --cluster {args.cluster}: the cluster's workers decide how many "
+            "runs go at once (--jobs sizes --cluster local only)"
+        )
     jobs = args.jobs if args.jobs is not None else default_jobs(args.engine)
     if jobs < 1:
         raise ScenarioError(f"--jobs must be >= 1, got {jobs}")
@@ -405,33 +356,43 @@ def main(args: argparse.Namespace) -> int:
     write_json(out / SWEEP_JSON, sweep_description(args, base.name, axes, seed_base, cells, jobs))
     done = {c.name for c in cells if cell_done(out / c.name, expected[c.name], args.record_every)}
     todo = [c for c in cells if c.name not in done]
-    for c in todo:  # a partial, failed or stale record is redone from scratch
-        shutil.rmtree(out / c.name, ignore_errors=True)
-    print(
-        f"sweep {base.name}: {len(cells)} runs, {len(done)} already complete, "
-        f"{len(todo)} to run, {min(jobs, max(len(todo), 1))} at once -> {out}",
-        file=sys.stderr,
-    )
-
+    root = out.absolute()  # as a cluster's workers see it (a shared file system), not our cwd
+    jobs_todo = [
+        Job(root / c.name, tuple(cell_args(scenario, c, root / c.name, args))) for c in todo
+    ]
     failed: list[str] = []
 
-    def on_done(cell: Cell, rc: int) -> None:
-        if rc == 0 and cell_done(out / cell.name, expected[cell.name], args.record_every):
+    def on_done(job: Job, rc: int | None, error: str) -> None:
+        bar.update(1)
+        if rc == 0 and cell_done(job.cell_dir, expected[job.name], args.record_every):
             return
-        failed.append(cell.name)
-        why = f"exit status {rc}" if rc != 0 else "exit status 0 but no complete record"
-        log = out / cell.name / CELL_OUTPUT
+        failed.append(job.name)
+        why = error or (f"exit status {rc}" if rc != 0 else "exit status 0 but no complete record")
+        job.cell_dir.mkdir(parents=True, exist_ok=True)  # a task may fail before it starts
+        log = job.cell_dir / CELL_OUTPUT
         with open(log, "ab") as f:
             f.write(note(why))
-        tqdm.write(f"run {cell.name} failed ({why}): see {log}", file=sys.stderr)
-
-    def argv(cell: Cell) -> list[str]:
-        return cell_argv(scenario, cell, out / cell.name, args)
+        tqdm.write(f"run {job.name} failed ({why}): see {log}", file=sys.stderr)
 
     bar = tqdm(total=len(cells), initial=len(done), unit="run", desc="sweep", smoothing=0.1)
     try:
-        with stop_requests() as stopped, bar:
-            run_cells(todo, out, jobs, argv, bar, on_done, stopped)
+        with (
+            stop_requests() as stopped,
+            bar,
+            open_executor(args.cluster, jobs, [root / SWEEP_JSON, scenario]) as executor,
+        ):
+            for c in todo:  # a partial, failed or stale record is redone from scratch
+                shutil.rmtree(out / c.name, ignore_errors=True)
+            where = {None: "", LOCAL_CLUSTER: " on a local Dask cluster"}.get(
+                args.cluster, f" on the Dask cluster {args.cluster}"
+            )
+            tqdm.write(
+                f"sweep {base.name}: {len(cells)} runs, {len(done)} already complete, "
+                f"{len(todo)} to run, {min(executor.slots, max(len(todo), 1))} at once{where} "
+                f"-> {out}",
+                file=sys.stderr,
+            )
+            executor.run(jobs_todo, on_done, stopped)
     except SweepInterrupted:
         finished = sum(cell_done(out / c.name, expected[c.name], args.record_every) for c in cells)
         print(
@@ -440,7 +401,7 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
-    paths = report.build(out)
+    paths = build_report(out)
     print(
         f"sweep {base.name}: {len(cells) - len(failed)} of {len(cells)} runs complete, "
         f"{len(failed)} failed",
@@ -482,7 +443,8 @@ def sweep_description(
         "scenario": str(args.scenario),
         "scenario_name": scenario_name,
         "engine": args.engine,
-        "jobs": jobs,
+        "jobs": jobs if args.cluster in (None, LOCAL_CLUSTER) else None,
+        "cluster": args.cluster,
         "record_every": args.record_every,
         "seed_base": seed_base,
         "seeds": seed_list(seed_base, args.seeds),
