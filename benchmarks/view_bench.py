@@ -31,13 +31,12 @@ import sys
 import tempfile
 import threading
 import time
-import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
-from browser import chromium, view_state, wait_for  # noqa: E402
+from browser import chromium, fluidswarm, view_state, wait_for, wait_until_served  # noqa: E402
 from loopback import free_port  # noqa: E402
 from websockets.asyncio.client import connect  # noqa: E402
 
@@ -46,26 +45,6 @@ from fluidswarm.orchestrator.view.frame import decode_frame  # noqa: E402
 FIG3 = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
 SWARM1000 = ROOT / "scenarios" / "swarm1000.toml"
 SCREENSHOT = ROOT / "docs" / "img" / "view_fig3.png"
-
-
-def fluidswarm(*argv: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-
-
-def served(url: str, proc: subprocess.Popen, timeout: float = 300) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            raise SystemExit(f"exited with {proc.returncode}: {proc.stdout.read()}")
-        try:
-            urllib.request.urlopen(url, timeout=2).read()
-            return
-        except OSError:
-            time.sleep(0.2)
-    raise SystemExit(f"{url} did not answer in {timeout:g} s")
 
 
 def lockstep(out: Path, ticks: int, view: bool, hz: int) -> float:
@@ -78,7 +57,7 @@ def lockstep(out: Path, ticks: int, view: bool, hz: int) -> float:
     else:
         port = free_port()
         proc = fluidswarm(*argv, "--view", str(port), "--view-wait", "300")
-        served(f"http://127.0.0.1:{port}/", proc)
+        wait_until_served(f"http://127.0.0.1:{port}/", proc)
         with chromium() as driver:
             driver.get(f"http://127.0.0.1:{port}/?hz={hz}")
             output, _ = proc.communicate()
@@ -114,7 +93,7 @@ def overhead_windows(windows: int, window_s: float, hz: int, nice: int, client: 
                          "--view", str(port), "--view-wait", "600")  # fmt: skip
         samples: list[tuple[float, int]] = []
         try:
-            served(url, run)
+            wait_until_served(url, run)
             probe = threading.Thread(target=_probe, args=(url, samples), daemon=True)
             probe.start()
             while len(samples) < 3:
@@ -215,7 +194,7 @@ def replay(seconds: float) -> None:
         port = free_port()
         server = fluidswarm("view", str(record), "--port", str(port), "--no-arrows")
         try:
-            served(f"http://127.0.0.1:{port}/", server)
+            wait_until_served(f"http://127.0.0.1:{port}/", server)
             with chromium() as driver:
                 driver.get(f"http://127.0.0.1:{port}/?autoplay=1&speed=32&loop=1")
                 wait_for(driver, lambda s: s["loaded"] and s["framesDrawn"] > 10, 120)
@@ -237,7 +216,7 @@ def screenshot(at_tick: int) -> None:
         run = fluidswarm("run", str(FIG3), "--out", str(Path(tmp) / "fig3"), "--quiet",
                          "--view", str(port), "--view-wait", "300")  # fmt: skip
         try:
-            served(f"http://127.0.0.1:{port}/", run)
+            wait_until_served(f"http://127.0.0.1:{port}/", run)
             with chromium() as driver:
                 driver.set_window_size(1400, 900)
                 driver.get(f"http://127.0.0.1:{port}/")

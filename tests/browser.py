@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import contextlib
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
+import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -66,3 +69,27 @@ def wait_for(driver: Any, ok: Callable[[dict[str, Any]], bool], timeout: float) 
             return state
         time.sleep(0.1)
     raise AssertionError(f"the page did not get there in {timeout:g} s: {state}")
+
+
+def fluidswarm(*argv: str) -> subprocess.Popen:
+    """`fluidswarm ARGV...` as a child of this interpreter, its output in one pipe."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+
+
+def wait_until_served(url: str, proc: subprocess.Popen, timeout: float = 120) -> None:
+    """Until `url` answers; AssertionError with the child's output if it exits first or
+    nothing answers within `timeout` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            output = proc.stdout.read() if proc.stdout else ""
+            raise AssertionError(f"exited with {proc.returncode}: {output}")
+        try:
+            urllib.request.urlopen(url, timeout=2).read()
+            return
+        except OSError:
+            time.sleep(0.2)
+    raise AssertionError(f"{url} did not answer within {timeout:g} s")

@@ -46,6 +46,24 @@ def shipped_field(field_cache: Path) -> ShippedField:
     return load
 
 
+# ------------------------------------------------------------------ a small record
+
+
+@pytest.fixture(scope="session")
+def killed_record(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The record of an in-process fig3 run of 20 robots, 2 s, every 5th tick, robots 3
+    and 7 killed at 1 s (tests/test_render.py, tests/test_view.py)."""
+    from fluidswarm.orchestrator import cli
+
+    out = tmp_path_factory.mktemp("record")
+    scenario = SCENARIOS / "fig3_circle_obstacle.toml"
+    argv = ["run", str(scenario), "--out", str(out), "--quiet", "--record-every", "5"]
+    small = ["swarm.count=20", "swarm.start.rows=5", "swarm.start.cols=4", "time.duration=2"]
+    kill = 'faults=[{kind="kill", at=1.0, robots=[3, 7]}]'
+    assert cli.main(argv + [a for s in (*small, kill) for a in ("--set", s)]) == 0
+    return out
+
+
 # ------------------------------------------------------------------ the tiers
 
 

@@ -15,18 +15,10 @@ import pytest
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab.record import load_trajectory
 
-ROOT = Path(__file__).resolve().parent.parent
-SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
-SMALL = ["swarm.count=20", "swarm.start.rows=5", "swarm.start.cols=4", "time.duration=2"]
-KILL = 'faults=[{kind="kill", at=1.0, robots=[3, 7]}]'
 
-
-@pytest.fixture(scope="module")
-def record(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("record")
-    argv = ["run", str(SCENARIO), "--out", str(out), "--quiet", "--record-every", "5"]
-    assert cli.main(argv + [a for s in (*SMALL, KILL) for a in ("--set", s)]) == 0
-    return out
+@pytest.fixture
+def record(killed_record: Path) -> Path:
+    return killed_record
 
 
 def render(*argv: str) -> int:

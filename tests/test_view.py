@@ -35,8 +35,6 @@ from fluidswarm.orchestrator.view.sources import RecordSource
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
-SMALL = ["swarm.count=20", "swarm.start.rows=5", "swarm.start.cols=4", "time.duration=2"]
-KILL = 'faults=[{kind="kill", at=1.0, robots=[3, 7]}]'
 
 
 def a_frame(n: int = 5, m: int = 1) -> vf.Frame:
@@ -119,12 +117,9 @@ def test_a_slow_tab_loses_frames_and_keeps_every_status() -> None:
     assert sent == ['{"type": "status", "state": "running"}', bytes([4])]
 
 
-@pytest.fixture(scope="module")
-def record(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("record")
-    argv = ["run", str(SCENARIO), "--out", str(out), "--quiet", "--record-every", "5"]
-    assert cli.main(argv + [a for s in (*SMALL, KILL) for a in ("--set", s)]) == 0
-    return out
+@pytest.fixture
+def record(killed_record: Path) -> Path:
+    return killed_record
 
 
 async def _receive(url: str, until: float, stop_after: int | None = None) -> list[bytes | str]:

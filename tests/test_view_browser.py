@@ -5,15 +5,11 @@ in-process trajectory's bits with the view attached. docs/view.md."""
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import chromium, wait_for
+from browser import chromium, fluidswarm, wait_for, wait_until_served
 from loopback import free_port
 
 from fluidswarm.orchestrator import cli
@@ -26,26 +22,6 @@ SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
 SMALL = ["swarm.count=20", "swarm.start.rows=5", "swarm.start.cols=4", "time.duration=3"]
 KILL = 'faults=[{kind="kill", at=1.0, robots=[3, 7]}]'
 SIX = ["swarm.count=6", "swarm.start.rows=2", "swarm.start.cols=3", "time.duration=8"]
-
-
-def fluidswarm(*argv: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "fluidswarm.orchestrator.cli", *argv],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-
-
-def wait_until_served(url: str, proc: subprocess.Popen, timeout: float = 120) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            raise AssertionError(f"exited with {proc.returncode}: {proc.stdout.read()}")
-        try:
-            urllib.request.urlopen(url, timeout=2).read()
-            return
-        except OSError:
-            time.sleep(0.2)
-    raise AssertionError(f"{url} did not answer within {timeout:g} s")
 
 
 def sets(overrides: list[str]) -> list[str]:

@@ -34,7 +34,7 @@ from fluidswarm.orchestrator.lab.metrics import compute_metrics
 from fluidswarm.orchestrator.lab.record import RunRecorder
 from fluidswarm.orchestrator.lab.states import robot_states
 from fluidswarm.orchestrator.sim.engine import Engine, FrameSink, RunSummary, Tee
-from fluidswarm.orchestrator.view.address import DEFAULT_PORT, LOOPBACK
+from fluidswarm.orchestrator.view.address import add_view_options
 
 SUMMARY_KEYS = (
     "in_band_fraction",
@@ -61,7 +61,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--record-every", type=int, default=10, metavar="N", help="keep every N-th tick (10)"
     )
     parser.add_argument("--gif", action="store_true", help="also write animation.gif")
-    add_view_options(parser)
+    add_run_view_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
 
 
@@ -107,16 +107,8 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_view_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--view", nargs="?", type=int, const=DEFAULT_PORT, metavar="PORT",
-        help=f"show the run in a browser: serve the live view on PORT ({DEFAULT_PORT}; 0: "
-        "any free port) and print its address (docs/view.md)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--view-host", default=LOOPBACK, metavar="ADDRESS",
-        help=f"--view: the address to serve on ({LOOPBACK}: this machine only)",
-    )  # fmt: skip
+def add_run_view_options(parser: argparse.ArgumentParser) -> None:
+    add_view_options(parser, "any engine")
     parser.add_argument(
         "--view-wait", type=float, default=0.0, metavar="S",
         help="--view: wait up to S wall seconds for a browser tab before the run starts",

@@ -54,7 +54,7 @@ from fluidswarm.orchestrator.engines import (
     time_scale,
 )
 from fluidswarm.orchestrator.supervision import ignoring_signals, sigterm_interrupts
-from fluidswarm.orchestrator.view.address import DEFAULT_PORT, LOOPBACK
+from fluidswarm.orchestrator.view.address import add_view_options
 
 COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
 TWO_ROUTERS_FILE = DOCKER_DIR / "compose.two-routers.yaml"
@@ -135,16 +135,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout", type=float, default=3600.0, metavar="S", help="wall seconds for the run"
     )
-    parser.add_argument(
-        "--view", nargs="?", type=int, const=DEFAULT_PORT, metavar="PORT",
-        help=f"show the run in a browser on PORT ({DEFAULT_PORT}; 0: any free port): the "
-        "router is published on this host's loopback and a viewer attaches to it "
-        "(docker/compose.view.yaml, docs/view.md)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--view-host", default=LOOPBACK, metavar="ADDRESS",
-        help=f"--view: the address the page is served on ({LOOPBACK}: this machine only)",
-    )  # fmt: skip
+    add_view_options(parser, "the router is published on this host's loopback and a viewer "
+                     "attaches to it (docker/compose.view.yaml)")  # fmt: skip
 
 
 def main(args: argparse.Namespace) -> int:
