@@ -22,17 +22,40 @@ DIES = ("kill", "died")
 COMES_BACK = ("restart", "rejoined")
 
 
+def frame_states(band: np.ndarray, schedule: Schedule, tick: int, dead: np.ndarray) -> np.ndarray:
+    """States (N,) uint8 of one frame at `tick`: in band or off band by `band` (N,) bool,
+    frozen where the fault schedule freezes the robot then, dead where `dead` (N,) bool.
+
+    Dead wins over frozen, frozen over the band. The one rule for a recorded frame
+    (robot_states) and a live one (the view's publisher), so both show the same colours.
+    """
+    state = np.where(band, IN_BAND, OFF_BAND).astype(np.uint8)
+    if not schedule.empty:  # no freeze to look for: skip building the mask every tick
+        state[schedule.frozen_at(tick, len(state))] = FROZEN
+    state[dead] = DEAD
+    return state
+
+
+def alive_in_band(state: np.ndarray) -> float | None:
+    """The fraction (0..1) of the robots alive in `state` (N,) that are in band (None:
+    none alive): a dead robot neither counts for the swarm nor against it."""
+    alive = state != DEAD
+    return float((state[alive] == IN_BAND).mean()) if alive.any() else None
+
+
 def robot_states(
     scn: Scenario, ledger: dict[str, Any] | None, tick: np.ndarray, x: np.ndarray
 ) -> np.ndarray:
-    """States (T, N) int8 of the frames at `tick` (T,) with positions x (T, N, 2)."""
+    """States (T, N) int8 of the frames at `tick` (T,) with positions x (T, N, 2) (m)."""
     n = x.shape[1]
-    state = np.where(in_band(scn, x), IN_BAND, OFF_BAND).astype(np.int8)
+    band = in_band(scn, x)  # all frames at once: one call, not one per frame
+    state = np.empty(band.shape, np.int8)
     events = sorted(((ledger or {}).get("faults") or {}).get("events", []), key=lambda e: e["tick"])
     dead = np.zeros(n, bool)
     order = np.argsort(tick, kind="stable")
     at = 0
     schedule = Schedule.from_scenario(scn)
+    # The ledger's events replayed in tick order, so frames may come in any order.
     for f in order.tolist():
         while at < len(events) and events[at]["tick"] <= tick[f]:
             e = events[at]
@@ -42,7 +65,5 @@ def robot_states(
             elif e["kind"] in COMES_BACK:
                 dead[robots] = False
             at += 1
-        if not schedule.empty:
-            state[f, schedule.frozen_at(int(tick[f]), n)] = FROZEN
-        state[f, dead] = DEAD
+        state[f] = frame_states(band[f], schedule, int(tick[f]), dead)
     return state

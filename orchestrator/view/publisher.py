@@ -21,7 +21,7 @@ import zenoh
 from fluidswarm.common import wire
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.lab.metrics import COMPONENT_RADIUS_H, components, in_band
-from fluidswarm.orchestrator.lab.states import DEAD, FROZEN, IN_BAND, OFF_BAND
+from fluidswarm.orchestrator.lab.states import alive_in_band, frame_states
 from fluidswarm.orchestrator.sim.movers import MoverPath
 from fluidswarm.orchestrator.view.frame import Frame, decode_rate, encode_frame
 from fluidswarm.orchestrator.view.scene import mover_offsets
@@ -102,10 +102,7 @@ class ViewPublisher:
 
     def frame(self, tick: int, t: float, x: np.ndarray, now: float) -> Frame:
         scn, engine = self.scn, self.engine
-        state = np.where(in_band(scn, x), IN_BAND, OFF_BAND).astype(np.uint8)
-        if not engine.schedule.empty:
-            state[engine.schedule.frozen_at(tick, len(x))] = FROZEN
-        state[~engine.alive] = DEAD
+        state = frame_states(in_band(scn, x), engine.schedule, tick, ~engine.alive)
         count, _ = components(x, COMPONENT_RADIUS_H * scn.sph.h)
         tps = None
         if self._last is not None and now > self._last[1]:
@@ -113,7 +110,7 @@ class ViewPublisher:
         self._last = (tick, now)
         return Frame(
             tick=tick, t=t, x=x, state=state, movers=mover_offsets(self._movers, t),
-            components=count, in_band=_alive_fraction(state == IN_BAND, engine.alive),
+            components=count, in_band=alive_in_band(state),
             ticks_per_second=tps, control_age_ms=self._control_age(),
         )  # fmt: skip
 
@@ -140,8 +137,3 @@ class ViewPublisher:
         self.status("ended", message)
         for entity in (self._frames, self._rates, self._queryable):
             entity.undeclare()
-
-
-def _alive_fraction(mask: np.ndarray, alive: np.ndarray) -> float | None:
-    """The fraction of the robots alive for which `mask` holds (None: none alive)."""
-    return float(mask[alive].mean()) if alive.any() else None

@@ -30,7 +30,7 @@ from fluidswarm.orchestrator.lab.record import (
     read_json,
     record_scenario,
 )
-from fluidswarm.orchestrator.lab.states import DEAD, IN_BAND, robot_states
+from fluidswarm.orchestrator.lab.states import alive_in_band, robot_states
 from fluidswarm.orchestrator.sim.movers import MoverPath
 from fluidswarm.orchestrator.view.frame import (
     DEFAULT_HZ,
@@ -227,11 +227,10 @@ def record_frames(scn: Scenario, traj: dict[str, Any], ledger: Any) -> list[byte
     paths = [MoverPath(m) for m in scn.domain.movers]
     out = []
     for f in range(len(t)):
-        alive = states[f] != DEAD
-        band = float((states[f][alive] == IN_BAND).mean()) if alive.any() else None
         frame = Frame(
             tick=int(tick[f]), t=float(t[f]), x=x[f], state=states[f].astype(np.uint8),
-            movers=mover_offsets(paths, float(t[f])), components=int(count[f]), in_band=band,
+            movers=mover_offsets(paths, float(t[f])), components=int(count[f]),
+            in_band=alive_in_band(states[f]),
         )  # fmt: skip
         out.append(encode_frame(frame))
     return out
