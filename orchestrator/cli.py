@@ -13,6 +13,7 @@ import importlib
 import sys
 
 from fluidswarm.common.errors import ClusterError, EmulationError, RecordError, ScenarioError
+from fluidswarm.common.version import fluidswarm_version
 
 # name -> (module with configure(parser) and main(args), one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -76,16 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 class _Version(argparse.Action):
     """--version, read from the installed package's metadata only when asked for
-    (importlib.metadata is not worth loading in every robot process)."""
+    (common.version loads importlib.metadata then, not in every robot process)."""
 
     def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
-        from importlib.metadata import PackageNotFoundError, version
-
-        try:
-            text = version("fluidswarm")
-        except PackageNotFoundError:  # run from a source tree that was never installed
-            text = "unknown (not installed)"
-        print(f"fluidswarm {text}")
+        print(f"fluidswarm {fluidswarm_version()}")
         parser.exit()
 
 

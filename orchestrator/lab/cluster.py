@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from fluidswarm.common.errors import ClusterError
+from fluidswarm.common.version import fluidswarm_version
 from fluidswarm.orchestrator.lab.executors import (
     INTERRUPT_GRACE_S,
     LOCAL_CLUSTER,
@@ -76,16 +77,6 @@ HOW_TO_START = (
 
 
 # ------------------------------------------------------------------ the workers' view
-
-
-def fluidswarm_version() -> str:
-    """The installed fluidswarm's version (its package metadata)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("fluidswarm")
-    except PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown (not installed)"
 
 
 @dataclass(frozen=True)
