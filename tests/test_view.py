@@ -2,7 +2,8 @@
 its strict decoding, the page and the WebSocket, a live run's frames (with the view
 attached the trajectory keeps its bits), a record replayed, and bad input: malformed
 frames counted and skipped, a slow tab losing frames, a damaged record said, a run that
-is not there named within 5 s. tests/test_view_browser.py drives the page itself."""
+is not there named within 5 s, `deploy --view` waiting for its run on one session.
+tests/test_view_browser.py drives the page itself."""
 
 from __future__ import annotations
 
@@ -228,6 +229,56 @@ def test_attaching_to_a_run_that_is_not_there_says_so_within_5_s(capsys) -> None
     assert code == 1
     assert f"no run nobody at {endpoint}" in capsys.readouterr().err
     assert took < 6.5
+
+
+def test_deploy_view_waits_for_the_run_on_one_session(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`deploy --view`: the router comes up after the view starts waiting, the run's
+    orchestrator later still; one client session asks for the scene until it comes (not
+    a session a try), then the view is served and said."""
+    from fluidswarm.orchestrator.view import remote
+
+    monkeypatch.setattr(remote, "ASK_EVERY_S", 1.0)  # tries of 1 s, not 5: a quick test
+    opened: list[zenoh.Session] = []
+    asked: list[zenoh.Session] = []
+    open_client, fetch_scene = remote.open_client, remote.fetch_scene
+
+    def counted_open(*args: object) -> zenoh.Session:
+        opened.append(open_client(*args))  # only a session that opened is counted
+        return opened[-1]
+
+    def counted_fetch(session: zenoh.Session, *args: object) -> dict:
+        asked.append(session)
+        return fetch_scene(session, *args)
+
+    monkeypatch.setattr(remote, "open_client", counted_open)
+    monkeypatch.setattr(remote, "fetch_scene", counted_fetch)
+    endpoint, said = free_endpoint(), []
+    view = remote.BackgroundView(endpoint, "later", "127.0.0.1", 0, ("", ""), said.append)
+    view.start()
+    router = orchestrator = None
+    try:
+        time.sleep(1.5)  # a try or two without a router
+        assert not opened
+        router = zenoh.open(zenohconf.router_config([endpoint]))
+        deadline = time.monotonic() + 20
+        while len(asked) < 3 and time.monotonic() < deadline:  # two tries without a run
+            time.sleep(0.05)
+        orchestrator = zenoh.open(zenohconf.client_config([endpoint]))
+        scene = json.dumps({"n": 3}).encode()
+        key = wire.view_key("later", "scene")
+        queryable = orchestrator.declare_queryable(key, lambda q: q.reply(key, scene))
+        while not said and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert said and said[0].startswith("view on http://127.0.0.1:"), said
+        assert view.url is not None and said[0].startswith(f"view on {view.url}")
+        assert len(opened) == 1 and len(asked) >= 3 and set(asked) == {opened[0]}
+        queryable.undeclare()
+    finally:
+        view.stop()
+        for session in (orchestrator, router):
+            if session is not None:
+                session.close()
+    assert not view._thread.is_alive()
 
 
 def test_view_arguments_are_checked(capsys) -> None:
