@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -157,8 +158,28 @@ def start_positions(scn: Scenario) -> np.ndarray:
     return start_slots(scn)[: scn.swarm.count]
 
 
+def _check_edges(key: str, ring: Sequence[Sequence[float]]) -> None:
+    """ValueError naming `key` if two consecutive vertices of polygon `ring` (m; the last
+    and the first too: the ring closes itself) are the same point. Shapely takes such a
+    ring for simple and valid, but its zero-length edge has no normal: the contact model
+    (orchestrator.sim.contact.Walls) would divide by its length and get NaN distances."""
+    a = np.asarray(ring, dtype=float)
+    e = np.roll(a, -1, axis=0) - a
+    zero = np.flatnonzero((e * e).sum(axis=1) == 0.0)  # Walls' own test: no length at all
+    if zero.size:
+        i = int(zero[0])
+        j = (i + 1) % len(a)
+        closing = " (the polygon closes itself: give its first vertex once)" if j == 0 else ""
+        raise ValueError(
+            f"{key}: vertices {i} and {j} are the same point ({a[i, 0]:g}, {a[i, 1]:g}){closing}"
+        )
+
+
 def validate_geometry(scn: Scenario) -> None:
     """Raise ValueError naming the key for every geometric inconsistency."""
+    _check_edges("domain.outer", scn.domain.outer)
+    for i, o in enumerate(scn.domain.obstacles):
+        _check_edges(f"domain.obstacles[{i}]", o)
     outer = Polygon(scn.domain.outer)
     if not LinearRing(scn.domain.outer).is_simple or not outer.is_valid:
         raise ValueError("domain.outer: self-intersecting polygon")
@@ -268,6 +289,7 @@ def _check_movers(scn: Scenario, pos: np.ndarray) -> None:
     outer = Polygon(scn.domain.outer)
     for i, m in enumerate(scn.domain.movers):
         key = f"domain.movers[{i}]"
+        _check_edges(f"{key}.polygon", m.polygon)
         shape = Polygon(m.polygon)
         if not LinearRing(m.polygon).is_simple or not shape.is_valid or shape.area <= 0:
             raise ValueError(f"{key}.polygon: self-intersecting polygon")

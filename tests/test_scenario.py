@@ -503,6 +503,46 @@ def test_self_intersecting_obstacle() -> None:
     assert "domain.obstacles[0]" in msg and "self-intersecting" in msg
 
 
+@pytest.mark.parametrize(
+    ("key", "value", "said"),
+    [
+        (
+            "domain.obstacles",
+            [[[15.5, 16], [18.5, 16], [18.5, 24], [18.5, 24], [15.5, 24]]],
+            "domain.obstacles[0]: vertices 2 and 3 are the same point (18.5, 24)",
+        ),
+        (
+            "domain.outer",
+            [[0, 0], [40, 0], [40, 40], [0, 40], [0, 0]],
+            "domain.outer: vertices 4 and 0 are the same point (0, 0) "
+            "(the polygon closes itself: give its first vertex once)",
+        ),
+        (
+            "domain.movers",
+            [{"polygon": [[0, 0], [1, 0], [1, 0], [1, 1]], "waypoints": [[30, 30], [30, 32]],
+              "speed": 1.0}],
+            "domain.movers[0].polygon: vertices 1 and 2 are the same point (1, 0)",
+        ),
+    ],
+    ids=["obstacle", "outer closed twice", "mover"],
+)  # fmt: skip
+def test_a_zero_length_edge_is_refused(key: str, value: list, said: str) -> None:
+    """Shapely takes a repeated vertex for a valid ring; the walls' contact model would
+    divide by the edge's zero length (NaN distances)."""
+    assert error_of(with_change(key, value)) == f"test.toml: {said}"
+
+
+def test_a_zero_length_edge_is_said_at_its_line(tmp_path: Path) -> None:
+    text = FIG3.read_text()
+    obstacle = "[[15.5, 16], [18.5, 16], [18.5, 24], [15.5, 24]]"
+    assert obstacle in text
+    text = text.replace(obstacle, "[[15.5, 16], [18.5, 16], [18.5, 16], [18.5, 24], [15.5, 24]]")
+    assert file_error(tmp_path, text) == (
+        f"{tmp_path / 'scen.toml'}:{line_with(text, 'obstacles =')}: domain.obstacles[0]: "
+        "vertices 1 and 2 are the same point (18.5, 16)"
+    )
+
+
 def test_obstacle_outside_domain() -> None:
     msg = error_of(with_change("domain.obstacles", [[[38, 16], [45, 16], [45, 24], [38, 24]]]))
     assert "domain.obstacles[0]" in msg and "outside the domain" in msg
