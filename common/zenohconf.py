@@ -20,7 +20,8 @@ The settings encode traps measured on this platform (docs/protocol.md, "Sessions
 Security (docs/security.md): a router given a `users` dictionary file refuses clients
 without a matching user/password, and an `acl` (common/security.py) filters what each
 authenticated user may publish, subscribe, query and answer. Clients take their
-credentials as arguments or, for containers, from FLUIDSWARM_USER / FLUIDSWARM_PASSWORD.
+credentials as arguments or, for containers, from FLUIDSWARM_USER / FLUIDSWARM_PASSWORD,
+or from the file FLUIDSWARM_CREDENTIALS_FILE names (a swarm secret: the same two lines).
 """
 
 from __future__ import annotations
@@ -38,6 +39,10 @@ MAX_SESSIONS = 10_000
 USER_ENV = "FLUIDSWARM_USER"
 PASSWORD_ENV = "FLUIDSWARM_PASSWORD"
 """Environment variables a client reads its credentials from when none are passed."""
+CREDENTIALS_FILE_ENV = "FLUIDSWARM_CREDENTIALS_FILE"
+"""Or a file of `FLUIDSWARM_USER=...` and `FLUIDSWARM_PASSWORD=...` lines (a docker swarm
+secret, which is a file, never an environment variable: `docker service inspect` would
+show the password)."""
 RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 """Connection retry with back-off: a start-up storm of hundreds of clients all get in."""
 DATA_QUEUE_BATCHES = 16
@@ -169,13 +174,33 @@ def client_config(
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
     conf.insert_json5("connect/retry", json.dumps(RETRY))
-    user = os.environ.get(USER_ENV) if user is None else user
-    password = os.environ.get(PASSWORD_ENV) if password is None else password
+    if user is None:
+        user, password = environ_credentials(os.environ)
     if user:
         if not password:
             raise ValueError(f"user {user!r} given without a password (${PASSWORD_ENV})")
         conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
     return conf
+
+
+def environ_credentials(environ: Mapping[str, str]) -> tuple[str | None, str | None]:
+    """The user and password `environ` gives: $FLUIDSWARM_USER / $FLUIDSWARM_PASSWORD, or
+    else the file $FLUIDSWARM_CREDENTIALS_FILE names; (None, None) with neither.
+
+    Raises ValueError naming the file and the key when the file is unreadable or lacks one.
+    """
+    path = environ.get(CREDENTIALS_FILE_ENV)
+    if environ.get(USER_ENV) or not path:
+        return environ.get(USER_ENV), environ.get(PASSWORD_ENV)
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as err:
+        raise ValueError(f"${CREDENTIALS_FILE_ENV} {path}: {err.strerror}") from None
+    values = dict(line.split("=", 1) for line in lines if "=" in line)
+    missing = [k for k in (USER_ENV, PASSWORD_ENV) if not values.get(k)]
+    if missing:
+        raise ValueError(f"${CREDENTIALS_FILE_ENV} {path}: no {' or '.join(missing)} line")
+    return values[USER_ENV], values[PASSWORD_ENV]
 
 
 def local_config() -> zenoh.Config:

@@ -36,7 +36,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "a standalone zenoh router (for deployments)",
     ),
     "deploy": (
-        "fluidswarm.orchestrator.deploy.compose",
+        "fluidswarm.orchestrator.commands.deploy",
         "run a scenario as containers: one per robot (docker)",
     ),
     "render": (

@@ -238,7 +238,7 @@ def fluidswarm_command(*argv: str) -> list[str]:
 def _child_env() -> dict[str, str]:
     """This process's environment without its zenoh credentials: a child never acts
     with the orchestrator's role (docs/security.md)."""
-    secret = (zenohconf.USER_ENV, zenohconf.PASSWORD_ENV)
+    secret = (zenohconf.USER_ENV, zenohconf.PASSWORD_ENV, zenohconf.CREDENTIALS_FILE_ENV)
     return {k: v for k, v in os.environ.items() if k not in secret}
 
 

@@ -37,59 +37,36 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
+from deploying import (
+    DEPLOY_TIMEOUT_S,
+    FIG3_20,
+    FIG3_20_SHORT,
+    ROBOTS,
+    ROOT,
+    SCENARIO,
+    Deploying,
+    assert_same_as_inproc,
+    deploy_argv,
+    docker_tier,
+    record,
+)
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 from fluidswarm.common.scenario import load_scenario
+from fluidswarm.orchestrator.commands import deploy as deploy_command
 from fluidswarm.orchestrator.commands import run as run_command
-from fluidswarm.orchestrator.deploy import compose, image
-from fluidswarm.orchestrator.deploy.compose import PROJECT_LABEL, leftovers
+from fluidswarm.orchestrator.deploy import image
+from fluidswarm.orchestrator.deploy.compose import PROJECT_LABEL, ROUTER, leftovers
 from fluidswarm.orchestrator.engines import TIMINGS, spec_from_args
 from fluidswarm.orchestrator.lab.record import load_trajectory
 from fluidswarm.orchestrator.view.frame import decode_frame
-
-ROOT = Path(__file__).resolve().parent.parent
-SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
-# Fig. 3 with 20 robots (a 4 x 5 grid centred on the obstacle's axis, like the 9 x 9 one):
-# 95 % of them are in the band after 35.5 s (t95), so 40 s is enough to converge.
-FIG3_20 = [
-    "swarm.start.rows=4",
-    "swarm.start.cols=5",
-    "swarm.start.origin=[1.12,17.56]",
-    "time.duration=40",
-]
-FIG3_20_SHORT = [*FIG3_20[:-1], "time.duration=12"]
-"""The same 20 robots for 1,200 ticks: across two routers, the bits of the in-process run
-are the claim (that run converges: the single-router test checks it on 4,000 ticks)."""
-ROBOTS = 20
-DEPLOY_TIMEOUT_S = 1500
-
-
-def docker_tier(test: Callable[..., None]) -> Callable[..., None]:
-    """A test of the docker tier: it needs a daemon and starts processes."""
-    return pytest.mark.docker(pytest.mark.processes(test))
-
-
-def deploy_argv(out: Path, robots: int, overrides: list[str]) -> list[str]:
-    argv = [
-        sys.executable,
-        "-m",
-        "fluidswarm.orchestrator.cli",
-        "deploy",
-        str(SCENARIO),
-        "--out",
-        str(out),
-    ]
-    argv += ["--robots", str(robots)]
-    return argv + [a for s in overrides for a in ("--set", s)]
 
 
 def project_of(output: str) -> str:
@@ -150,50 +127,6 @@ rounds of a forged state for every slot and a control for slot 2 with a guessed
 secret."""
 
 
-class Deploying:
-    """`fluidswarm deploy` in the background, its output collected line by line."""
-
-    def __init__(self, argv: list[str]) -> None:
-        self.proc = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-        )
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line)
-
-    @property
-    def output(self) -> str:
-        return "".join(self.lines)
-
-    def wait_for(self, pattern: str, timeout: float = DEPLOY_TIMEOUT_S) -> re.Match:
-        """The first output line matching `pattern` (fails if deploy ends first)."""
-        deadline = time.monotonic() + timeout
-        seen = 0
-        while time.monotonic() < deadline:
-            for line in self.lines[seen:]:
-                if found := re.search(pattern, line):
-                    return found
-            seen = len(self.lines)
-            assert self.proc.poll() is None or seen < len(self.lines), self.output
-            time.sleep(0.2)
-        raise AssertionError(f"no line matching {pattern!r} in time:\n{self.output}")
-
-    def finish(self, timeout: float = DEPLOY_TIMEOUT_S) -> int:
-        self.proc.wait(timeout=timeout)
-        self._reader.join(timeout=10)
-        return self.proc.returncode
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-
-
 async def watch(url: str, seconds: float) -> list[bytes | str]:
     """What a tab of the live view at `url` gets in `seconds` (or until it is closed)."""
     got: list[bytes | str] = []
@@ -211,13 +144,6 @@ def containers(project: str, service: str) -> list[str]:
     argv = ["docker", "ps", "-q", "--filter", f"label={PROJECT_LABEL}={project}"]
     argv += ["--filter", f"label=com.docker.compose.service={service}"]
     return subprocess.run(argv, capture_output=True, text=True, check=True).stdout.split()
-
-
-def record(out: Path) -> tuple[dict, dict, dict]:
-    """metrics, status and ledger of a copied-out run record."""
-    metrics = json.loads((out / "metrics.json").read_text())
-    status = json.loads((out / "status.json").read_text())
-    return metrics, status, json.loads((out / "ledger.json").read_text())
 
 
 SMALL = ["swarm.start.rows=2", "swarm.start.cols=3", "time.duration=40"]
@@ -250,24 +176,6 @@ def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Pa
     assert re.search(r"tick [1-9]\d*/4000 ", output), output  # progress was shown
 
     assert_same_as_inproc(out, tmp_path / "inproc")
-
-
-def assert_same_as_inproc(out: Path, ref: Path, overrides: list[str] = FIG3_20) -> None:
-    """Lock-step over containers gives the in-process trajectory, bit for bit."""
-    argv = [
-        sys.executable,
-        "-m",
-        "fluidswarm.orchestrator.cli",
-        "run",
-        str(SCENARIO),
-        "--out",
-        str(ref),
-    ]
-    argv += ["--quiet", *[a for s in [f"swarm.count={ROBOTS}", *overrides] for a in ("--set", s)]]
-    subprocess.run(argv, check=True, timeout=600)
-    a, b = load_trajectory(out), load_trajectory(ref)
-    assert a["complete"] and a["x"].shape == b["x"].shape
-    assert np.array_equal(a["x"], b["x"])
 
 
 @docker_tier
@@ -454,7 +362,7 @@ def test_realtime_mode_runs_the_containers_on_the_wall_clock(tmp_path: Path) -> 
 
 def test_deploy_modes_are_the_engine_timings() -> None:
     parser = argparse.ArgumentParser()
-    compose.configure(parser)
+    deploy_command.configure(parser)
     (mode,) = [a for a in parser._actions if a.dest == "mode"]
     assert tuple(mode.choices) == TIMINGS
     assert parser.parse_args(["s.toml", "--robots", "3"]).mode == "lockstep"
@@ -474,13 +382,13 @@ def test_the_orchestrator_gets_the_engine_spec_of_its_mode(given: list[str]) -> 
     run` reads them back as that spec: processes, the stack's router, robots and field
     service started elsewhere."""
     parser = argparse.ArgumentParser()
-    compose.configure(parser)
+    deploy_command.configure(parser)
     args = parser.parse_args(["s.toml", "--robots", "3", *given])
-    spec = compose.engine_spec(args)
+    spec = deploy_command.engine_spec(args)
     assert spec.engine == "processes" and spec.timing == args.mode
-    assert spec.connect == (compose.ROUTER,)
+    assert spec.connect == (ROUTER,)
     assert not spec.spawn_robots and not spec.spawn_fieldsvc
-    options = compose.orchestrator_options(args)
+    options = deploy_command.orchestrator_options(args)
     assert options == [*spec.argv(), "--quiet"]
 
     run = argparse.ArgumentParser()
@@ -493,7 +401,7 @@ def test_the_orchestrator_gets_the_engine_spec_of_its_mode(given: list[str]) -> 
 
 def test_the_record_goes_to_runs_in_the_current_folder_by_default() -> None:
     scn = load_scenario(SCENARIO)
-    assert compose.default_out(scn) == Path("runs") / "deploy-fig3_circle_obstacle"
+    assert deploy_command.default_out(scn) == Path("runs") / "deploy-fig3_circle_obstacle"
 
 
 def test_the_cache_folder_is_outside_the_package(monkeypatch: pytest.MonkeyPatch) -> None:

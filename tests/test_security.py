@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -151,6 +152,28 @@ def test_credentials_come_from_the_environment(
     monkeypatch.setenv(zenohconf.PASSWORD_ENV, "wrong")
     with pytest.raises(zenoh.ZError):
         zenoh.open(zenohconf.client_config([router.endpoint], timeout_ms=1500))
+
+
+@pytest.mark.processes
+def test_credentials_come_from_a_file_as_swarm_secrets_give_them(
+    router: Router, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """$FLUIDSWARM_CREDENTIALS_FILE (deploy --swarm): the role's env file, read at open."""
+    monkeypatch.delenv(zenohconf.USER_ENV, raising=False)
+    monkeypatch.delenv(zenohconf.PASSWORD_ENV, raising=False)
+    secret = tmp_path / "fieldsvc.env"
+    secret.write_text(
+        f"FLUIDSWARM_USER=fieldsvc\nFLUIDSWARM_PASSWORD={router.passwords['fieldsvc']}\n"
+    )
+    monkeypatch.setenv(zenohconf.CREDENTIALS_FILE_ENV, str(secret))
+    with zenoh.open(zenohconf.client_config([router.endpoint], timeout_ms=5000)) as s:
+        assert list(s.info.routers_zid())
+    secret.write_text("FLUIDSWARM_USER=fieldsvc\n")
+    with pytest.raises(ValueError, match=re.escape(f"{secret}: no FLUIDSWARM_PASSWORD line")):
+        zenohconf.client_config([router.endpoint])
+    monkeypatch.setenv(zenohconf.CREDENTIALS_FILE_ENV, str(tmp_path / "absent.env"))
+    with pytest.raises(ValueError, match=r"absent\.env: No such file"):
+        zenohconf.client_config([router.endpoint])
 
 
 def test_credentials_are_refused_by_a_router_without_authentication() -> None:

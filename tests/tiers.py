@@ -59,7 +59,7 @@ def _answers(argv: list[str]) -> bool:
 def docker_missing() -> str | None:
     """Why the docker tier cannot run here, None if it can: what docker/setup-host.sh
     provides (docker, a daemon, compose, debootstrap for the base image) and is missing."""
-    from fluidswarm.orchestrator.deploy.compose import LOCAL_BASE
+    from fluidswarm.orchestrator.deploy.image import LOCAL_BASE
 
     if shutil.which("docker") is None:
         return f"needs docker (not on PATH): {HOW_TO_GET_DOCKER}"

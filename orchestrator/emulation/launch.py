@@ -51,7 +51,7 @@ def fleet_launched(
     leaving the robots are told to stop and every child is stopped, whatever happened
     (also on Ctrl-C and SIGTERM).
 
-    Deployments (docker/, orchestrator/deploy/compose.py) start some of these elsewhere: with
+    Deployments (docker/, orchestrator/deploy/) start some of these elsewhere: with
     `connect` the orchestrator is a client of the router(s) there instead of opening its
     own; without spawn_robots it waits for scn.swarm.count robots to join (anonymous,
     slots given on joining, as always), without spawn_fieldsvc for a field service to

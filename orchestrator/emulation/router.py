@@ -88,8 +88,11 @@ def main(args: argparse.Namespace) -> int:
         return 2
     link_user = link_password = None
     if args.connect and args.users is not None:
-        link_user = os.environ.get(zenohconf.USER_ENV)
-        link_password = os.environ.get(zenohconf.PASSWORD_ENV)
+        try:
+            link_user, link_password = zenohconf.environ_credentials(os.environ)
+        except ValueError as err:
+            print(f"router: {err}", file=sys.stderr)
+            return 2
         if not (link_user and link_password):
             print(
                 f"router: --connect with --users needs {zenohconf.USER_ENV} and "

@@ -1,0 +1,124 @@
+"""What the deployment tests share (tests/test_deploy.py for compose, tests/test_swarm.py
+for a swarm stack): the docker tier's marker, `fluidswarm deploy` run in the background
+with its output collected, the record it copies out, and the in-process run whose
+trajectory a lock-step deployment must give bit for bit."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fluidswarm.orchestrator.lab.record import load_trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
+# Fig. 3 with 20 robots (a 4 x 5 grid centred on the obstacle's axis, like the 9 x 9 one):
+# 95 % of them are in the band after 35.5 s (t95), so 40 s is enough to converge.
+FIG3_20 = [
+    "swarm.start.rows=4",
+    "swarm.start.cols=5",
+    "swarm.start.origin=[1.12,17.56]",
+    "time.duration=40",
+]
+FIG3_20_SHORT = [*FIG3_20[:-1], "time.duration=12"]
+"""The same 20 robots for 1,200 ticks: across two routers, the bits of the in-process run
+are the claim (that run converges: the single-router test checks it on 4,000 ticks)."""
+ROBOTS = 20
+DEPLOY_TIMEOUT_S = 1500
+
+
+def docker_tier(test: Callable[..., None]) -> Callable[..., None]:
+    """A test of the docker tier: it needs a daemon and starts processes."""
+    return pytest.mark.docker(pytest.mark.processes(test))
+
+
+def deploy_argv(out: Path, robots: int, overrides: list[str]) -> list[str]:
+    argv = [
+        sys.executable,
+        "-m",
+        "fluidswarm.orchestrator.cli",
+        "deploy",
+        str(SCENARIO),
+        "--out",
+        str(out),
+    ]
+    argv += ["--robots", str(robots)]
+    return argv + [a for s in overrides for a in ("--set", s)]
+
+
+class Deploying:
+    """`fluidswarm deploy` in the background, its output collected line by line."""
+
+    def __init__(self, argv: list[str]) -> None:
+        self.proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, pattern: str, timeout: float = DEPLOY_TIMEOUT_S) -> re.Match:
+        """The first output line matching `pattern` (fails if deploy ends first)."""
+        deadline = time.monotonic() + timeout
+        seen = 0
+        while time.monotonic() < deadline:
+            for line in self.lines[seen:]:
+                if found := re.search(pattern, line):
+                    return found
+            seen = len(self.lines)
+            assert self.proc.poll() is None or seen < len(self.lines), self.output
+            time.sleep(0.2)
+        raise AssertionError(f"no line matching {pattern!r} in time:\n{self.output}")
+
+    def finish(self, timeout: float = DEPLOY_TIMEOUT_S) -> int:
+        self.proc.wait(timeout=timeout)
+        self._reader.join(timeout=10)
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def record(out: Path) -> tuple[dict, dict, dict]:
+    """metrics, status and ledger of a copied-out run record."""
+    metrics = json.loads((out / "metrics.json").read_text())
+    status = json.loads((out / "status.json").read_text())
+    return metrics, status, json.loads((out / "ledger.json").read_text())
+
+
+def assert_same_as_inproc(out: Path, ref: Path, overrides: list[str] = FIG3_20) -> None:
+    """Lock-step over containers gives the in-process trajectory, bit for bit."""
+    argv = [
+        sys.executable,
+        "-m",
+        "fluidswarm.orchestrator.cli",
+        "run",
+        str(SCENARIO),
+        "--out",
+        str(ref),
+    ]
+    argv += ["--quiet", *[a for s in [f"swarm.count={ROBOTS}", *overrides] for a in ("--set", s)]]
+    subprocess.run(argv, check=True, timeout=600)
+    a, b = load_trajectory(out), load_trajectory(ref)
+    assert a["complete"] and a["x"].shape == b["x"].shape
+    assert np.array_equal(a["x"], b["x"])

@@ -1,0 +1,210 @@
+"""`fluidswarm deploy --swarm` end to end on a one-node Docker Swarm (docs/scale.md): a
+host that is not a manager is refused with what to do and nothing deployed; 20 robot
+tasks in lock-step give the in-process trajectory bit for bit, each robot connected to
+its node's router (a global service linked to the run's router); in real time a robot
+task killed mid-run is noticed by the orchestrator (liveliness) and by deploy (the
+swarm's task failed), and the run completes; after every stack no service, container,
+network, secret, config or volume of it is left, and the host leaves the swarm again
+as it was found (its networks too).
+
+The docker tier (tests/conftest.py); the module's fixture makes this host a swarm
+manager (`docker swarm init --advertise-addr 127.0.0.1`) only after the refusal test
+ran, and only if it was not one already.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from deploying import (
+    DEPLOY_TIMEOUT_S,
+    FIG3_20_SHORT,
+    ROBOTS,
+    Deploying,
+    assert_same_as_inproc,
+    deploy_argv,
+    docker_tier,
+    record,
+)
+
+from fluidswarm.orchestrator.deploy import swarm
+from fluidswarm.orchestrator.deploy.compose import COMPOSE_FILE
+from fluidswarm.orchestrator.deploy.image import image_exists
+
+STACK = r"deploy: stack (fluidswarm-[0-9a-f]+) \(docker swarm\)"
+
+
+def swarm_state() -> str:
+    fmt = "{{.Swarm.LocalNodeState}} {{.Swarm.ControlAvailable}}"
+    return subprocess.run(
+        ["docker", "info", "--format", fmt], capture_output=True, text=True, check=True
+    ).stdout.strip()
+
+
+def names(kind: str) -> set[str]:
+    argv = ["docker", kind, "ls", "--format", "{{.Name}}"]
+    return set(subprocess.run(argv, capture_output=True, text=True, check=True).stdout.split())
+
+
+def assert_nothing_left(stack: str) -> None:
+    assert swarm.leftovers(stack) == {}, f"{swarm.leftovers(stack)} of {stack} left"
+    for kind in ("network", "volume", "secret", "config", "service"):  # by name too
+        assert not [n for n in names(kind) if n.startswith(stack)], f"{kind}s of {stack} left"
+
+
+def test_the_stack_is_compose_yaml_with_swarm_s_ways() -> None:
+    """Without docker: the stack file has compose.yaml's services and commands, a router
+    per node that robots reach on a socket, credentials as secrets, nothing restarted."""
+    source = swarm.load_compose(COMPOSE_FILE)
+    stack = swarm.stack_config(
+        source,
+        robots=7,
+        manager="NODE",
+        credentials=Path("/c"),
+        scenario=Path("/s/scenario.toml"),
+    )
+    services = stack["services"]
+    assert set(services) == {*source["services"], "node_router"}
+    assert services["agent"]["deploy"]["replicas"] == 7
+    assert services["node_router"]["deploy"]["mode"] == "global"
+    assert swarm.NODE_ROUTER in services["agent"]["command"]
+    assert swarm.RUN_ROUTER not in services["agent"]["command"]
+    link = services["node_router"]["command"]
+    assert link[link.index("--listen") + 1] == swarm.NODE_ROUTER
+    assert link[link.index("--connect") + 1] == swarm.RUN_ROUTER
+    for name in ("router", "orchestrator"):
+        assert services[name]["deploy"]["placement"]["constraints"] == ["node.id == NODE"]
+    for name, service in services.items():
+        assert service["deploy"]["restart_policy"] == {"condition": "none"}, name
+        assert "env_file" not in service and "restart" not in service, name
+        assert not any(str(v).startswith("${FS_CREDENTIALS") for v in service.get("volumes", []))
+        if name != "router":
+            role = service["environment"]["FLUIDSWARM_CREDENTIALS_FILE"]
+            assert any(role.endswith(s["target"]) for s in service["secrets"]), name
+    assert services["fieldsvc"]["command"] == source["services"]["fieldsvc"]["command"]
+    assert {k: v["file"] for k, v in stack["secrets"].items()}["robot_env"] == "/c/robot.env"
+    assert stack["configs"]["scenario"]["file"] == "/s/scenario.toml"
+    json.dumps(stack)  # plain data: the stack file is its YAML
+
+
+@docker_tier
+def test_a_host_that_is_not_a_swarm_manager_is_refused_and_nothing_is_deployed(
+    tmp_path: Path,
+) -> None:
+    if swarm_state() != "inactive false":
+        pytest.skip(f"this host is in a swarm already ({swarm_state()}); the refusal is "
+                    "checked on hosts that are not (as CI's)")  # fmt: skip
+    containers = subprocess.run(["docker", "ps", "-aq"], capture_output=True, text=True).stdout
+    networks, volumes = names("network"), names("volume")
+    out = tmp_path / "deploy"
+    started = time.monotonic()
+    done = subprocess.run(
+        [*deploy_argv(out, 4, ["time.duration=1"]), "--swarm", "--base-image", "not/built:ever"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "this host is not a docker swarm manager (docker info: Swarm inactive)" in done.stderr
+    assert "docker swarm init --advertise-addr" in done.stderr
+    assert "Nothing was deployed" in done.stderr
+    assert time.monotonic() - started < 30  # said before any image is looked for or built
+    assert not image_exists("not/built:ever") and "building" not in done.stdout
+    assert subprocess.run(["docker", "ps", "-aq"], capture_output=True, text=True).stdout == (
+        containers
+    )
+    assert (names("network"), names("volume")) == (networks, volumes)
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def swarm_manager() -> Iterator[None]:
+    """This host a one-node swarm manager for the module's stacks, left as it was found:
+    `docker swarm leave --force` and the networks swarm mode made (docker_gwbridge)
+    removed."""
+    found, networks = swarm_state(), names("network")
+    if found == "active true":
+        yield
+        return
+    assert found == "inactive false", f"this host is a swarm worker or pending: {found}"
+    subprocess.run(
+        ["docker", "swarm", "init", "--advertise-addr", "127.0.0.1"],
+        capture_output=True,
+        check=True,
+    )
+    try:
+        yield
+    finally:
+        subprocess.run(["docker", "swarm", "leave", "--force"], capture_output=True)
+        for network in names("network") - networks:
+            subprocess.run(["docker", "network", "rm", network], capture_output=True)
+    assert swarm_state() == found
+    assert names("network") == networks
+
+
+@docker_tier
+def test_20_robot_tasks_in_lockstep_keep_the_in_process_bits_and_leave_nothing(
+    tmp_path: Path, swarm_manager: None
+) -> None:
+    out = tmp_path / "deploy"
+    done = subprocess.run(
+        [*deploy_argv(out, ROBOTS, FIG3_20_SHORT), "--swarm"],
+        capture_output=True,
+        text=True,
+        timeout=DEPLOY_TIMEOUT_S,
+    )
+    output = done.stdout + done.stderr
+    stack = _stack_of(output)
+    assert_nothing_left(stack)
+    assert done.returncode == 0, output
+    assert f"deploy: robot tasks: {ROBOTS} complete" in output
+    metrics, status, ledger = record(out)
+    assert status["state"] == "complete"
+    assert metrics["n_robots"] == ROBOTS and metrics["obstacle_penetrations"] == 0
+    assert ledger["faults"]["totals"]["alive_at_end"] == ROBOTS
+    assert ledger["messages"]["deadline_misses"] == 0
+    assert sum(ledger["messages"]["robots_late_beacons"]) == 0  # ordering held over the link
+    assert_same_as_inproc(out, tmp_path / "inproc", FIG3_20_SHORT)
+
+
+@docker_tier
+def test_a_robot_task_killed_in_real_time_is_noticed_and_the_run_completes(
+    tmp_path: Path, swarm_manager: None
+) -> None:
+    out = tmp_path / "deploy"
+    argv = deploy_argv(out, 6, ["swarm.start.rows=2", "swarm.start.cols=3", "time.duration=20"])
+    run = Deploying([*argv, "--swarm", "--mode", "realtime", "--time-scale", "1"])
+    try:
+        stack = run.wait_for(STACK).group(1)
+        run.wait_for(r"robots up in")
+        time.sleep(4.0)  # a few simulated seconds in
+        robots = swarm.service_containers(stack, "agent")
+        assert len(robots) == 6
+        subprocess.run(["docker", "kill", robots[2]], check=True, capture_output=True)
+        code = run.finish()
+    finally:
+        run.kill()
+    output = run.output
+    assert_nothing_left(stack)
+    assert code == 0, output
+    assert "deploy: robot tasks: 5 complete, 1 failed; failed:" in output, output
+    metrics, status, ledger = record(out)
+    assert status["state"] == "complete"
+    assert ledger["schedule"]["ticks"] == 2000
+    died = [e for e in ledger["faults"]["events"] if e["kind"] == "died"]
+    assert len(died) == 1 and len(died[0]["robots"]) == 1, ledger["faults"]
+    assert 0 < died[0]["tick"] < 2000
+    assert ledger["faults"]["totals"]["alive_at_end"] == 5
+    assert metrics["obstacle_penetrations"] == 0
+
+
+def _stack_of(output: str) -> str:
+    found = re.search(STACK, output)
+    assert found, output
+    return found.group(1)
