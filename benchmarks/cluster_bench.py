@@ -1,6 +1,6 @@
 """What a Dask cluster costs a sweep: the shipped robustness study (its `fluidswarm sweep`
 commands, read from benchmarks/robustness_study.sh) run with `--cluster local --jobs 2`
-(a local cluster of 2 workers) and with `--jobs 2`, alternated round by round so that a
+(a local cluster of 2 workers) and with `--jobs 2`, alternated sweep by sweep so that a
 change in the machine's load hits both alike; the wall time of each, their ratio
 (target: the cluster at most 10% slower), the CPU time of each (every process of the
 sweep; less swayed by other jobs than the wall time) and whether each sweep's
@@ -80,16 +80,21 @@ def _children_cpu() -> float:
 
 
 def measure(r: int, sweeps: dict[str, list[str]], extra: list[str], work: Path) -> dict[str, Any]:
-    """Round r (from 0): every sweep with each executor, in the order of the round (the
-    other way round every second round)."""
+    """Round r (from 0): every sweep with each executor, one after the other sweep by sweep
+    (so that a change in load over a long study hits both alike), the executor that goes
+    first alternating from sweep to sweep and from round to round."""
+    wall = dict.fromkeys(EXECUTORS, 0.0)
+    cpu = dict.fromkeys(EXECUTORS, 0.0)
+    for executor in EXECUTORS:
+        (work / f"round{r + 1}-{executor}").mkdir()
+    for i, (n, a) in enumerate(sweeps.items()):
+        order = list(EXECUTORS) if (r + i) % 2 == 0 else list(reversed(EXECUTORS))
+        for executor in order:
+            w, c = sweep([*a, *extra], work / f"round{r + 1}-{executor}" / n, executor)
+            wall[executor] += w
+            cpu[executor] += c
+            print(f"  round {r + 1} {n:8s} {executor:8s} {w:7.1f} s", file=sys.stderr, flush=True)
     order = list(EXECUTORS) if r % 2 == 0 else list(reversed(EXECUTORS))
-    wall, cpu = {}, {}
-    for executor in order:
-        base = work / f"round{r + 1}-{executor}"
-        base.mkdir()
-        times = [sweep([*a, *extra], base / n, executor) for n, a in sweeps.items()]
-        wall[executor] = sum(w for w, _ in times)
-        cpu[executor] = sum(c for _, c in times)
     same = all(
         (work / f"round{r + 1}-jobs" / n / "summary.csv").read_bytes()
         == (work / f"round{r + 1}-cluster" / n / "summary.csv").read_bytes()

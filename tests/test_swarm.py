@@ -56,6 +56,10 @@ def assert_nothing_left(stack: str) -> None:
     assert swarm.leftovers(stack) == {}, f"{swarm.leftovers(stack)} of {stack} left"
     for kind in ("network", "volume", "secret", "config", "service"):  # by name too
         assert not [n for n in names(kind) if n.startswith(stack)], f"{kind}s of {stack} left"
+    containers = subprocess.run(
+        ["docker", "ps", "-a", "--format", "{{.Names}}"], capture_output=True, text=True
+    ).stdout.split()
+    assert not [c for c in containers if c.startswith(stack)], f"containers of {stack} left"
 
 
 def test_the_stack_is_compose_yaml_with_swarm_s_ways() -> None:
@@ -164,6 +168,9 @@ def test_20_robot_tasks_in_lockstep_keep_the_in_process_bits_and_leave_nothing(
     assert_nothing_left(stack)
     assert done.returncode == 0, output
     assert f"deploy: robot tasks: {ROBOTS} complete" in output
+    # On every node (one here) the sweeper job removed the record and socket volumes.
+    swept = rf"deploy: 2 volumes of the stack removed: \S+/{stack}_(record|node), "
+    assert re.search(swept, output), output
     metrics, status, ledger = record(out)
     assert status["state"] == "complete"
     assert metrics["n_robots"] == ROBOTS and metrics["obstacle_penetrations"] == 0

@@ -17,12 +17,15 @@ so both run the same services with the same commands; what swarm mode changes:
 - no task is restarted: a robot that dies stays dead, as in compose (the orchestrator
   notices it through liveliness); nothing is ever pulled (the image must be on every node,
   docs/scale.md says how without a registry).
-`down` removes the stack, then its volumes on this node, and checks that no service,
-container, network, secret, config or volume carries the stack's label.
+`down` removes the stack, then its volumes on every node (`docker stack rm` keeps them,
+and this host's docker sees only its own: a global job, `STACK_sweep`, removes them on
+each node through that node's docker socket), and checks that no service, container,
+network, secret, config or volume of the stack is left here.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import time
@@ -47,6 +50,37 @@ STACK_VERSION = "3.8"
 START_TIMEOUT_S = 120.0
 """How long the orchestrator's task may take to be running (image on the node, scheduled)."""
 DOWN_TIMEOUT_S = 60.0
+SWEEP_TIMEOUT_S = 60.0
+"""How long the volume sweeper may take on every node (it retries while a volume is
+still in use by a task container that is being removed)."""
+SWEEPER = """
+import http.client, json, socket, sys, time, urllib.parse
+
+class Docker(http.client.HTTPConnection):  # the node's docker API on its unix socket
+    def connect(self):
+        self.sock = socket.socket(socket.AF_UNIX)
+        self.sock.connect("/var/run/docker.sock")
+
+def call(method, path):
+    c = Docker("localhost")
+    c.request(method, path)
+    r = c.getresponse()
+    return r.status, r.read()
+
+label = json.dumps({"label": ["%s=" + sys.argv[1]]})
+deadline = time.monotonic() + float(sys.argv[2])
+while True:
+    _, body = call("GET", "/volumes?filters=" + urllib.parse.quote(label))
+    left = [v["Name"] for v in json.loads(body)["Volumes"] or []]
+    for name in left:
+        status, _ = call("DELETE", "/volumes/" + name)
+        print(socket.gethostname(), name, status, flush=True)
+    if not left or time.monotonic() > deadline:
+        sys.exit(1 if left else 0)
+    time.sleep(1)
+""".replace("%s", "com.docker.stack.namespace")
+"""Run by the `STACK_sweep` global job on every node: remove the node's volumes of the
+stack (`docker stack rm` keeps volumes, and this host's docker sees only its own)."""
 KINDS = ("service", "container", "network", "secret", "config", "volume")
 NOT_A_MANAGER = (
     "this host is not a docker swarm manager (docker info: Swarm {state}), so there is no "
@@ -248,8 +282,11 @@ class SwarmStack:
         )
 
     def down(self) -> None:
-        """Remove the stack and its volumes on this node; wait until nothing of it is left."""
+        """Remove the stack, then its volumes on every node (a global job, `sweep`); wait
+        until nothing of it is left here."""
         quiet(["docker", "stack", "rm", self.name])
+        removed = self.sweep_volumes()
+        print(f"deploy: {len(removed)} volumes of the stack removed: {', '.join(removed)}")
         deadline = time.monotonic() + DOWN_TIMEOUT_S
         while left := leftovers(self.name):
             if time.monotonic() > deadline:
@@ -259,6 +296,33 @@ class SwarmStack:
             for i in left.get("network", []):
                 quiet(["docker", "network", "rm", i])
             time.sleep(0.5)
+
+    def sweep_volumes(self) -> list[str]:
+        """A global job on every node that removes the stack's volumes there (the
+        socket volume `node` exists on each node that ran a robot), then the job; what it
+        removed (NODE/VOLUME)."""
+        job = f"{self.name}_sweep"
+        argv = ["docker", "service", "create", "--detach=false", "--quiet", "--name", job]
+        argv += ["--mode", "global-job", "--entrypoint", "python3"]
+        argv += ["--hostname", "{{.Node.Hostname}}"]  # the node it ran on, in its output
+        argv += ["--mount", "type=bind,source=/var/run/docker.sock,target=/var/run/docker.sock"]
+        argv += [self.env["FS_IMAGE"], "-c", SWEEPER, self.name, f"{SWEEP_TIMEOUT_S:g}"]
+        with contextlib.suppress(subprocess.TimeoutExpired):  # a node that cannot run it
+            subprocess.run(argv, capture_output=True, timeout=SWEEP_TIMEOUT_S + 30)
+        logs = subprocess.run(
+            ["docker", "service", "logs", "--raw", job], capture_output=True, text=True
+        ).stdout.split("\n")
+        quiet(["docker", "service", "rm", job])
+        rows = [line.split() for line in logs if line.count(" ") == 2]
+        removed = [f"{node}/{volume}" for node, volume, status in rows if status == "204"]
+        label = f"label=com.docker.swarm.service.name={job}"
+        deadline = time.monotonic() + DOWN_TIMEOUT_S
+        while (
+            time.monotonic() < deadline
+            and run(["docker", "ps", "-a", "-q", "--filter", label]).stdout.split()
+        ):
+            time.sleep(0.5)
+        return removed
 
 
 def service_containers(stack: str, service: str) -> list[str]:
