@@ -278,6 +278,36 @@ def test_sweep_help_loads_no_dask() -> None:
     assert done.stdout.strip().splitlines()[-1] == "[]"
 
 
+def _malloc_trim() -> tuple[str | None, str | None]:
+    """On a worker: its own MALLOC_TRIM_THRESHOLD_ and the one its runs get."""
+    from fluidswarm.orchestrator.lab import cluster
+
+    ours = {"MALLOC_TRIM_THRESHOLD_": None}  # the sweep host's: not set
+    child = cluster.child_environ(ours).get("MALLOC_TRIM_THRESHOLD_")
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_"), child
+
+
+@pytest.mark.processes
+def test_a_nanny_s_environment_does_not_reach_the_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Dask nanny starts its worker with MALLOC_TRIM_THRESHOLD_=65536 (and BLAS thread
+    counts); a run inheriting it was 1.47 times slower. The runs get the sweep host's."""
+    from distributed import Client
+
+    from fluidswarm.orchestrator.lab import cluster
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    assert cluster.sweep_host_environ()["MALLOC_TRIM_THRESHOLD_"] is None
+    assert "OMP_NUM_THREADS" in cluster.sweep_host_environ()
+    with cluster.start_local(1) as local, Client(local, set_as_default=False) as client:
+        ((worker, child),) = client.run(_malloc_trim).values()
+    assert worker == "65536"  # the nanny's, in the worker
+    assert child is None  # not in its runs
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")  # one the sweep host sets: kept
+    assert cluster.child_environ(cluster.sweep_host_environ())["MALLOC_TRIM_THRESHOLD_"] == (
+        "131072"
+    )
+
+
 # ------------------------------------------------------------------ the rules, alone
 
 
@@ -289,7 +319,7 @@ def test_a_finished_attempt_answers_from_its_marker(tmp_path: Path) -> None:
     layout.write_marker(cell, 0, 1.0)
     (cell / "metrics.json").write_text("{}")
     job = Job(cell, ("run", "no-such-scenario.toml"))  # would fail if it ran
-    assert cluster.run_cell(job, "token", cluster.fluidswarm_version()) == 0
+    assert cluster.run_cell(job, "token", cluster.fluidswarm_version(), {}) == 0
     assert (cell / "metrics.json").read_text() == "{}"  # nothing removed, nothing run
 
 

@@ -26,13 +26,14 @@ import contextlib
 import hashlib
 import importlib.util
 import logging
+import os
 import shutil
 import signal
 import socket
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -142,10 +143,35 @@ def _sweep(token: str) -> _Sweep:
         return _SWEEPS.setdefault(token, _Sweep())
 
 
-def run_cell(job: Job, token: str, version: str) -> int | None:
-    """The task, on a worker: run the job's child to its end and return its exit status
-    (None: the sweep was stopped first). ClusterError if this worker's fluidswarm is
-    not `version` (a worker that joined after the sweep's check)."""
+def sweep_host_environ() -> dict[str, str | None]:
+    """On the sweep host: its values (None: not set) of the variables a Dask nanny sets
+    for the worker it starts (`distributed.nanny.pre-spawn-environ`: MALLOC_TRIM_THRESHOLD_
+    and the BLAS thread counts). They tune a worker's own memory; a run that inherited
+    MALLOC_TRIM_THRESHOLD_=65536 (glibc handing freed memory back at once) was 1.47 times
+    slower (fig3 at latency 10, docs/benchmarks.md), so each run gets the sweep host's."""
+    import dask
+
+    keys = dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {}
+    return {k: os.environ.get(k) for k in keys}
+
+
+def child_environ(sweep_host: Mapping[str, str | None]) -> dict[str, str]:
+    """On a worker: its environment with the sweep host's values of `sweep_host`'s
+    variables (removed where the sweep host has none): what a run gets under --jobs."""
+    env = dict(os.environ)
+    for key, value in sweep_host.items():
+        if value is None:
+            env.pop(key, None)
+        else:
+            env[key] = value
+    return env
+
+
+def run_cell(job: Job, token: str, version: str, environ: Mapping[str, str | None]) -> int | None:
+    """The task, on a worker: run the job's child (in child_environ(environ)) to its end
+    and return its exit status (None: the sweep was stopped first). ClusterError if
+    this worker's fluidswarm is not `version` (a worker that joined after the sweep's
+    check)."""
     if (mine := fluidswarm_version()) != version:
         from distributed import get_worker
 
@@ -161,7 +187,7 @@ def run_cell(job: Job, token: str, version: str) -> int | None:
         if sweep.stop.is_set():
             return None
         shutil.rmtree(job.cell_dir, ignore_errors=True)  # what a lost attempt left
-        child = start(job)
+        child = start(job, child_environ(environ))
         sweep.running += 1
     try:
         while child.proc.poll() is None and not sweep.stop.wait(POLL_S):
@@ -201,6 +227,8 @@ class DaskCluster:
     client: Client
     slots: int
     version: str
+    environ: dict[str, str | None] = field(default_factory=dict)
+    """sweep_host_environ(): what each run gets of the sweep host's environment."""
 
     def run(self, jobs: Sequence[Job], on_done: Done, stopped: Callable[[], bool]) -> None:
         """Submit every job, on_done as each ends (in the order they end). When
@@ -209,7 +237,7 @@ class DaskCluster:
         token = uuid.uuid4().hex
         futures: dict[Future, Job] = {
             self.client.submit(
-                run_cell, job, token, self.version, key=f"fluidswarm-{token}-{i}"
+                run_cell, job, token, self.version, self.environ, key=f"fluidswarm-{token}-{i}"
             ): job
             for i, job in enumerate(jobs)
         }
@@ -347,4 +375,4 @@ def opened(cluster: str, jobs: int, shared: Sequence[Path]) -> Iterator[DaskClus
         paths = [str(p) for p in shared]
         check_workers(cluster, view(paths), client.run(view, paths), paths)
         slots = sum(client.nthreads().values())
-        yield DaskCluster(client, slots, fluidswarm_version())
+        yield DaskCluster(client, slots, fluidswarm_version(), sweep_host_environ())

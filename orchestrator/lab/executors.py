@@ -16,7 +16,7 @@ import signal
 import subprocess
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Protocol
@@ -85,8 +85,9 @@ class Child:
     t0: float  # time.monotonic() at the start, s
 
 
-def start(job: Job) -> Child:
-    """Start the job's child (its directory created) with this host's interpreter."""
+def start(job: Job, env: Mapping[str, str] | None = None) -> Child:
+    """Start the job's child (its directory created) with this host's interpreter, in
+    `env` (default: this process's environment)."""
     job.cell_dir.mkdir(parents=True, exist_ok=True)
     output = open(job.cell_dir / CELL_OUTPUT, "wb")
     try:
@@ -99,6 +100,7 @@ def start(job: Job) -> Child:
             stderr=subprocess.STDOUT,
             start_new_session=True,
             preexec_fn=_child_setup,
+            env=env,
         )
     except BaseException:
         output.close()
