@@ -86,8 +86,11 @@ def main() -> int:
     finally:
         if found == "inactive":
             subprocess.run(["docker", "swarm", "leave", "--force"], capture_output=True)
-            for network in networks() - before:
-                subprocess.run(["docker", "network", "rm", network], capture_output=True)
+            deadline = time.monotonic() + 30  # docker_gwbridge has endpoints for a moment
+            while (made := networks() - before) and time.monotonic() < deadline:
+                for network in made:
+                    subprocess.run(["docker", "network", "rm", network], capture_output=True)
+                time.sleep(0.5)
     pairs = list(zip(rows["swarm"], rows["compose"], strict=True))
     ratio_tps = statistics.median(s[0] / c[0] for s, c in pairs)
     ratio_wall = statistics.median(s[1] / c[1] for s, c in pairs)

@@ -18,14 +18,13 @@ so both run the same services with the same commands; what swarm mode changes:
   notices it through liveliness); nothing is ever pulled (the image must be on every node,
   docs/scale.md says how without a registry).
 `down` removes the stack, then its volumes on every node (`docker stack rm` keeps them,
-and this host's docker sees only its own: a global job, `STACK_sweep`, removes them on
+and this host's docker sees only its own: a one-shot global service, `STACK_sweep`, removes them on
 each node through that node's docker socket), and checks that no service, container,
 network, secret, config or volume of the stack is left here.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import subprocess
 import time
@@ -79,8 +78,10 @@ while True:
         sys.exit(1 if left else 0)
     time.sleep(1)
 """.replace("%s", "com.docker.stack.namespace")
-"""Run by the `STACK_sweep` global job on every node: remove the node's volumes of the
+"""Run by the `STACK_sweep` one-shot global service on every node: remove the node's volumes of the
 stack (`docker stack rm` keeps volumes, and this host's docker sees only its own)."""
+ENDED = ("Complete", "Failed", "Rejected", "Shutdown", "Orphaned")
+"""`docker service ps` states of a task that has ended."""
 KINDS = ("service", "container", "network", "secret", "config", "volume")
 NOT_A_MANAGER = (
     "this host is not a docker swarm manager (docker info: Swarm {state}), so there is no "
@@ -282,7 +283,7 @@ class SwarmStack:
         )
 
     def down(self) -> None:
-        """Remove the stack, then its volumes on every node (a global job, `sweep`); wait
+        """Remove the stack, then its volumes on every node (a one-shot global service, `sweep`); wait
         until nothing of it is left here."""
         quiet(["docker", "stack", "rm", self.name])
         removed = self.sweep_volumes()
@@ -298,17 +299,26 @@ class SwarmStack:
             time.sleep(0.5)
 
     def sweep_volumes(self) -> list[str]:
-        """A global job on every node that removes the stack's volumes there (the
-        socket volume `node` exists on each node that ran a robot), then the job; what it
-        removed (NODE/VOLUME)."""
+        """A one-shot global service, a task on every node, that removes the stack's
+        volumes there (the socket volume `node` exists on each node that ran a robot),
+        then the service; what it removed (NODE/VOLUME)."""
         job = f"{self.name}_sweep"
-        argv = ["docker", "service", "create", "--detach=false", "--quiet", "--name", job]
-        argv += ["--mode", "global-job", "--entrypoint", "python3"]
+        # A global service, not a global job: swarm leaves a finished job's containers
+        # behind when the job is removed (dockerd 20.10), a service's it removes.
+        argv = ["docker", "service", "create", "--detach", "--quiet", "--name", job]
+        argv += ["--mode", "global", "--restart-condition", "none", "--entrypoint", "python3"]
         argv += ["--hostname", "{{.Node.Hostname}}"]  # the node it ran on, in its output
         argv += ["--mount", "type=bind,source=/var/run/docker.sock,target=/var/run/docker.sock"]
         argv += [self.env["FS_IMAGE"], "-c", SWEEPER, self.name, f"{SWEEP_TIMEOUT_S:g}"]
-        with contextlib.suppress(subprocess.TimeoutExpired):  # a node that cannot run it
-            subprocess.run(argv, capture_output=True, timeout=SWEEP_TIMEOUT_S + 30)
+        if not quiet(argv):
+            return []
+        deadline = time.monotonic() + SWEEP_TIMEOUT_S + 30
+        states = ["docker", "service", "ps", "--format", "{{.CurrentState}}", job]
+        while time.monotonic() < deadline:  # until every node's task has ended
+            now = subprocess.run(states, capture_output=True, text=True).stdout.split("\n")
+            if any(now) and all(state.startswith(ENDED) for state in now if state):
+                break
+            time.sleep(0.5)
         logs = subprocess.run(
             ["docker", "service", "logs", "--raw", job], capture_output=True, text=True
         ).stdout.split("\n")
@@ -317,10 +327,8 @@ class SwarmStack:
         removed = [f"{node}/{volume}" for node, volume, status in rows if status == "204"]
         label = f"label=com.docker.swarm.service.name={job}"
         deadline = time.monotonic() + DOWN_TIMEOUT_S
-        while (
-            time.monotonic() < deadline
-            and run(["docker", "ps", "-a", "-q", "--filter", label]).stdout.split()
-        ):
+        mine = ["docker", "ps", "-a", "-q", "--filter", label]
+        while time.monotonic() < deadline and subprocess.run(mine, capture_output=True).stdout:
             time.sleep(0.5)
         return removed
 
