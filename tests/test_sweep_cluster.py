@@ -30,7 +30,7 @@ from test_sweep import WAIT_S, fluidswarm, mtimes, sweep_args
 
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab import layout
-from fluidswarm.orchestrator.lab.executors import Job
+from fluidswarm.orchestrator.lab.executors import LOCAL_CLUSTER, Job
 from fluidswarm.orchestrator.supervision import escalate
 
 SCHEDULER = [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1"]
@@ -278,34 +278,36 @@ def test_sweep_help_loads_no_dask() -> None:
     assert done.stdout.strip().splitlines()[-1] == "[]"
 
 
-def _malloc_trim() -> tuple[str | None, str | None]:
+def _malloc_trim(sweep_host: dict[str, str | None]) -> tuple[str | None, str | None]:
     """On a worker: its own MALLOC_TRIM_THRESHOLD_ and the one its runs get."""
     from fluidswarm.orchestrator.lab import cluster
 
-    ours = {"MALLOC_TRIM_THRESHOLD_": None}  # the sweep host's: not set
-    child = cluster.child_environ(ours).get("MALLOC_TRIM_THRESHOLD_")
+    child = cluster.child_environ(sweep_host).get("MALLOC_TRIM_THRESHOLD_")
     return os.environ.get("MALLOC_TRIM_THRESHOLD_"), child
 
 
 @pytest.mark.processes
 def test_a_nanny_s_environment_does_not_reach_the_runs(monkeypatch: pytest.MonkeyPatch) -> None:
     """A Dask nanny starts its worker with MALLOC_TRIM_THRESHOLD_=65536 (and BLAS thread
-    counts); a run inheriting it was 1.47 times slower. The runs get the sweep host's."""
-    from distributed import Client
-
+    counts), and a local cluster's nannies write them into the sweep's own environment
+    too; a run inheriting the threshold was 1.47 times slower. The runs get what the
+    sweep host had before."""
     from fluidswarm.orchestrator.lab import cluster
 
-    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
-    assert cluster.sweep_host_environ()["MALLOC_TRIM_THRESHOLD_"] is None
-    assert "OMP_NUM_THREADS" in cluster.sweep_host_environ()
-    with cluster.start_local(1) as local, Client(local, set_as_default=False) as client:
-        ((worker, child),) = client.run(_malloc_trim).values()
+    for key in cluster.sweep_host_environ():  # what the nannies write is undone after
+        monkeypatch.setenv(key, "")
+        monkeypatch.delenv(key)
+    with cluster.opened(LOCAL_CLUSTER, 1, []) as executor:
+        assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == "65536"  # the nannies' doing
+        assert executor.environ["MALLOC_TRIM_THRESHOLD_"] is None  # what we had
+        assert "OMP_NUM_THREADS" in executor.environ
+        ((worker, child),) = executor.client.run(_malloc_trim, executor.environ).values()
     assert worker == "65536"  # the nanny's, in the worker
     assert child is None  # not in its runs
-    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")  # one the sweep host sets: kept
-    assert cluster.child_environ(cluster.sweep_host_environ())["MALLOC_TRIM_THRESHOLD_"] == (
-        "131072"
-    )
+    assert (
+        cluster.child_environ({"MALLOC_TRIM_THRESHOLD_": "131072"})["MALLOC_TRIM_THRESHOLD_"]
+        == "131072"
+    )  # one the sweep host sets is kept
 
 
 # ------------------------------------------------------------------ the rules, alone

@@ -148,11 +148,13 @@ def sweep_host_environ() -> dict[str, str | None]:
     for the worker it starts (`distributed.nanny.pre-spawn-environ`: MALLOC_TRIM_THRESHOLD_
     and the BLAS thread counts). They tune a worker's own memory; a run that inherited
     MALLOC_TRIM_THRESHOLD_=65536 (glibc handing freed memory back at once) was 1.47 times
-    slower (fig3 at latency 10, docs/benchmarks.md), so each run gets the sweep host's."""
+    slower (fig3 at latency 10, docs/sweeps.md), so each run gets the sweep host's.
+    (And PYTHONHASHSEED, which a nanny fixes.) Call it before starting a local cluster:
+    its nannies write their variables into this very process's environment."""
     import dask
 
     keys = dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {}
-    return {k: os.environ.get(k) for k in keys}
+    return {k: os.environ.get(k) for k in [*keys, "PYTHONHASHSEED"]}
 
 
 def child_environ(sweep_host: Mapping[str, str | None]) -> dict[str, str]:
@@ -366,6 +368,7 @@ def opened(cluster: str, jobs: int, shared: Sequence[Path]) -> Iterator[DaskClus
         )
     from distributed import Client
 
+    environ = sweep_host_environ()  # before a local cluster's nannies change ours
     with contextlib.ExitStack() as stack:
         if cluster == LOCAL_CLUSTER:
             local = stack.enter_context(start_local(jobs))
@@ -375,4 +378,4 @@ def opened(cluster: str, jobs: int, shared: Sequence[Path]) -> Iterator[DaskClus
         paths = [str(p) for p in shared]
         check_workers(cluster, view(paths), client.run(view, paths), paths)
         slots = sum(client.nthreads().values())
-        yield DaskCluster(client, slots, fluidswarm_version(), sweep_host_environ())
+        yield DaskCluster(client, slots, fluidswarm_version(), environ)
