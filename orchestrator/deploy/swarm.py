@@ -283,8 +283,8 @@ class SwarmStack:
         )
 
     def down(self) -> None:
-        """Remove the stack, then its volumes on every node (a one-shot global service, `sweep`); wait
-        until nothing of it is left here."""
+        """Remove the stack, then its volumes on every node (sweep_volumes); wait until
+        nothing of it is left here."""
         quiet(["docker", "stack", "rm", self.name])
         removed = self.sweep_volumes()
         print(f"deploy: {len(removed)} volumes of the stack removed: {', '.join(removed)}")
