@@ -30,7 +30,7 @@ from test_sweep import WAIT_S, fluidswarm, mtimes, sweep_args
 
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab import layout
-from fluidswarm.orchestrator.lab.executors import LOCAL_CLUSTER, Job
+from fluidswarm.orchestrator.lab.executors import Job
 from fluidswarm.orchestrator.supervision import escalate
 
 SCHEDULER = [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1"]
@@ -278,30 +278,45 @@ def test_sweep_help_loads_no_dask() -> None:
     assert done.stdout.strip().splitlines()[-1] == "[]"
 
 
-def _malloc_trim(sweep_host: dict[str, str | None]) -> tuple[str | None, str | None]:
-    """On a worker: its own MALLOC_TRIM_THRESHOLD_ and the one its runs get."""
-    from fluidswarm.orchestrator.lab import cluster
+NANNY_PROBE = """
+import json, os
+from fluidswarm.orchestrator.lab import cluster
+from fluidswarm.orchestrator.lab.executors import LOCAL_CLUSTER
 
+
+def trim(sweep_host):
     child = cluster.child_environ(sweep_host).get("MALLOC_TRIM_THRESHOLD_")
     return os.environ.get("MALLOC_TRIM_THRESHOLD_"), child
 
 
+with cluster.opened(LOCAL_CLUSTER, 1, []) as executor:
+    ours = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    ((worker, child),) = executor.client.run(trim, executor.environ).values()
+    print(json.dumps([ours, executor.environ, worker, child]))
+"""
+"""A sweep's side of a local cluster (in a process of its own: a local cluster leaves
+multiprocessing's resource tracker running in the process that started it): the
+sweep's own MALLOC_TRIM_THRESHOLD_ once the nannies ran, what the runs are to get, the
+worker's and a run's."""
+
+
 @pytest.mark.processes
-def test_a_nanny_s_environment_does_not_reach_the_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_nanny_s_environment_does_not_reach_the_runs() -> None:
     """A Dask nanny starts its worker with MALLOC_TRIM_THRESHOLD_=65536 (and BLAS thread
     counts), and a local cluster's nannies write them into the sweep's own environment
     too; a run inheriting the threshold was 1.47 times slower. The runs get what the
     sweep host had before."""
     from fluidswarm.orchestrator.lab import cluster
 
-    for key in cluster.sweep_host_environ():  # what the nannies write is undone after
-        monkeypatch.setenv(key, "")
-        monkeypatch.delenv(key)
-    with cluster.opened(LOCAL_CLUSTER, 1, []) as executor:
-        assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == "65536"  # the nannies' doing
-        assert executor.environ["MALLOC_TRIM_THRESHOLD_"] is None  # what we had
-        assert "OMP_NUM_THREADS" in executor.environ
-        ((worker, child),) = executor.client.run(_malloc_trim, executor.environ).values()
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    done = subprocess.run(
+        [sys.executable, "-c", NANNY_PROBE], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    ours, environ, worker, child = json.loads(done.stdout.splitlines()[-1])
+    assert ours == "65536"  # the nannies' doing, in the sweep's process
+    assert environ["MALLOC_TRIM_THRESHOLD_"] is None  # what it had before
+    assert "OMP_NUM_THREADS" in environ
     assert worker == "65536"  # the nanny's, in the worker
     assert child is None  # not in its runs
     assert (

@@ -20,8 +20,8 @@ from fluidswarm import scenarios
 from fluidswarm.common import geometry
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator import cli
+from fluidswarm.orchestrator.commands import deploy as deploy_command
 from fluidswarm.orchestrator.commands import validate
-from fluidswarm.orchestrator.deploy import compose
 from fluidswarm.orchestrator.lab import sweep
 
 SHIPPED = ", ".join(scenarios.names())
@@ -232,9 +232,9 @@ def test_sweep_and_deploy_pass_allow_unstable_on_to_their_runs(tmp_path: Path) -
     args.allow_unstable = False
     assert "--allow-unstable" not in sweep.cell_args(tmp_path / "s.toml", cell, tmp_path, args)
     args = argparse.Namespace(mode="lockstep", deadline=10.0, time_scale=None, allow_unstable=True)
-    assert compose.orchestrator_options(args)[-1] == "--allow-unstable"
+    assert deploy_command.orchestrator_options(args)[-1] == "--allow-unstable"
     args.allow_unstable = False
-    assert "--allow-unstable" not in compose.orchestrator_options(args)
+    assert "--allow-unstable" not in deploy_command.orchestrator_options(args)
 
 
 # ------------------------------------------------------------------ the entry point
