@@ -7,11 +7,14 @@
 2. replay: a 1,000-robot record (scenarios/swarm1000.toml, in process) replayed with
    `fluidswarm view RECORD` at ?speed=32&loop=1: the distinct frames drawn per second,
    counted in the page;
-3. the screenshot of docs/view.md: the live view of an in-process fig3 run.
+3. the screenshot of docs/view.md: the live view of an in-process fig3 run;
+4. cost: the browser's CPU per frame drawn (the live view of an in-process fig3 run at
+   --hz frames/s), for chromium settings compared side by side.
 
     python benchmarks/view_bench.py --only windows --windows 6 --hz 4
     python benchmarks/view_bench.py --only overhead --ticks 400 --pairs 4 --hz 4
     python benchmarks/view_bench.py --only replay
+    python benchmarks/view_bench.py --only cost --setting default --setting="--window-size=640,480"
 
 Needs chromium, chromedriver and selenium (like the browser tests). Prints JSON lines.
 """
@@ -136,7 +139,23 @@ def overhead_windows(windows: int, window_s: float, hz: int, nice: int, client: 
         )
     )
     slowdown = statistics.median(rate[False]) / statistics.median(rate[True]) - 1.0
-    print(json.dumps({"hz": hz, "client": client, "overhead_windows_median": slowdown}))
+    paired = paired_overheads(rate[True], rate[False])
+    print(json.dumps({"hz": hz, "client": client, "overhead_windows_median": slowdown,
+                      "overhead_paired_median": statistics.median(paired),
+                      "overhead_paired_mean": statistics.fmean(paired),
+                      "overhead_paired_sem": statistics.stdev(paired) / math.sqrt(len(paired)),
+                      "overhead_paired": paired}))  # fmt: skip
+
+
+def paired_overheads(viewed: list[float], plain: list[float]) -> list[float]:
+    """Each viewed window's slowdown against the mean of the plain windows on either side
+    of it (windows alternate viewed, plain, viewed, ...): the machine's drift over minutes
+    cancels within a pair, which a median over all windows does not do."""
+    out = []
+    for k, v in enumerate(viewed):
+        around = plain[max(0, k - 1) : k + 1]  # plain k-1 ran just before, plain k just after
+        out.append(statistics.fmean(around) / v - 1.0)
+    return out
 
 
 def _probe(
@@ -167,8 +186,10 @@ def browser_cpu() -> float:
     total = 0
     for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
-            if b"chrom" not in Path(f"/proc/{pid}/cmdline").read_bytes().split(b" ")[0]:
-                continue
+            # NUL-separated, or one string with spaces where chromium rewrote its title
+            program = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].split(b" ")[0]
+            if not program.rsplit(b"/", 1)[-1].startswith(b"chromium"):
+                continue  # chromedriver is not the browser
             fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
@@ -210,6 +231,45 @@ def replay(seconds: float) -> None:
                       "fps_median": statistics.median(fps), "fps_min": min(fps)}))  # fmt: skip
 
 
+def cost(seconds: float, settings: list[str], rounds: int, hz: int) -> None:
+    """The browser's CPU per frame drawn: the live view of an in-process fig3 run (it
+    publishes at the rate the page asks, --hz); for each setting ("default", or extra
+    chromium flags separated by spaces), `rounds` times, settings alternated. CPU
+    seconds of chromium's processes from /proc, not wall time: other jobs on the machine
+    do not change it much."""
+    port = free_port()
+    results: dict[str, list[float]] = {name: [] for name in settings}
+    with tempfile.TemporaryDirectory() as tmp:
+        run = fluidswarm("run", str(FIG3), "--out", str(Path(tmp) / "fig3"), "--quiet",
+                         "--set", "time.duration=100000", "--view", str(port),
+                         "--view-wait", "600")  # fmt: skip
+        try:
+            wait_until_served(f"http://127.0.0.1:{port}/", run)
+            for _ in range(rounds):
+                for name in settings:
+                    results[name].append(_cost_once(port, name, seconds, hz))
+                    print(json.dumps({"setting": name, "ms_per_frame": results[name][-1]}),
+                          flush=True)  # fmt: skip
+        finally:
+            run.kill()
+            run.communicate()
+    for name, ms in results.items():
+        print(json.dumps({"setting": name, "hz": hz, "ms_per_frame_median": statistics.median(ms),
+                          "rounds": ms}))  # fmt: skip
+
+
+def _cost_once(port: int, setting: str, seconds: float, hz: int) -> float:
+    """Milliseconds of chromium CPU per frame drawn over `seconds` of the live view."""
+    extra = () if setting == "default" else tuple(setting.split())
+    with chromium(extra=extra) as driver:
+        driver.get(f"http://127.0.0.1:{port}/?hz={hz}")
+        wait_for(driver, lambda s: s["framesDrawn"] > 2 * hz, 120)
+        drawn0, cpu0 = view_state(driver)["framesDrawn"], browser_cpu()
+        time.sleep(seconds)
+        drawn, cpu = view_state(driver)["framesDrawn"] - drawn0, browser_cpu() - cpu0
+    return 1000 * cpu / max(drawn, 1)
+
+
 def screenshot(at_tick: int) -> None:
     port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
@@ -232,7 +292,14 @@ def screenshot(at_tick: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=("overhead", "windows", "replay", "screenshot"))
+    parser.add_argument("--only", choices=("overhead", "windows", "replay", "screenshot", "cost"))
+    parser.add_argument(
+        "--setting",
+        action="append",
+        help='cost: "default" or extra chromium flags (--setting="--flag ..."); repeat to '
+        "compare (default: default)",
+    )
+    parser.add_argument("--rounds", type=int, default=3, help="cost: rounds per setting (3)")
     parser.add_argument("--windows", type=int, default=6, help="windows: tab on/off pairs (6)")
     parser.add_argument("--nice", type=int, default=0, help="windows: the browser's niceness")
     parser.add_argument(
@@ -254,6 +321,8 @@ def main() -> None:
         replay(args.seconds)
     if args.only in (None, "windows"):
         overhead_windows(args.windows, args.window_s, args.hz, args.nice, args.client)
+    if args.only == "cost":
+        cost(args.seconds, args.setting or ["default"], args.rounds, args.hz)
     if args.only == "overhead":
         overhead(args.ticks, args.pairs, args.hz)
 

@@ -22,10 +22,10 @@ FLAGS = (
 
 
 @contextlib.contextmanager
-def chromium(nice: int = 0) -> Iterator[Any]:
+def chromium(nice: int = 0, extra: tuple[str, ...] = ()) -> Iterator[Any]:
     """A selenium WebDriver of a fresh headless chromium; quit (and its profile deleted)
     on leaving. nice > 0: the browser runs at that niceness (it yields the cores to an
-    emulation on the same machine)."""
+    emulation on the same machine); `extra`: flags added to FLAGS (a later flag wins)."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
@@ -38,7 +38,7 @@ def chromium(nice: int = 0) -> Iterator[Any]:
         wrapper.chmod(0o755)
         binary = str(wrapper)
     options.binary_location = binary
-    for flag in (*FLAGS, f"--user-data-dir={profile}"):
+    for flag in (*FLAGS, *extra, f"--user-data-dir={profile}"):
         options.add_argument(flag)
     service = Service(executable_path=shutil.which("chromedriver") or "/usr/bin/chromedriver")
     driver = webdriver.Chrome(service=service, options=options)

@@ -49,6 +49,13 @@ def test_the_page_replays_a_record(tmp_path: Path) -> None:
             shot = tmp_path / "replay.png"
             driver.save_screenshot(str(shot))
             assert shot.stat().st_size > 20_000  # a drawn page, not a blank one
+            # Slower than the screen (a frame every 0.2 s): the page sleeps between
+            # frames instead of turning its loop at every refresh (12 turns a frame).
+            driver.get(url + "?autoplay=1&speed=0.25")
+            a = wait_for(driver, lambda s: s["loaded"] and s["framesDrawn"] >= 2, 60)
+            b = wait_for(driver, lambda s: s["framesDrawn"] >= a["framesDrawn"] + 12, 60)
+            turns, drawn = b["loopTurns"] - a["loopTurns"], b["framesDrawn"] - a["framesDrawn"]
+            assert turns <= 5 * drawn, (a, b)
         server.send_signal(signal.SIGTERM)
         assert server.wait(timeout=30) == 0
     finally:

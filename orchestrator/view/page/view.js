@@ -24,10 +24,12 @@
   const view = (window.fluidswarmView = {
     connected: false, mode: null, scene: null, n: 0, framesReceived: 0, framesDrawn: 0,
     drawnRobots: 0, tick: null, t: null, fps: 0, malformed: 0, serverMalformed: 0,
-    status: null, events: [], playing: false, loaded: false, frameIndex: 0,
+    status: null, events: [], playing: false, loaded: false, frameIndex: 0, loopTurns: 0,
   });
 
-  const canvas = $("canvas"), ctx = canvas.getContext("2d");
+  // Opaque: the background covers every pixel, and an opaque canvas is copied rather than
+  // blended when the browser composes the page (a fifth less CPU per frame without a GPU).
+  const canvas = $("canvas"), ctx = canvas.getContext("2d", {alpha: false});
   // The static layer (redrawn only on resize, a new scene or the arrows toggle), copied
   // under the robots of every frame: one canvas, so one layer for the browser to compose.
   const bg = document.createElement("canvas");
@@ -437,7 +439,14 @@
 
   // The loop runs only while there is something to draw: a browser tab that watches an
   // emulation on the same cores should cost it nothing between frames.
-  let scheduled = false, hudTimer = 0;
+  let scheduled = false, hudTimer = 0, wakeTimer = 0;
+  const FRAME_MS = 17, MAX_SLEEP_MS = 200; // a screen refresh; below advance()'s 250 ms cap
+
+  // Wall milliseconds until a playing replay's next frame is due (0: due now or unknown).
+  function replayWait(now) {
+    if (!view.playing || !frames.length || view.frameIndex + 1 >= times.length) return 0;
+    return ((times[view.frameIndex + 1] - simTime) / speed) * 1000 - (now - lastWall);
+  }
   function schedule() {
     if (!scheduled) { scheduled = true; requestAnimationFrame(tick); }
   }
@@ -450,6 +459,7 @@
 
   function tick(now) {
     scheduled = false;
+    view.loopTurns++; // each turn may cost the browser a picture: tests count them
     if (sizeDirty) resize();
     if (bgDirty) buildBackground();
     let next = null;
@@ -474,7 +484,11 @@
     // when no frame comes (a paused page, a run that stalls, a status).
     const withFrame = next && now - lastHud >= (view.mode === "live" ? 0 : REPLAY_HUD_MS);
     if (hudDirty && (withFrame || now - lastHud >= HUD_MS)) { lastHud = now; renderHud(); }
-    if (busy()) schedule();
+    const wait = view.mode === "replay" && !redraw ? replayWait(now) : 0;
+    if (busy() && wait > FRAME_MS) {
+      clearTimeout(wakeTimer); // a replay slower than the screen: sleep until its next frame
+      wakeTimer = setTimeout(schedule, Math.min(wait - FRAME_MS / 2, MAX_SLEEP_MS));
+    } else if (busy()) schedule();
     else if (hudDirty && !hudTimer) {
       hudTimer = setTimeout(() => { hudTimer = 0; schedule(); }, HUD_MS);
     }
