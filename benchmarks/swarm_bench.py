@@ -28,6 +28,9 @@ import numpy as np
 
 from fluidswarm.orchestrator.lab.record import load_trajectory
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from swarmhost import names, one_node_swarm, swarm_state
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
 FIG3_20 = ["swarm.start.rows=4", "swarm.start.cols=5", "swarm.start.origin=[1.12,17.56]"]
@@ -47,57 +50,35 @@ def deploy(out: Path, duration: float, extra: list[str]) -> float:
     return time.monotonic() - started
 
 
-def swarm_state() -> str:
-    fmt = "{{.Swarm.LocalNodeState}}"
-    return subprocess.run(["docker", "info", "--format", fmt], capture_output=True, text=True,
-                          check=True).stdout.strip()  # fmt: skip
-
-
-def networks() -> set[str]:
-    argv = ["docker", "network", "ls", "--format", "{{.Name}}"]
-    return set(subprocess.run(argv, capture_output=True, text=True, check=True).stdout.split())
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--duration", type=float, default=12.0, help="simulated s (default 12)")
     args = parser.parse_args()
-    found, before = swarm_state(), networks()
-    if found == "inactive":
-        subprocess.run(["docker", "swarm", "init", "--advertise-addr", "127.0.0.1"],
-                       check=True, capture_output=True)  # fmt: skip
+    found, before = swarm_state(), names("network")
     rows: dict[str, list[tuple[float, float]]] = {w: [] for w in WAYS}
-    try:
-        with tempfile.TemporaryDirectory(prefix="fluidswarm-swarm-bench-") as tmp:
-            deploy(Path(tmp) / "warm", 0.1, [])  # the image, built once, outside the timing
-            same = True
-            for r in range(args.rounds):
-                trajectories = []
-                for way, extra in WAYS.items():
-                    out = Path(tmp) / f"{way}-{r}"
-                    wall = deploy(out, args.duration, extra)
-                    tps = json.loads((out / "metrics.json").read_text())["ticks_per_second"]
-                    rows[way].append((tps, wall))
-                    trajectories.append(load_trajectory(out)["x"])
-                    print(f"round {r + 1} {way:8s} {tps:7.1f} ticks/s  deploy {wall:6.1f} s",
-                          flush=True)  # fmt: skip
-                same &= bool(np.array_equal(*trajectories))
-    finally:
-        if found == "inactive":
-            subprocess.run(["docker", "swarm", "leave", "--force"], capture_output=True)
-            deadline = time.monotonic() + 30  # docker_gwbridge has endpoints for a moment
-            while (made := networks() - before) and time.monotonic() < deadline:
-                for network in made:
-                    subprocess.run(["docker", "network", "rm", network], capture_output=True)
-                time.sleep(0.5)
+    with one_node_swarm(), tempfile.TemporaryDirectory(prefix="fluidswarm-swarm-bench-") as tmp:
+        deploy(Path(tmp) / "warm", 0.1, [])  # the image, built once, outside the timing
+        same = True
+        for r in range(args.rounds):
+            trajectories = []
+            for way, extra in WAYS.items():
+                out = Path(tmp) / f"{way}-{r}"
+                wall = deploy(out, args.duration, extra)
+                tps = json.loads((out / "metrics.json").read_text())["ticks_per_second"]
+                rows[way].append((tps, wall))
+                trajectories.append(load_trajectory(out)["x"])
+                print(f"round {r + 1} {way:8s} {tps:7.1f} ticks/s  deploy {wall:6.1f} s",
+                      flush=True)  # fmt: skip
+            same &= bool(np.array_equal(*trajectories))
     pairs = list(zip(rows["swarm"], rows["compose"], strict=True))
     ratio_tps = statistics.median(s[0] / c[0] for s, c in pairs)
     ratio_wall = statistics.median(s[1] / c[1] for s, c in pairs)
     print(f"swarm / compose: ticks/s {ratio_tps:.3f}, deploy wall {ratio_wall:.3f} (medians); "
           f"trajectories {'bit-identical' if same else 'DIFFER'}")  # fmt: skip
-    print(f"host left as found: swarm {swarm_state()}, networks "
-          f"{'unchanged' if networks() == before else 'CHANGED'}")  # fmt: skip
+    left = swarm_state() == found and names("network") == before
+    print(f"host left as found: {'yes' if left else 'NO'} (swarm {swarm_state()!r}, "
+          f"networks {sorted(names('network'))})")  # fmt: skip
     return 0 if same else 1
 
 

@@ -32,24 +32,13 @@ from deploying import (
     docker_tier,
     record,
 )
+from swarmhost import names, one_node_swarm, swarm_state
 
 from fluidswarm.orchestrator.deploy import swarm
 from fluidswarm.orchestrator.deploy.compose import COMPOSE_FILE
 from fluidswarm.orchestrator.deploy.image import image_exists
 
 STACK = r"deploy: stack (fluidswarm-[0-9a-f]+) \(docker swarm\)"
-
-
-def swarm_state() -> str:
-    fmt = "{{.Swarm.LocalNodeState}} {{.Swarm.ControlAvailable}}"
-    return subprocess.run(
-        ["docker", "info", "--format", fmt], capture_output=True, text=True, check=True
-    ).stdout.strip()
-
-
-def names(kind: str) -> set[str]:
-    argv = ["docker", kind, "ls", "--format", "{{.Name}}"]
-    return set(subprocess.run(argv, capture_output=True, text=True, check=True).stdout.split())
 
 
 def assert_nothing_left(stack: str) -> None:
@@ -127,49 +116,12 @@ def test_a_host_that_is_not_a_swarm_manager_is_refused_and_nothing_is_deployed(
     assert not out.exists()
 
 
-def remove_networks(keep: set[str]) -> None:
-    """Remove every network but `keep` (docker_gwbridge, which swarm mode made). dockerd
-    20.10 sometimes keeps a stale endpoint on it after many containers went at once (as
-    docs/deploy.md says of compose networks): the network then "has active endpoints"
-    with none attached, until the daemon restarts; so after 30 s of that, it restarts
-    dockerd (docker/setup-host.sh starts it again) and removes the network then."""
-    deadline, restarted = time.monotonic() + 30, False
-    while made := names("network") - keep:
-        if time.monotonic() > deadline:
-            if restarted:
-                return  # the fixture's check names what is left
-            restarted = True
-            subprocess.run(["pkill", "-x", "dockerd"], capture_output=True)
-            while subprocess.run(["pgrep", "-x", "dockerd"], capture_output=True).returncode == 0:
-                time.sleep(0.5)
-            setup = Path(__file__).resolve().parent.parent / "docker" / "setup-host.sh"
-            subprocess.run(["bash", str(setup)], capture_output=True, check=True)
-            deadline = time.monotonic() + 30
-        for network in made:
-            subprocess.run(["docker", "network", "rm", network], capture_output=True)
-        time.sleep(0.5)
-
-
 @pytest.fixture(scope="module")
 def swarm_manager() -> Iterator[None]:
-    """This host a one-node swarm manager for the module's stacks, left as it was found:
-    `docker swarm leave --force` and the networks swarm mode made (docker_gwbridge)
-    removed."""
+    """This host a one-node swarm manager for the module's stacks, left as it was found."""
     found, networks = swarm_state(), names("network")
-    if found == "active true":
+    with one_node_swarm():
         yield
-        return
-    assert found == "inactive false", f"this host is a swarm worker or pending: {found}"
-    subprocess.run(
-        ["docker", "swarm", "init", "--advertise-addr", "127.0.0.1"],
-        capture_output=True,
-        check=True,
-    )
-    try:
-        yield
-    finally:
-        subprocess.run(["docker", "swarm", "leave", "--force"], capture_output=True)
-        remove_networks(networks)
     assert swarm_state() == found
     assert names("network") == networks
 
