@@ -248,6 +248,13 @@ class Radio:
             self._ge_bad = np.concatenate([self._ge_bad, bad[fresh]])[order]
         return bad
 
+    def held_links(self) -> tuple[np.ndarray, np.ndarray]:
+        """(receiver slots, sender slots) of every beacon held since the last `inbox`:
+        the neighbours each robot's control used at its last control step (one entry per
+        directed link), for the live view; reads the state, changes nothing."""
+        key = self._held.key
+        return self.slots.take(key // self.n_slots), key % self.n_slots
+
     def inbox(self, tick: int) -> Neighbours:
         """Release beacons due at `tick`, forget stale ones, give every row its neighbours."""
         self._release(tick)

@@ -7,7 +7,8 @@
 2. replay: a 1,000-robot record (scenarios/swarm1000.toml, in process) replayed with
    `fluidswarm view RECORD` at ?speed=32&loop=1: the distinct frames drawn per second,
    counted in the page;
-3. the screenshot of docs/view.md: the live view of an in-process fig3 run;
+3. the screenshots of docs/view.md: the live view of an in-process fig3 run, and of one
+   with 30% loss and the links each robot heard;
 4. cost: the browser's CPU per frame drawn (the live view of an in-process fig3 run at
    --hz frames/s), for chromium settings compared side by side.
 
@@ -48,6 +49,7 @@ from fluidswarm.orchestrator.view.frame import decode_frame  # noqa: E402
 FIG3 = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
 SWARM1000 = ROOT / "scenarios" / "swarm1000.toml"
 SCREENSHOT = ROOT / "docs" / "img" / "view_fig3.png"
+SCREENSHOT_LINKS = ROOT / "docs" / "img" / "view_links.png"
 
 
 def lockstep(out: Path, ticks: int, view: bool, hz: int) -> float:
@@ -270,24 +272,26 @@ def _cost_once(port: int, setting: str, seconds: float, hz: int) -> float:
     return 1000 * cpu / max(drawn, 1)
 
 
-def screenshot(at_tick: int) -> None:
+def screenshot(at_tick: int, shot: Path, query: str = "", overrides: tuple[str, ...] = ()) -> None:
+    """The live view of an in-process fig3 run at `at_tick`, saved to `shot`."""
     port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
         run = fluidswarm("run", str(FIG3), "--out", str(Path(tmp) / "fig3"), "--quiet",
+                         *[a for o in overrides for a in ("--set", o)],
                          "--view", str(port), "--view-wait", "300")  # fmt: skip
         try:
             wait_until_served(f"http://127.0.0.1:{port}/", run)
             with chromium() as driver:
                 driver.set_window_size(1400, 900)
-                driver.get(f"http://127.0.0.1:{port}/")
+                driver.get(f"http://127.0.0.1:{port}/{query}")
                 wait_for(driver, lambda s: (s["tick"] or 0) >= at_tick, 300)
-                driver.save_screenshot(str(SCREENSHOT))
+                driver.save_screenshot(str(shot))
             run.communicate()
         finally:
             if run.poll() is None:
                 run.kill()
                 run.wait()
-    print(json.dumps({"screenshot": str(SCREENSHOT.relative_to(ROOT)), "tick": at_tick}))
+    print(json.dumps({"screenshot": str(shot.relative_to(ROOT)), "tick": at_tick}))
 
 
 def main() -> None:
@@ -316,7 +320,8 @@ def main() -> None:
     parser.add_argument("--at-tick", type=int, default=3000, help="screenshot: the tick (3000)")
     args = parser.parse_args()
     if args.only in (None, "screenshot"):
-        screenshot(args.at_tick)
+        screenshot(args.at_tick, SCREENSHOT)
+        screenshot(args.at_tick, SCREENSHOT_LINKS, "?links=1", ("network.loss=0.3",))
     if args.only in (None, "replay"):
         replay(args.seconds)
     if args.only in (None, "windows"):

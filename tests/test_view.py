@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from loopback import free_endpoint
+from browser import fluidswarm, wait_until_served
+from loopback import free_endpoint, free_port
 from websockets.asyncio.client import connect
 
 from fluidswarm.common import wire, zenohconf
@@ -38,34 +39,43 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
 
 
-def a_frame(n: int = 5, m: int = 1) -> vf.Frame:
+LINKS = np.array([[0, 1], [1, 0], [4, 2]], np.uint16)  # (receiver, sender)
+
+
+def a_frame(n: int = 5, m: int = 1, links: np.ndarray = LINKS) -> vf.Frame:
     rng = np.random.default_rng(1)
     return vf.Frame(
         tick=42, t=0.42, x=rng.normal(size=(n, 2)), state=np.arange(n, dtype=np.uint8) % 4,
-        movers=np.ones((m, 2)), components=3, in_band=0.5, ticks_per_second=12.5,
+        movers=np.ones((m, 2)), components=3, in_band=0.5, ticks_per_second=12.5, links=links,
     )  # fmt: skip
 
 
 def test_a_frame_goes_through_its_bytes_and_back() -> None:
     f = a_frame()
     payload = vf.encode_frame(f)
-    assert len(payload) == vf.frame_bytes(5, 1) == 36 + 9 * 5 + 8
+    assert len(payload) == vf.frame_bytes(5, 1, 3) == 40 + 9 * 5 + 8 + 4 * 3
     g = vf.decode_frame(payload, 5)
     assert (g.tick, g.t, g.components, g.in_band, g.ticks_per_second) == (42, 0.42, 3, 0.5, 12.5)
     assert g.control_age_ms is None  # NaN on the wire: not real time
     assert np.array_equal(g.x, f.x.astype(np.float32)) and np.array_equal(g.state, f.state)
-    assert np.array_equal(g.movers, f.movers)
+    assert np.array_equal(g.movers, f.movers) and np.array_equal(g.links, LINKS)
+    bare = vf.decode_frame(vf.encode_frame(a_frame(links=vf.NO_LINKS)), 5)  # e.g. a replay
+    assert bare.links.shape == (0, 2) and np.array_equal(bare.state, f.state)
 
 
 def _bad_frames() -> dict[str, bytes]:
     good = vf.encode_frame(a_frame())
     head = bytearray(good)
     nan_x = bytearray(good)
-    nan_x[36:40] = np.float32(np.nan).tobytes()
+    nan_x[40:44] = np.float32(np.nan).tobytes()
     bad_state = bytearray(good)
     bad_state[-1] = 4
-    head[0:4] = b"XSV1"
+    bad_link = bytearray(good)
+    at = 40 + 8 * 5 + 8  # the links' receivers
+    bad_link[at : at + 2] = np.uint16(5).tobytes()  # robot 5 of 5 (0 to 4)
+    head[0:4] = b"FSV1"  # the frame before links: refused, not misread
     return {
+        "link": bytes(bad_link),
         "short": good[:20],
         "long": good + b"\0",
         "truncated": good[:-1],
@@ -215,6 +225,44 @@ def test_a_live_run_streams_frames_and_keeps_its_bits() -> None:
     assert all(f.components is not None and 0 <= f.in_band <= 1 for f in frames)
     assert max(s["malformed"] for s in statuses) == 1
     assert statuses[-1]["state"] == "ended"
+
+
+@pytest.mark.processes
+def test_a_lock_step_run_shows_the_links_the_in_process_robots_hear(tmp_path: Path) -> None:
+    """The links in the frames (who heard whom at the last control step) come from the
+    orchestrator's replay of the robots' keyed radio decisions: a lock-step emulation's
+    final frame holds exactly the links of the in-process run at that tick, under loss."""
+    overrides = {"swarm.count": 6, "swarm.start.rows": 2, "swarm.start.cols": 3,
+                 "time.duration": 2, "network.loss": 0.3}  # fmt: skip
+    port = free_port()
+    run = fluidswarm(
+        "run", str(SCENARIO), "--out", str(tmp_path / "lockstep"), "--quiet",
+        "--engine", "processes", "--view", str(port), "--view-wait", "120",
+        *[a for k, v in overrides.items() for a in ("--set", f"{k}={v}")],
+    )  # fmt: skip
+    try:
+        wait_until_served(f"http://127.0.0.1:{port}/", run)
+        got = asyncio.run(_receive(f"ws://127.0.0.1:{port}/ws", time.monotonic() + 120))
+        output, _ = run.communicate(timeout=120)
+        assert run.returncode == 0, output
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    scene = json.loads(got[0])
+    assert scene["type"] == "scene" and scene["links"] is True
+    frames = [vf.decode_frame(m, 6) for m in got if isinstance(m, bytes)]
+    assert all(len(f.links) for f in frames if f.tick >= 10), [len(f.links) for f in frames]
+    last = frames[-1]
+    scn = load_scenario(SCENARIO, overrides)
+    from fluidswarm.fieldsvc.field import Field
+
+    engine = inproc_engine(scn, Field.from_scenario(scn))
+    engine.run()
+    assert last.tick == scn.ticks
+    receiver, sender = engine.robots.radio.held_links()
+    assert np.array_equal(last.links, np.column_stack([receiver, sender]))
+    assert (last.links[:, 0] != last.links[:, 1]).all()  # nobody hears itself
 
 
 def test_attaching_to_a_run_that_is_not_there_says_so_within_5_s(capsys) -> None:

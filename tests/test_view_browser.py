@@ -1,5 +1,6 @@
 """The live view in a real browser (Debian's chromium, headless, through selenium): the
-page replays a record, and follows a lock-step emulation while it runs, which keeps the
+page replays a record (sleeping between frames when slower than the screen), and follows
+a lock-step emulation while it runs, with the links its robots heard, which keeps the
 in-process trajectory's bits with the view attached. docs/view.md."""
 
 from __future__ import annotations
@@ -38,10 +39,11 @@ def test_the_page_replays_a_record(tmp_path: Path) -> None:
         url = f"http://127.0.0.1:{port}/"
         wait_until_served(url, server)
         with chromium() as driver:
-            driver.get(url + "?autoplay=1&speed=4")
+            driver.get(url + "?autoplay=1&speed=4&links=1")
             state = wait_for(driver, lambda s: s["loaded"] and s["framesDrawn"] >= 10, 60)
             assert state["mode"] == "replay" and state["n"] == 20
             assert state["drawnRobots"] == 20 and state["malformed"] == 0
+            assert state["drawnLinks"] == 0  # a record keeps no links: the box is off
             assert state["framesReceived"] == len(load_trajectory(record)["t"])
             assert any("dead" in e for e in state["events"]), state["events"]
             end = wait_for(driver, lambda s: not s["playing"], 60)  # stops at the end
@@ -75,11 +77,12 @@ def test_the_page_follows_a_lock_step_run_which_keeps_its_bits(tmp_path: Path) -
         url = f"http://127.0.0.1:{port}/"
         wait_until_served(url, run)
         with chromium() as driver:
-            driver.get(url)
+            driver.get(url + "?links=1")
             first = wait_for(driver, lambda s: s["drawnRobots"] == 6 and s["tick"], 120)
             assert first["mode"] == "live"
             later = wait_for(driver, lambda s: s["tick"] > first["tick"] + 20, 60)
             assert later["framesDrawn"] > first["framesDrawn"]  # it advances as the run does
+            assert 0 < later["drawnLinks"] <= 6 * 5  # who heard whom, drawn
             output, _ = run.communicate(timeout=300)
             assert run.returncode == 0, output
             ended = wait_for(driver, lambda s: (s["status"] or {}).get("state") == "ended", 10)

@@ -7,17 +7,19 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from fluidswarm.common.wire import MalformedMessage, decode_map, encode
 
-MAGIC = b"FSV1"
-HEADER = struct.Struct("<4sIdIHHfff")
+MAGIC = b"FSV2"
+HEADER = struct.Struct("<4sIdIHHfffI")
 """magic, tick, t (s), n, m movers, components, in-band fraction, ticks/s, control age p95
-(ms): 36 bytes, so the float32 arrays after it start 4-aligned."""
+(ms), l links: 40 bytes, so the float32 arrays after it start 4-aligned."""
 MAX_ROBOTS = 65_536
+MAX_LINKS = 1 << 22
+"""At most this many directed links in a frame (16 MiB of them)."""
 MAX_MOVERS = 64
 NO_COMPONENTS = 0xFFFF
 """The components field when it is not known."""
@@ -27,6 +29,10 @@ MIN_HZ, MAX_HZ, DEFAULT_HZ = 0.5, 30.0, 4.0
 """Frames per second a viewer may ask for; the page asks DEFAULT_HZ unless told otherwise
 (docs/view.md, "What it costs")."""
 MAX_RATE_BYTES = 256
+
+
+NO_LINKS = np.zeros((0, 2), np.uint16)
+"""A frame without links: a replay, or real time (no orchestrator-side radio)."""
 
 
 @dataclass(frozen=True)
@@ -40,11 +46,12 @@ class Frame:
     in_band: float | None = None  # fraction
     ticks_per_second: float | None = None
     control_age_ms: float | None = None  # p95, real time only
+    links: np.ndarray = field(default_factory=lambda: NO_LINKS)  # (l, 2) receiver, sender
 
 
-def frame_bytes(n: int, m: int) -> int:
-    """The exact length of a frame of n robots and m movers."""
-    return HEADER.size + 9 * n + 8 * m
+def frame_bytes(n: int, m: int, links: int = 0) -> int:
+    """The exact length of a frame of n robots, m movers and `links` directed links."""
+    return HEADER.size + 9 * n + 8 * m + 4 * links
 
 
 def _nan(value: float | None) -> float:
@@ -54,12 +61,14 @@ def _nan(value: float | None) -> float:
 def encode_frame(f: Frame) -> bytes:
     n, m = len(f.state), len(f.movers)
     comps = NO_COMPONENTS if f.components is None else min(int(f.components), NO_COMPONENTS - 1)
+    links = np.asarray(f.links, dtype="<u2").reshape(-1, 2)
     head = HEADER.pack(
         MAGIC, f.tick, f.t, n, m, comps,
-        _nan(f.in_band), _nan(f.ticks_per_second), _nan(f.control_age_ms),
+        _nan(f.in_band), _nan(f.ticks_per_second), _nan(f.control_age_ms), len(links),
     )  # fmt: skip
     x = np.asarray(f.x, dtype="<f4")
     body = [x[:, 0].tobytes(), x[:, 1].tobytes(), np.asarray(f.movers, dtype="<f4").tobytes()]
+    body += [links[:, 0].tobytes(), links[:, 1].tobytes()]  # 2-aligned: after the floats
     return b"".join([head, *body, np.asarray(f.state, dtype=np.uint8).tobytes()])
 
 
@@ -71,23 +80,27 @@ def decode_frame(payload: bytes, n_expected: int | None = None) -> Frame:
     """The frame in `payload`, or MalformedMessage naming what is wrong."""
     if len(payload) < HEADER.size:
         raise MalformedMessage(f"frame is {len(payload)} bytes, shorter than its header")
-    magic, tick, t, n, m, comps, band, tps, age = HEADER.unpack_from(payload)
+    magic, tick, t, n, m, comps, band, tps, age, nl = HEADER.unpack_from(payload)
     if magic != MAGIC:
         raise MalformedMessage(f"frame magic is {magic!r}, not {MAGIC!r}")
-    if not 1 <= n <= MAX_ROBOTS or m > MAX_MOVERS:
-        raise MalformedMessage(f"frame of {n} robots and {m} movers: out of range")
+    if not 1 <= n <= MAX_ROBOTS or m > MAX_MOVERS or nl > MAX_LINKS:
+        raise MalformedMessage(f"frame of {n} robots, {m} movers, {nl} links: out of range")
     if n_expected is not None and n != n_expected:
         raise MalformedMessage(f"frame of {n} robots in a run of {n_expected}")
-    if len(payload) != frame_bytes(n, m):
+    if len(payload) != (size := frame_bytes(n, m, nl)):
         raise MalformedMessage(
-            f"frame of {n} robots and {m} movers is {len(payload)} bytes, not {frame_bytes(n, m)}"
+            f"frame of {n} robots, {m} movers and {nl} links is {len(payload)} bytes, not {size}"
         )
     if not math.isfinite(t):
         raise MalformedMessage(f"frame time {t} is not finite")
     floats = np.frombuffer(payload, "<f4", count=2 * n + 2 * m, offset=HEADER.size)
     if not np.isfinite(floats).all():
         raise MalformedMessage("frame has a coordinate that is not finite")
-    state = np.frombuffer(payload, np.uint8, count=n, offset=HEADER.size + 8 * n + 8 * m)
+    at = HEADER.size + 8 * n + 8 * m
+    ends = np.frombuffer(payload, "<u2", count=2 * nl, offset=at)
+    if nl and int(ends.max()) >= n:
+        raise MalformedMessage(f"frame has a link to robot {int(ends.max())} of {n}")
+    state = np.frombuffer(payload, np.uint8, count=n, offset=at + 4 * nl)
     if (state >= STATES).any():
         raise MalformedMessage(f"frame has a robot state {int(state.max())} (0 to {STATES - 1})")
     for name, value in (("in-band fraction", band), ("ticks/s", tps), ("control age", age)):
@@ -99,6 +112,7 @@ def decode_frame(payload: bytes, n_expected: int | None = None) -> Frame:
         state=state, movers=floats[2 * n :].reshape(m, 2),
         components=None if comps == NO_COMPONENTS else comps,
         in_band=_known(band), ticks_per_second=_known(tps), control_age_ms=_known(age),
+        links=np.column_stack([ends[:nl], ends[nl:]]),
     )  # fmt: skip
 
 

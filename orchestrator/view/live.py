@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -40,15 +40,19 @@ def _session(engine: Engine, stack: contextlib.ExitStack) -> zenoh.Session:
     return session
 
 
+def _scene(engine: Engine, scn: Scenario, field: DirectionField | None) -> dict[str, Any]:
+    """The live scene; its frames carry links where the orchestrator keeps a radio (in
+    process and lock-step, not real time)."""
+    return build_scene(scn, "live", field, links=engine.robots.radio is not None)
+
+
 @contextlib.contextmanager
 def published(
     engine: Engine, scn: Scenario, field: DirectionField | None
 ) -> Iterator[ViewPublisher]:
     """Frames of `engine`'s run for viewers elsewhere (`fluidswarm view --connect`)."""
     with contextlib.ExitStack() as stack:
-        publisher = ViewPublisher(
-            _session(engine, stack), scn, build_scene(scn, "live", field), engine
-        )
+        publisher = ViewPublisher(_session(engine, stack), scn, _scene(engine, scn, field), engine)
         try:
             yield publisher
         finally:
@@ -70,7 +74,7 @@ def attached(
     starts (0: not at all)."""
     with contextlib.ExitStack() as stack:
         session = _session(engine, stack)
-        scene = build_scene(scn, "live", field)
+        scene = _scene(engine, scn, field)
         source = LiveSource(session, scn.name, scene)
         stack.callback(source.close)
         server = ViewServer(source, host, port)

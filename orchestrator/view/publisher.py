@@ -23,7 +23,7 @@ from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.lab.metrics import COMPONENT_RADIUS_H, components, in_band
 from fluidswarm.orchestrator.lab.states import alive_in_band, frame_states
 from fluidswarm.orchestrator.sim.movers import MoverPath
-from fluidswarm.orchestrator.view.frame import Frame, decode_rate, encode_frame
+from fluidswarm.orchestrator.view.frame import NO_LINKS, Frame, decode_rate, encode_frame
 from fluidswarm.orchestrator.view.scene import mover_offsets
 
 if TYPE_CHECKING:
@@ -111,8 +111,18 @@ class ViewPublisher:
         return Frame(
             tick=tick, t=t, x=x, state=state, movers=mover_offsets(self._movers, t),
             components=count, in_band=alive_in_band(state),
-            ticks_per_second=tps, control_age_ms=self._control_age(),
+            ticks_per_second=tps, control_age_ms=self._control_age(), links=self._links(),
         )  # fmt: skip
+
+    def _links(self) -> np.ndarray:
+        """(receiver, sender) of every beacon the robots' controls used at the last control
+        step: in process and in lock-step the orchestrator's radio makes the robots' own
+        keyed decisions; real time has none (each robot's radio is on its own clock)."""
+        radio = self.engine.robots.radio
+        if radio is None:
+            return NO_LINKS
+        receiver, sender = radio.held_links()
+        return np.column_stack([receiver, sender]).astype(np.uint16)
 
     def _control_age(self) -> float | None:
         """Real time: p95 of the controls' ages held since the previous frame (ms)."""

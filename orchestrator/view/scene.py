@@ -38,9 +38,11 @@ def build_scene(
     field: DirectionField | None = None,
     frames: int | None = None,
     notes: list[str] | None = None,
+    links: bool = False,
 ) -> dict[str, Any]:
     """The scene of a run of `scn`; mode "live" or "replay" (then `frames`, how many
-    frames the page will get); arrows where `field` is given."""
+    frames the page will get); arrows where `field` is given; `links`: whether its
+    frames carry the links each robot heard."""
     outer = np.asarray(scn.domain.outer, dtype=float)
     curve, closed = pattern_curve(scn)
     arrows: list[list[float]] = []
@@ -66,6 +68,7 @@ def build_scene(
         "comm_range": COMPONENT_RADIUS_H * h,
         "states": list(NAMES),
         "frames": frames,
+        "links": links,
         "notes": list(notes or []),
     }
 

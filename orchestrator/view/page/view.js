@@ -2,13 +2,13 @@
 // Plain script, no libraries: it ships in the Python package and must work offline.
 "use strict";
 (function () {
-  const HEADER = 36;
-  const MAGIC = [0x46, 0x53, 0x56, 0x31]; // "FSV1"
-  const MAX_N = 65536, MAX_M = 64, MAX_STATE = 3, NO_COMPONENTS = 65535;
+  const HEADER = 40;
+  const MAGIC = [0x46, 0x53, 0x56, 0x32]; // "FSV2"
+  const MAX_N = 65536, MAX_M = 64, MAX_L = 1 << 22, MAX_STATE = 3, NO_COMPONENTS = 65535;
   const STATE_COLOURS = ["#000000", "#d62728", "#9e9e9e", "#1f77b4"]; // in, off, dead, frozen
   const STATE_ORDER = [0, 1, 2, 3]; // faults (dead, frozen) last, on top: they are what one looks for
   const BAND_FILL = "rgba(70,160,90,0.35)", BAND_EDGE = "rgba(70,160,90,0.8)";
-  const MOVER_FILL = "rgba(128,60,170,0.8)";
+  const MOVER_FILL = "rgba(128,60,170,0.8)", LINK = "rgba(230,140,30,0.55)"; // a two-way link: darker
   const OBSTACLE_FILL = "#c4c4c4", WALL = "#444", CURVE = "#333", ARROW = "rgba(120,120,120,0.55)";
   const MAX_LIVE_EVENTS = 200, MAX_IDS = 12, MARGIN_PX = 12, HUD_MS = 1000, REPLAY_HUD_MS = 250;
   const TAU = 2 * Math.PI;
@@ -23,19 +23,19 @@
   // What automated tests read; kept up to date in place.
   const view = (window.fluidswarmView = {
     connected: false, mode: null, scene: null, n: 0, framesReceived: 0, framesDrawn: 0,
-    drawnRobots: 0, tick: null, t: null, fps: 0, malformed: 0, serverMalformed: 0,
+    drawnRobots: 0, drawnLinks: 0, tick: null, t: null, fps: 0, malformed: 0, serverMalformed: 0,
     status: null, events: [], playing: false, loaded: false, frameIndex: 0, loopTurns: 0,
   });
 
   // Opaque: the background covers every pixel, and an opaque canvas is copied rather than
-  // blended when the browser composes the page (a fifth less CPU per frame without a GPU).
+  // blended when the browser composes the page (~10% less CPU per frame without a GPU).
   const canvas = $("canvas"), ctx = canvas.getContext("2d", {alpha: false});
   // The static layer (redrawn only on resize, a new scene or the arrows toggle), copied
   // under the robots of every frame: one canvas, so one layer for the browser to compose.
   const bg = document.createElement("canvas");
   const ui = {
     play: $("play"), rate: $("rate"), speed: $("speed"), slider: $("slider"), time: $("time"),
-    arrows: $("arrows"), events: $("events"), notes: $("notes"),
+    arrows: $("arrows"), links: $("links"), events: $("events"), notes: $("notes"),
   };
 
   let ws = null;
@@ -53,10 +53,22 @@
   // ---- frames -------------------------------------------------------------------------
 
   function floats(buf, dv, at, count) {
-    if (LITTLE_ENDIAN) return new Float32Array(buf, at, count); // a view, no copy (36 is 4-aligned)
+    if (LITTLE_ENDIAN) return new Float32Array(buf, at, count); // a view, no copy (40 is 4-aligned)
     const a = new Float32Array(count);
     for (let i = 0; i < count; i++) a[i] = dv.getFloat32(at + 4 * i, true);
     return a;
+  }
+
+  function uint16s(buf, dv, at, count) {
+    if (LITTLE_ENDIAN) return new Uint16Array(buf, at, count); // 2-aligned: after the floats
+    const a = new Uint16Array(count);
+    for (let i = 0; i < count; i++) a[i] = dv.getUint16(at + 2 * i, true);
+    return a;
+  }
+
+  function allBelow(a, n) {
+    for (let i = 0; i < a.length; i++) if (a[i] >= n) return false;
+    return true;
   }
 
   function allFinite(a) {
@@ -71,19 +83,22 @@
     const head = new Uint8Array(buf, 0, 4);
     for (let i = 0; i < 4; i++) if (head[i] !== MAGIC[i]) return null;
     const dv = new DataView(buf);
-    const n = dv.getUint32(16, true), m = dv.getUint16(20, true);
-    if (n < 1 || n > MAX_N || m > MAX_M || n !== view.n) return null;
-    if (buf.byteLength !== HEADER + 9 * n + 8 * m) return null;
+    const n = dv.getUint32(16, true), m = dv.getUint16(20, true), l = dv.getUint32(36, true);
+    if (n < 1 || n > MAX_N || m > MAX_M || l > MAX_L || n !== view.n) return null;
+    if (buf.byteLength !== HEADER + 9 * n + 8 * m + 4 * l) return null;
     const t = dv.getFloat64(8, true);
     const x = floats(buf, dv, HEADER, n), y = floats(buf, dv, HEADER + 4 * n, n);
     const off = floats(buf, dv, HEADER + 8 * n, 2 * m);
-    const state = new Uint8Array(buf, HEADER + 8 * n + 8 * m, n);
+    const at = HEADER + 8 * n + 8 * m;
+    const receiver = uint16s(buf, dv, at, l), sender = uint16s(buf, dv, at + 2 * l, l);
+    const state = new Uint8Array(buf, at + 4 * l, n);
     if (!Number.isFinite(t) || !allFinite(x) || !allFinite(y) || !allFinite(off)) return null;
+    if (!allBelow(receiver, n) || !allBelow(sender, n)) return null;
     for (let i = 0; i < n; i++) if (state[i] > MAX_STATE) return null;
     return {
       tick: dv.getUint32(4, true), t, n, m, components: dv.getUint16(22, true),
       inBand: dv.getFloat32(24, true), tps: dv.getFloat32(28, true), age: dv.getFloat32(32, true),
-      x, y, off, state,
+      x, y, off, state, receiver, sender,
     };
   }
 
@@ -161,6 +176,10 @@
     $("live-controls").hidden = replay;
     $("replay-controls").hidden = !replay;
     ui.slider.max = "0"; ui.slider.value = "0";
+    ui.links.disabled = s.links !== true; // a replay or real time: the frames have none
+    ui.links.parentElement.title = ui.links.disabled
+      ? "links are known live, in process and in lock-step (not in real time or a record)"
+      : "the beacons each robot's control used at its last control step";
     const run = String(s.run || "run");
     document.title = `${run} · fluidswarm view`;
     $("title").textContent = run;
@@ -320,6 +339,17 @@
       ctx.fillStyle = MOVER_FILL; ctx.fill();
       ctx.strokeStyle = "#000"; ctx.lineWidth = dpr; ctx.stroke();
     }
+    view.drawnLinks = 0;
+    if (ui.links.checked && !ui.links.disabled && f.receiver.length) {
+      ctx.beginPath(); // one line per directed link: a link heard both ways is drawn twice
+      for (let k = 0; k < f.receiver.length; k++) {
+        const a = f.sender[k], b = f.receiver[k];
+        ctx.moveTo(ox + f.x[a] * s, oy - f.y[a] * s);
+        ctx.lineTo(ox + f.x[b] * s, oy - f.y[b] * s);
+      }
+      ctx.strokeStyle = LINK; ctx.lineWidth = dpr; ctx.stroke();
+      view.drawnLinks = f.receiver.length;
+    }
     const radius = Number.isFinite(view.scene.radius) ? view.scene.radius : 0;
     const r = Math.max(radius * s, 1.5 * dpr);
     const {x, y, state, n} = f;
@@ -478,7 +508,7 @@
       draw(shown); // the same frame again after a resize: not counted as a draw
     }
     redraw = false;
-    // Every picture the browser composes costs it ~25 ms of CPU here (software rendering):
+    // Every picture the browser composes costs it ~15 ms of CPU here (software rendering):
     // live, the HUD changes with a frame drawn (a few a second), a replay's at most every
     // REPLAY_HUD_MS (it may draw 60 frames a second), and on its own at most every HUD_MS
     // when no frame comes (a paused page, a run that stalls, a status).
@@ -512,6 +542,7 @@
   ui.speed.addEventListener("change", () => { speed = Number(ui.speed.value); });
   ui.slider.addEventListener("input", () => showIndex(Number(ui.slider.value)));
   ui.arrows.addEventListener("change", () => { bgDirty = true; });
+  ui.links.addEventListener("change", () => { redraw = true; });
   ui.events.addEventListener("click", (ev) => {
     const li = ev.target.closest("li.jump");
     if (li) showIndex(Number(li.dataset.index));
@@ -528,9 +559,12 @@
 
   // ?hz=H: the live rate to ask for (one of the select's), e.g. for a benchmark. The
   // default, 4 frames/s, keeps a browser on the emulation's own cores cheap: headless
-  // chromium spends ~25 ms of CPU on a frame (docs/benchmarks.md).
+  // chromium spends ~15 ms of CPU on a frame (docs/benchmarks.md).
   const hz = params.get("hz");
   if (hz !== null && [...ui.rate.options].some((o) => o.value === hz)) ui.rate.value = hz;
+
+  // ?links=1: show the links from the start.
+  if (params.get("links") === "1") ui.links.checked = true;
 
   // ?speed=S: any positive speed, added to the list when it is not one of its choices.
   const asked = Number(params.get("speed"));
