@@ -4,7 +4,9 @@ Debian's chromium and chromedriver, a fresh profile, nothing that reaches the ne
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -41,13 +43,27 @@ def chromium(nice: int = 0, extra: tuple[str, ...] = ()) -> Iterator[Any]:
     for flag in (*FLAGS, *extra, f"--user-data-dir={profile}"):
         options.add_argument(flag)
     service = Service(executable_path=shutil.which("chromedriver") or "/usr/bin/chromedriver")
-    driver = webdriver.Chrome(service=service, options=options)
+    driver = None
     try:
+        driver = webdriver.Chrome(service=service, options=options)
         yield driver
     finally:
-        driver.quit()
+        if driver is not None:
+            driver.quit()
+        _kill_browsers_of(profile)  # a browser whose session failed is left running
         shutil.rmtree(profile, ignore_errors=True)
         Path(profile).with_suffix(".sh").unlink(missing_ok=True)
+
+
+def _kill_browsers_of(profile: str) -> None:
+    """SIGKILL every process started with --user-data-dir=`profile` (ours alone)."""
+    mark = f"--user-data-dir={profile}".encode()
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if mark in Path(f"/proc/{pid}/cmdline").read_bytes():
+                os.kill(int(pid), signal.SIGKILL)
+        except OSError:
+            continue
 
 
 def view_state(driver: Any) -> dict[str, Any]:
