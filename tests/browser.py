@@ -16,6 +16,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from procscan import processes_with
+
 FLAGS = (
     "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -57,13 +59,9 @@ def chromium(nice: int = 0, extra: tuple[str, ...] = ()) -> Iterator[Any]:
 
 def _kill_browsers_of(profile: str) -> None:
     """SIGKILL every process started with --user-data-dir=`profile` (ours alone)."""
-    mark = f"--user-data-dir={profile}".encode()
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            if mark in Path(f"/proc/{pid}/cmdline").read_bytes():
-                os.kill(int(pid), signal.SIGKILL)
-        except OSError:
-            continue
+    for pid in processes_with(f"--user-data-dir={profile}"):
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
 
 
 def view_state(driver: Any) -> dict[str, Any]:
