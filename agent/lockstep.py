@@ -26,6 +26,7 @@ from fluidswarm.agent.controller import Controller
 from fluidswarm.agent.fieldcache import FieldCache
 from fluidswarm.agent.receiver import RobotRadio
 from fluidswarm.agent.runtime import RobotRuntime, honest_of
+from fluidswarm.agent.switching import Programs
 from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages
 from fluidswarm.common.channel import ChannelState
@@ -41,8 +42,14 @@ class LockstepRobot:
     """A robot's local state and its radio layer: no zenoh, so it is testable alone."""
 
     def __init__(
-        self, config: RobotConfig, slot: int, cls: type[Controller], start_tick: int = 0
+        self,
+        config: RobotConfig,
+        slot: int,
+        cls: type[Controller],
+        start_tick: int = 0,
+        secret: bytes = messages.NO_SECRET,
     ) -> None:
+        """secret: this process's slot secret, which authenticates switches."""
         self.slot = slot
         self.dt = config.dt
         self.comm2 = config.radio.comm_range * config.radio.comm_range
@@ -60,6 +67,7 @@ class LockstepRobot:
             (config.controller.beacon, config.controller.telemetry),
             honest_of(config),
         )
+        self.programs = Programs(config, cls, slot, secret)
         self.tick = -1  # the last tick computed; -1 before the first
         self.late = 0  # beacons for a step already heard: the ordering claim failed
         self.late_from: dict[int, int] = {}  # the same per sender slot
@@ -132,11 +140,10 @@ def serve_lockstep(
     field = FieldCache(a.config.field_query, transport.field_point, transport.field_tile)
     pid = os.getpid()
     try:
-        robot = LockstepRobot(a.config, a.slot, cls, a.start_tick)
+        robot = LockstepRobot(a.config, a.slot, cls, a.start_tick, secret)
     except ControllerError as err:
         transport.send_control(failure(a.start_tick, a.slot, err, secret))
         raise
-    uses_field = cls.uses_field
     telemetry = (0.0,) * len(a.config.controller.telemetry)  # the run's layout
 
     def control(tick: int, u: tuple[float, float], tele: tuple[float, ...], sent: bool) -> bytes:
@@ -152,6 +159,7 @@ def serve_lockstep(
             secret,
             tuple(sorted(robot.late_from.items())),
             sent,
+            robot.programs.refused,
         )
         return messages.encode_control(c)
 
@@ -171,7 +179,13 @@ def serve_lockstep(
             robot.buffer(b)
         if PROFILE is not None:  # profile
             PROFILE.lap("beacons")
-        direction = field.direction(*state.x) if uses_field else None
+        try:
+            if transport.switches:  # sent before this state: in force from its tick
+                robot.programs.take(transport.take_switches(), robot.runtime)
+        except ControllerError as err:
+            transport.send_control(failure(state.tick, a.slot, err, secret))
+            raise
+        direction = field.direction(*state.x) if robot.runtime.uses_field else None
         if PROFILE is not None:  # profile
             PROFILE.lap("field")
         try:

@@ -121,8 +121,9 @@ def wait_assignment(
         try:
             a = messages.decode_assignment(sample.payload.to_bytes())
             cls = controller_of(a.config.controller)
-            if a.config.honest is not None:  # an adversary's: the run's own, checked alike
-                controller_of(a.config.honest)
+            for other in (a.config.honest, *a.config.alternates):  # checked alike
+                if other is not None:
+                    controller_of(other)
         except (messages.UnknownFormat, Refused) as err:
             print(f"agent {zid}: refusing the assignment: {err}", file=sys.stderr, flush=True)
             hello.put(messages.encode_hello(messages.Refusal(str(err))))
@@ -168,7 +169,8 @@ def serve(session: zenoh.Session, run: str) -> int:
             return _failed(err)
         what = (
             f"payloads ok {transport.counts.ok}, malformed {transport.counts.malformed}, "
-            f"late beacons {robot.late}, field failures {robot.field_failures}"
+            f"late beacons {robot.late}, field failures {robot.field_failures}, switches "
+            f"refused {robot.programs.refused}"
         )
     if reason == messages.KILLED:
         os._exit(137)  # a kill fault on a robot the orchestrator cannot signal: die now

@@ -40,6 +40,7 @@ from fluidswarm.agent.fieldcache import FieldCache
 from fluidswarm.agent.lockstep import failure
 from fluidswarm.agent.receiver import LinkBursts
 from fluidswarm.agent.runtime import RobotRuntime, honest_of
+from fluidswarm.agent.switching import Programs
 from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages, streams
 from fluidswarm.common.errors import ControllerError
@@ -174,7 +175,9 @@ class RealtimeRobot:
         x0: tuple[float, float],
         cls: type[Controller],
         start_tick: int = 0,
+        secret: bytes = messages.NO_SECRET,
     ) -> None:
+        """secret: this process's slot secret, which authenticates switches."""
         self.slot = slot
         self.period = config.period  # ticks between two states
         self.dt = config.dt
@@ -192,6 +195,7 @@ class RealtimeRobot:
             (config.controller.beacon, config.controller.telemetry),
             honest_of(config),
         )
+        self.programs = Programs(config, cls, slot, secret)
         self.state: messages.State | None = None
         self.true_x = x0
         self.direction: tuple[float, float] | None = None  # the field answer for `state`
@@ -231,6 +235,7 @@ class RealtimeRobot:
         """messages.REALTIME_COUNTS of this robot; `malformed` from its transport."""
         return self.radio.counts | {
             "malformed": malformed,
+            "switches_refused": self.programs.refused,
             "field_failures": self.field_failures,
             "overruns": self.overruns,
             "skipped_states": self.skipped_states,
@@ -266,11 +271,10 @@ def serve_realtime(
     a = assignment
     yield_to_the_world()
     try:
-        robot = RealtimeRobot(a.config, a.slot, a.x0, cls, a.start_tick)
+        robot = RealtimeRobot(a.config, a.slot, a.x0, cls, a.start_tick, secret)
     except ControllerError as err:
         transport.send_control(failure(a.start_tick, a.slot, err, secret))
         raise
-    uses_field = cls.uses_field
     field = FieldCache(a.config.field_query, transport.field_point, transport.field_tile)
     transport.subscribe_around(*a.x0)
     telemetry = (0.0,) * len(a.config.controller.telemetry)  # the run's layout
@@ -287,10 +291,16 @@ def serve_realtime(
             return newest.reason, robot, field, loop
         if started - waited > IDLE_PERIODS * period:
             robot.idle_loops += 1
+        try:
+            if transport.switches:
+                robot.programs.take(transport.take_switches(), robot.runtime)
+        except ControllerError as err:
+            transport.send_control(failure(newest.tick, a.slot, err, secret))
+            raise
         if not robot.take(newest):
             continue
         robot.radio.receive(transport.drain_beacons(), started, robot.true_x)
-        robot.steer(field.direction(*newest.x) if uses_field else None)
+        robot.steer(field.direction(*newest.x) if robot.runtime.uses_field else None)
         try:
             u, beacon, telemetry = robot.step(time.monotonic())
         except ControllerError as err:

@@ -64,17 +64,31 @@ class RobotRuntime:
         (a controller that adopts_layout needs the run's); honest: the run's own
         controller and its parameters, given to a controller that adopts_layout
         (`robot.honest_controller`)."""
-        self.cls = cls
         self.slot = slot
         self.beacon, self.telemetry = layout or (tuple(cls.beacon), tuple(cls.telemetry))
         self.width = len(self.beacon)
         self.m = len(self.telemetry)
-        self.uses_field = cls.uses_field
         self.direction: Vec = NO_FIELD
         self.field_failures = 0
+        self._robot_args = (seed, dt, period_ticks, comm_range, sensing_range)
+        self.switch(cls, params, tick, honest)
+
+    def switch(
+        self,
+        cls: type[Controller],
+        params: dict[str, Any],
+        tick: int,
+        honest: tuple[type[Controller], dict[str, Any]] | None = None,
+    ) -> None:
+        """Run a new instance of `cls` from `tick` on (constructed now, its keyed draws
+        those of `tick`): at the start, and when a compromise fault switches the robot.
+        Its memory is empty; the robot's radio and its last field answer stay, as a
+        robot's firmware does when its control program is replaced."""
+        self.cls = cls
+        self.uses_field = cls.uses_field
         self.robot = Robot(
-            slot, seed, dt, period_ticks, comm_range, sensing_range, params, tick,
-            (self.beacon, self.telemetry), honest if cls.adopts_layout else None,
+            self.slot, *self._robot_args, params, tick, (self.beacon, self.telemetry),
+            honest if cls.adopts_layout else None,
         )  # fmt: skip
         self.controller = self._call(cls, tick, "__init__", self.robot)
 

@@ -1,7 +1,7 @@
 """The zenoh side of one robot: one transport, configured for either time mode.
 
 A robot process talks over four kinds of keys (docs/protocol.md): its state key (the
-orchestrator's states and the stop message), the beacon cells around it (range-limited
+orchestrator's states, switches and the stop message), the beacon cells around it (range-limited
 pub/sub: common/cells.py), its control key, and the field service's queryable. Every
 payload it takes is decoded strictly (common/messages.py, common/fieldtile.py);
 malformed ones are dropped and counted in `counts`, never fatal.
@@ -65,6 +65,7 @@ class Transport:
         self.timing = timing
         self.counts = wire.MessageCounts()
         self.problem = ""  # why the last field query failed
+        self.switches: list[messages.Switch] = []  # arrived on the state key, not yet taken
         handler = (
             zenoh.handlers.FifoChannel(QUEUE)
             if timing.ordered_states
@@ -130,12 +131,20 @@ class Transport:
     # -- states and controls ---------------------------------------------------------
 
     def next_state(self) -> messages.State | messages.Stop:
-        """Block until a well-formed state or stop arrives (lock-step)."""
+        """Block until a well-formed state or stop arrives (lock-step); the switches that
+        came before it wait in `switches` (take_switches)."""
         while True:
             sample = self._states.handler.recv()
             message = self.counts.take(messages.decode_state, sample.payload.to_bytes())
-            if message is not None:
+            if type(message) is messages.Switch:
+                self.switches.append(message)
+            elif message is not None:
                 return message
+
+    def take_switches(self) -> list[messages.Switch]:
+        """The switches that arrived since the last call, in order of arrival."""
+        taken, self.switches = self.switches, []
+        return taken
 
     def newest_state(self) -> messages.State | messages.Stop:
         """Block until a well-formed state or stop arrives, then take whatever else has
@@ -148,7 +157,9 @@ class Transport:
             message = self.counts.take(messages.decode_state, sample.payload.to_bytes())
             if message is None:
                 continue
-            if isinstance(message, messages.Stop) or message.tick > newest.tick:
+            if type(message) is messages.Switch:
+                self.switches.append(message)
+            elif isinstance(message, messages.Stop) or message.tick > newest.tick:
                 newest = message
         return newest
 

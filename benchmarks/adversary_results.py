@@ -163,8 +163,14 @@ def flocking_cases() -> dict[str, dict[str, Any]]:
     for name, liar in FLOCK_LIARS.items():
         change = {"controller.groups": [liar | {"count": 4}]} if liar else {}
         m = fs.run("flocking_obstacles", set=change, figures=False).metrics
+        honest = m.get("honest", m)  # over the honest robots (every robot without liars)
         out[name] = {k: m.get(k) for k in FLOCK_KEYS} | {"liars": m["groups"]}
+        out[name]["honest"] = {k: honest.get(k) for k in FLOCK_KEYS if k != "contacts"}
         print(f"flocking, {name}: " + ", ".join(f"{k} {_fmt(m.get(k))}" for k in FLOCK_KEYS))
+        print(
+            f"flocking, {name}, honest robots only: "
+            + ", ".join(f"{k} {_fmt(v)}" for k, v in out[name]["honest"].items())
+        )
     return out
 
 
@@ -219,7 +225,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "adversary_results")
     parser.add_argument("--img", type=Path, default=ROOT / "docs" / "img")
+    parser.add_argument(
+        "--flocking-only", action="store_true", help="only (e), the flocking rows (no figures)"
+    )
     args = parser.parse_args(argv)
+    if args.flocking_only:
+        flocking_cases()
+        return 0
     args.out.mkdir(parents=True, exist_ok=True)
     results, series = {}, {}
     for name, change in CASES.items():

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fluidswarm.common import streams
+from fluidswarm.common.faults import Schedule
 
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
@@ -55,6 +56,18 @@ def adversaries(scn: Scenario) -> np.ndarray:
     for g, slots in zip(scn.controller.groups, members(scn), strict=True):
         if g.adversary:
             out[list(slots)] = True
+    return out
+
+
+def ever_adversaries(scn: Scenario) -> np.ndarray:
+    """(N,) bool: the robots that lie at some time of the run: the adversaries of the
+    [[controller.groups]] entries and every robot a compromise fault switches. The
+    honest robots of a run's metrics are the others (docs/metrics.md)."""
+    out = adversaries(scn)
+    if any(f.kind == "compromise" for f in scn.faults):
+        for e in Schedule.from_scenario(scn).events:
+            if e.kind == "compromise":
+                out[list(e.robots)] = True
     return out
 
 

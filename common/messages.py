@@ -2,7 +2,8 @@
 
 Per tick, hot: state (orchestrator -> robot), beacon (robot -> robots), control (robot
 -> orchestrator), real-time control; once, a controller's failure (robot ->
-orchestrator). Beacons carry the run's controller's W floats and controls its M
+orchestrator); at a compromise fault, a switch (orchestrator -> robot, authenticated
+with the robot's slot secret). Beacons carry the run's controller's W floats and controls its M
 telemetry floats: both counts are in every robot's assignment, and a payload of another
 length is malformed. These are fixed-layout little-endian binaries
 (`struct`): one robot with ~18 neighbours decodes ~20 of them per control step, and a
@@ -21,6 +22,7 @@ Vectors are (x, y) tuples of floats: a robot's hot path has no numpy in it.
 
 from __future__ import annotations
 
+import hmac
 import itertools
 import math
 import struct
@@ -70,11 +72,15 @@ REALTIME_COUNTS = (
     "overruns",
     "skipped_states",
     "idle_loops",
+    "switches_refused",
 )
 """What a real-time robot counts since it started (agent/realtime.py defines each)."""
 
 # Kinds (first byte) of the binary messages.
 STATE, STOP, BEACON, CONTROL, REALTIME_CONTROL, FAILURE = b"S", b"X", b"B", b"C", b"R", b"F"
+SWITCH = b"W"
+MAC_BYTES = 16
+"""A switch's authentication tag: HMAC-SHA256 under the slot secret, cut to 128 bits."""
 SENT = 1
 """A control's flags: bit 0, the robot broadcast a beacon at this step."""
 
@@ -89,8 +95,9 @@ _CUT = struct.Struct("<4d")
 _BEACON_HEAD = struct.Struct("<cqI")
 """kind, tick, sender slot; then the controller's W beacon floats and the sender's true
 x, y (the radio layer's trailer)."""
-_CONTROL = struct.Struct("<cqII2dB3I16sBH")
-"""kind, tick, slot, pid, ux, uy, flags, malformed, field_failures, late, secret, then the
+_CONTROL = struct.Struct("<cqII2dB4I16sBH")
+"""kind, tick, slot, pid, ux, uy, flags, malformed, field_failures, late, switches
+refused, secret, then the
 counts of the telemetry floats and of the (sender, count) pairs that follow, in that
 order."""
 _LATE = struct.Struct("<II")
@@ -99,6 +106,10 @@ _REALTIME = struct.Struct(f"<cqqI2dB{len(REALTIME_COUNTS)}I16sB")
 telemetry floats that follow."""
 _FAILURE = struct.Struct("<cqI16sH")
 """kind, tick, slot, secret, the length of the UTF-8 text that follows."""
+_SWITCH = struct.Struct("<cqB16s")
+"""kind, tick, program, MAC."""
+_SIGNED = struct.Struct("<4sIqB")
+"""What a switch's MAC covers: a domain tag, the slot, the tick, the program."""
 
 
 class Hello(NamedTuple):
@@ -157,6 +168,18 @@ class Stop(NamedTuple):
     reason: str
 
 
+class Switch(NamedTuple):
+    """Orchestrator -> robot, on the state key: from `tick` on, run program `program` (0:
+    the robot's own controller; i >= 1: its assignment's `alternates[i - 1]`), a new
+    instance of it constructed at `tick` (a compromise fault, or its restore). `mac`
+    proves the orchestrator sent it: HMAC-SHA256 of the slot, tick and program under the
+    robot's slot secret (`switch_mac`), which only the robot and the orchestrator know."""
+
+    tick: int
+    program: int
+    mac: bytes
+
+
 class Beacon(NamedTuple):
     """Robot -> robots: the beacon of `sender` at `tick` (its controller's W floats, in
     the controller's declared order), and the true position its radio layer attached
@@ -175,7 +198,8 @@ class Control(NamedTuple):
     got no answer, beacons that came too late for their tick (in all, and per sender
     slot in late_from: (sender, count) pairs, ascending sender, counts > 0); the secret
     of its hello, which proves the slot is its own (a control whose secret is not the
-    slot's is refused); whether it broadcast a beacon at this step (`sent`)."""
+    slot's is refused); whether it broadcast a beacon at this step (`sent`); the switches
+    it refused (unauthentic, or for a program it does not have)."""
 
     tick: int
     slot: int
@@ -188,6 +212,7 @@ class Control(NamedTuple):
     secret: bytes = NO_SECRET
     late_from: tuple[tuple[int, int], ...] = ()
     sent: bool = True
+    switches_refused: int = 0
 
 
 class RealtimeControl(NamedTuple):
@@ -351,11 +376,35 @@ def encode_stop(reason: str) -> bytes:
     return STOP + cut.encode()
 
 
-def decode_state(payload: bytes | None) -> State | Stop:
-    """A state or a stop (both come on the state key)."""
+def switch_mac(secret: bytes, slot: int, tick: int, program: int) -> bytes:
+    """The MAC of a switch of robot `slot` to `program` at `tick` under its slot secret."""
+    signed = _SIGNED.pack(b"fsw1", slot, tick, program)
+    return hmac.digest(secret, signed, "sha256")[:MAC_BYTES]
+
+
+def encode_switch(secret: bytes, slot: int, tick: int, program: int) -> bytes:
+    """A switch of robot `slot` (whose secret is `secret`) to `program` at `tick`."""
+    return _SWITCH.pack(SWITCH, tick, program, switch_mac(secret, slot, tick, program))
+
+
+def authentic_switch(s: Switch, secret: bytes, slot: int) -> bool:
+    """True if `s` carries the MAC of robot `slot`'s secret (constant-time compare)."""
+    return hmac.compare_digest(s.mac, switch_mac(secret, slot, s.tick, s.program))
+
+
+def decode_state(payload: bytes | None) -> State | Stop | Switch:
+    """A state, a stop or a switch (all come on the state key). A switch is only
+    well-formed here: whether it is authentic is the robot's check (`authentic_switch`)."""
     if not payload:
-        raise wire.MalformedMessage("empty payload: expected a state or a stop")
+        raise wire.MalformedMessage("empty payload: expected a state, a stop or a switch")
     kind = payload[:1]
+    if kind == SWITCH:
+        if len(payload) != _SWITCH.size:
+            raise wire.MalformedMessage(f"switch of {len(payload)} bytes, expected {_SWITCH.size}")
+        _, tick, program, mac = _SWITCH.unpack(payload)
+        if tick < 0:
+            raise wire.MalformedMessage(f"switch tick must be >= 0, got {tick}")
+        return Switch(tick, program, mac)
     if kind == STOP:
         if len(payload) > 1 + MAX_STOP_BYTES:
             raise wire.MalformedMessage(f"stop reason over {MAX_STOP_BYTES} bytes")
@@ -364,7 +413,9 @@ def decode_state(payload: bytes | None) -> State | Stop:
         except UnicodeDecodeError:
             raise wire.MalformedMessage("stop reason is not UTF-8") from None
     if kind != STATE:
-        raise wire.MalformedMessage(f"expected a state (S) or stop (X), got kind {kind!r}")
+        raise wire.MalformedMessage(
+            f"expected a state (S), stop (X) or switch (W), got kind {kind!r}"
+        )
     if len(payload) < _STATE.size:
         raise wire.MalformedMessage(f"state of {len(payload)} bytes, at least {_STATE.size}")
     f = _STATE.unpack_from(payload)
@@ -497,6 +548,7 @@ def encode_control(c: Control) -> bytes:
         c.malformed,
         c.field_failures,
         c.late,
+        c.switches_refused,
         _secret(c.secret),
         len(c.telemetry),
         len(c.late_from),
@@ -515,7 +567,7 @@ def decode_control(payload: bytes | None, telemetry: int | None = None) -> Contr
             f"expected a control of at least {_CONTROL.size} bytes starting with C"
         )
     f = _CONTROL.unpack_from(payload)
-    m, late = f[11], f[12]
+    m, late = f[12], f[13]
     if m > MAX_TELEMETRY or (telemetry is not None and m != telemetry):
         want = f"{telemetry}" if telemetry is not None else f"at most {MAX_TELEMETRY}"
         raise wire.MalformedMessage(f"control with {m} telemetry values, expected {want}")
@@ -537,8 +589,9 @@ def decode_control(payload: bytes | None, telemetry: int | None = None) -> Contr
         if any(n < 1 for _, n in pairs) or any(a[0] >= b[0] for a, b in itertools.pairwise(pairs)):
             raise wire.MalformedMessage("late_from: senders ascending and distinct, counts >= 1")
     return Control(
-        f[1], f[2], (f[4], f[5]), tele, f[7], f[3], f[8], f[9], f[10], pairs, bool(f[6] & SENT)
-    )
+        f[1], f[2], (f[4], f[5]), tele, f[7], f[3], f[8], f[9], f[11], pairs, bool(f[6] & SENT),
+        f[10],
+    )  # fmt: skip
 
 
 def encode_realtime_control(c: RealtimeControl) -> bytes:

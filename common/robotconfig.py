@@ -20,10 +20,13 @@ from fluidswarm.common.channel import ChannelState
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
 
-CONFIG_FORMAT = 4
+CONFIG_FORMAT = 5
 """The assignment's format version: a robot refuses an assignment of a format it does
 not know (docs/protocol.md). Raised whenever a field is added, removed or changes meaning."""
 FIELD_QUERIES = ("tile", "point")
+MAX_PROGRAMS = 255
+"""Controllers a robot may be switched between (common.messages.Switch): its own
+(program 0) and at most 254 alternates (programs 1 ...)."""
 
 
 class ControllerConfig(NamedTuple):
@@ -135,7 +138,11 @@ class RobotConfig(NamedTuple):
     old one) or "point" (one query per control step), read only when the controller
     uses the field; dt: the physics tick (s); period: the control period in ticks (it
     computes at ticks 0, period, 2 period, ...); sensing_range: how far it senses
-    bodies (m; 0: none)."""
+    bodies (m; 0: none); honest: the run's own controller, for a robot that runs or may
+    be switched to a controller that adopts the run's layout (agent.controller.Robot
+    .honest_controller); alternates: the controllers the run's compromise faults switch
+    robots to, in [[faults]] order (a Switch to program i runs alternates[i - 1]), each
+    loaded and checked with the assignment."""
 
     controller: ControllerConfig
     radio: RadioModel
@@ -146,10 +153,15 @@ class RobotConfig(NamedTuple):
     period: int = 1
     sensing_range: float = 0.0
     honest: ControllerConfig | None = None
+    alternates: tuple[ControllerConfig, ...] = ()
 
     @classmethod
     def from_scenario(
-        cls, scn: Scenario, controller: ControllerConfig, honest: ControllerConfig | None = None
+        cls,
+        scn: Scenario,
+        controller: ControllerConfig,
+        honest: ControllerConfig | None = None,
+        alternates: tuple[ControllerConfig, ...] = (),
     ) -> RobotConfig:
         comm = scn.control.comm_range
         return cls(
@@ -162,6 +174,7 @@ class RobotConfig(NamedTuple):
             scn.period_ticks,
             scn.sensing.range,
             honest,
+            alternates,
         )
 
     def to_wire(self) -> dict[str, Any]:
@@ -169,6 +182,7 @@ class RobotConfig(NamedTuple):
         return {
             "controller": _controller_wire(c),
             "honest": None if h is None else _controller_wire(h),
+            "alternates": [_controller_wire(a) for a in self.alternates],
             "radio": r._asdict() | {"burst": None if r.burst is None else r.burst._asdict()},
             "cell_size": self.cell_size,
             "reach": self.reach,
@@ -186,6 +200,14 @@ class RobotConfig(NamedTuple):
         honest = None
         if top["honest"] is not None:
             honest = _controller_from_wire(top["honest"], "config.honest")
+        given = top["alternates"]
+        if type(given) is not list or len(given) >= MAX_PROGRAMS:
+            raise wire.MalformedMessage(
+                f"config.alternates must be a list of at most {MAX_PROGRAMS - 1} controllers"
+            )
+        alternates = tuple(
+            _controller_from_wire(a, f"config.alternates[{i}]") for i, a in enumerate(given)
+        )
         r = _table(top["radio"], "config.radio", RadioModel)
         burst = None
         if r["burst"] is not None:
@@ -216,6 +238,7 @@ class RobotConfig(NamedTuple):
             wire.integer(top["period"], "config.period", 1),
             wire.at_least(top["sensing_range"], "config.sensing_range", 0.0),
             honest,
+            alternates,
         )
 
 

@@ -336,11 +336,11 @@ def _named(scn: Scenario, c: Any) -> tuple[type[Controller], dict[str, Any]]:
     return cls, dict(c.params) if own is None else own
 
 
-def compromise_configs(scn: Scenario) -> dict[int, RobotConfig]:
-    """What a robot is told when a compromise fault switches it (its new assignment), by
-    the fault's index in [[faults]]."""
-    told = _Telling(scn)
-    return {i: told.config(cls, params) for i, (cls, params) in compromise_controllers(scn).items()}
+def compromise_programs(scn: Scenario) -> dict[int, int]:
+    """The program (common.messages.Switch) each compromise fault switches robots to, by
+    its index in [[faults]]: 1, 2, ... in [[faults]] order, as `RobotConfig.alternates`."""
+    found = [i for i, f in enumerate(scn.faults) if f.kind == "compromise"]
+    return {i: k + 1 for k, i in enumerate(found)}
 
 
 def robot_configs(scn: Scenario) -> list[RobotConfig]:
@@ -359,21 +359,27 @@ def robot_configs(scn: Scenario) -> list[RobotConfig]:
 
 
 class _Telling:
-    """What every assignment of a run shares: the run's layout, and what an adversary
-    is told of the honest controller."""
+    """What every assignment of a run shares: the run's layout, the controllers its
+    compromise faults switch robots to, and what an adversary is told of the honest
+    controller."""
 
     def __init__(self, scn: Scenario) -> None:
         self.scn = scn
         run_cls = controller_of(scn)
         self.layout = (tuple(run_cls.beacon), tuple(run_cls.telemetry))
         self.honest = robot_config(scn).controller
+        switched = compromise_controllers(scn)
+        self.alternates = tuple(self._controller(*switched[i]) for i in sorted(switched))
+        self.adopting = any(cls.adopts_layout for cls, _ in switched.values())
+
+    def _controller(self, cls: type[Controller], params: dict[str, Any]) -> ControllerConfig:
+        spec = controllers.spec_of(cls)
+        return ControllerConfig.of(cls, spec, controllers.source_hash(cls), params, self.layout)
 
     def config(self, cls: type[Controller], params: dict[str, Any]) -> RobotConfig:
-        spec = controllers.spec_of(cls)
-        sha = controllers.source_hash(cls)
-        controller = ControllerConfig.of(cls, spec, sha, params, self.layout)
+        honest = self.honest if cls.adopts_layout or self.adopting else None
         return RobotConfig.from_scenario(
-            self.scn, controller, self.honest if cls.adopts_layout else None
+            self.scn, self._controller(cls, params), honest, self.alternates
         )
 
 

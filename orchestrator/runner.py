@@ -230,6 +230,13 @@ def fault_report(ledger: dict[str, Any]) -> list[str]:
             f"  deadline misses {misses}, malformed messages dropped {bad}, "
             f"late controls {late}, refused controls and hellos {refused}"
         )
+    switches = m.get("switches_refused", 0)
+    if switches:
+        who = [i for i, k in enumerate(m.get("robots_switches_refused", [])) if k]
+        lines.append(
+            f"  switches refused by the robots {switches} (robots {who}): not authentic, or "
+            "for a program they do not have; they ran on as before (their logs say which)"
+        )
     if lines:
         lines.insert(0, f"faults: {totals.get('alive_at_end', '?')} robots alive at the end")
     return lines

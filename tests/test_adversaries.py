@@ -131,6 +131,23 @@ def test_spoofers_move_as_honest_robots_and_pull_the_flock_closer_together() -> 
     assert spoofed["min_pair_distance"] < nominal["min_pair_distance"]
     assert spoofed["deviation_energy_final"] > nominal["deviation_energy_final"]
     assert sum(spoofed["contacts"].values()) == 0
+    honest, liars = spoofed["honest"], spoofed["adversaries"]
+    assert liars["slots"] == [5, 10] and liars["n_alive"] == 2
+    assert honest["n_alive"] == spoofed["n_alive"] - 2 and honest["fragments_final"] == 1
+    # The closest pair has a liar in it: the honest robots keep their distance from where
+    # the liars say they are, and the liars truly are 3 m nearer (docs/results.md).
+    assert honest["min_pair_distance"] > spoofed["min_pair_distance"]
+    assert "honest" not in nominal and "adversaries" not in nominal  # no liars, no keys
+
+
+def test_the_metrics_over_the_honest_robots_leave_every_liar_out() -> None:
+    """The controller's own metrics too: plain consensus over the honest robots ends at
+    the stubborn robot's 5; the liar's own measures are apart."""
+    m = run("consensus", LIAR)
+    assert m["honest"]["n_alive"] == 15 and m["adversaries"]["slots"] == [5]
+    assert m["honest"]["final_average"] == m["honest_final_average"]
+    assert m["honest"]["initial_average"] != m["initial_average"]  # the liar's 5 left out
+    assert m["adversaries"]["telemetry"]["value"]["final_mean"] == 5.0
 
 
 def test_a_spoofer_s_beacon_is_the_honest_one_shifted() -> None:
@@ -173,8 +190,8 @@ def test_a_compromise_switches_robots_to_a_liar_and_back_keeping_their_place() -
 
 @pytest.mark.processes
 def test_a_compromise_keeps_the_in_process_bits_in_lock_step() -> None:
-    """The switch reaches the robot as a new process's assignment (the orchestrator's
-    alone: tests/test_security.py shows a robot cannot publish one)."""
+    """The switch reaches the running robot process on its state key, authenticated with
+    its slot secret (tests/test_switching.py: a forged one is refused)."""
     data = {**COMPLETE_16, **COMPROMISE, "time": {"dt": 0.1, "duration": 4.0}}
     a = fs.run(data, figures=False)
     b = fs.run(data, engine="processes", figures=False)

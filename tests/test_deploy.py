@@ -413,6 +413,61 @@ def test_a_file_controller_reaches_every_container_and_keeps_the_bits(tmp_path: 
     assert_same_as_inproc(out, tmp_path / "inproc", PROBE_6, robots=6)
 
 
+COMPROMISED_6 = """
+name = "compromised6"
+seed = 3
+[controller]
+use = "consensus"
+params = { epsilon = 0.1 }
+[domain]
+outer = [[0, 0], [10, 0], [10, 10], [0, 10]]
+[swarm]
+count = 6
+start = { kind = "grid", origin = [3, 3], rows = 2, cols = 3 }
+[control]
+comm_range = 5.0
+[time]
+dt = 0.1
+duration = 3.0
+[[faults]]
+kind = "compromise"
+at = 1.0
+until = 2.0
+robots = [2]
+use = "stubborn"
+params = { value = 5.0 }
+"""
+"""Six consensus robots that all hear each other; robot 2 lies (stubborn 5) for 1 s."""
+
+
+@docker_tier
+def test_a_compromise_switches_a_robot_container_and_keeps_the_bits(tmp_path: Path) -> None:
+    """The switch reaches the robot in its container (authenticated with its slot
+    secret, over the ACL router): it lies from 1 s to 2 s, as in the in-process run, bit
+    for bit, and nothing is refused."""
+    scenario = tmp_path / "compromised6.toml"
+    scenario.write_text(COMPROMISED_6)
+    out = tmp_path / "deploy"
+    done = subprocess.run(
+        deploy_argv(out, 6, [], scenario),
+        capture_output=True,
+        text=True,
+        timeout=DEPLOY_TIMEOUT_S,
+    )
+    output = done.stdout + done.stderr
+    assert_nothing_left(project_of(output))
+    assert done.returncode == 0, output
+    _, status, ledger = record(out)
+    assert status["state"] == "complete"
+    events = [(e["kind"], e["tick"], e["robots"]) for e in ledger["faults"]["events"]]
+    assert events == [("compromise", 10, [2]), ("restore", 20, [2])]
+    assert ledger["messages"]["switches_refused"] == 0
+    a = load_trajectory(out)
+    t, value = a["t"], a["telemetry"][:, :, 0]
+    assert (value[(t > 1.05) & (t < 1.95), 2] == 5.0).all() and (value[t > 2.05, 2] != 5.0).all()
+    assert_same_as_inproc(out, tmp_path / "inproc", [], scenario, robots=6)
+
+
 TAMPERED = """
 import sys
 from fluidswarm.orchestrator import cli

@@ -94,8 +94,9 @@ def test_the_fixed_layouts_are_small() -> None:
     assert len(messages.encode_beacon(1, 2, (0.0,) * 6, (0.0, 0.0))) == 77
     assert len(state(ChannelState(0.0, 0, 0))) == 103
     assert len(state(ChannelState(0.0, 0, 0), BODIES)) == 103 + 16 * 3
-    assert len(messages.encode_control(control(late_from=(), telemetry=()))) == 65
-    assert len(messages.encode_control(control(late_from=()))) == 65 + 8
+    assert len(messages.encode_control(control(late_from=(), telemetry=()))) == 69
+    assert len(messages.encode_control(control(late_from=()))) == 69 + 8
+    assert len(messages.encode_switch(SECRET, 3, 10, 1)) == 26
 
 
 def mutated(payload: bytes, at: int, fmt: str, value: object) -> bytes:
@@ -123,11 +124,26 @@ def mutated(payload: bytes, at: int, fmt: str, value: object) -> bytes:
         (state(bodies=BODIES)[:-8], "bytes"),
         (mutated(state(bodies=BODIES), len(state()) + 24, "<d", float("inf")), "bodies"),
         (b"X" + b"\xff\xfe", "UTF-8"),
+        (messages.encode_switch(SECRET, 3, 10, 1)[:-1], "switch of 25 bytes"),
+        (messages.encode_switch(SECRET, 3, 10, 1) + b"\0", "switch of 27 bytes"),
+        (mutated(messages.encode_switch(SECRET, 3, 10, 1), 1, "<q", -2), "switch tick"),
     ],
 )
 def test_a_bad_state_is_malformed(payload: bytes, match: str) -> None:
     with pytest.raises(wire.MalformedMessage, match=match):
         messages.decode_state(payload)
+
+
+def test_a_switch_is_authentic_only_under_its_slot_s_secret() -> None:
+    """The MAC covers the slot, the tick and the program: a switch cannot be forged
+    without the secret, nor replayed for another robot, tick or program."""
+    s = messages.decode_state(messages.encode_switch(SECRET, 3, 10, 1))
+    assert s == messages.Switch(10, 1, s.mac) and messages.authentic_switch(s, SECRET, 3)
+    other = bytes(16 - len(b"x")) + b"x"
+    assert not messages.authentic_switch(s, other, 3)
+    assert not messages.authentic_switch(s, SECRET, 4)
+    assert not messages.authentic_switch(s._replace(tick=11), SECRET, 3)
+    assert not messages.authentic_switch(s._replace(program=2), SECRET, 3)
 
 
 def test_bad_beacons_and_controls_are_malformed() -> None:
@@ -146,11 +162,11 @@ def test_bad_beacons_and_controls_are_malformed() -> None:
         mutated(c, 1, "<q", -2),  # below READY_TICK
         mutated(c, 17, "<d", float("inf")),
         mutated(c, 33, "<B", 2),  # an unknown flag
-        mutated(c, 65, "<d", float("nan")),  # the telemetry
-        mutated(c, 62, "<B", 2),  # two telemetry floats announced, one there
-        mutated(c, 63, "<H", messages.MAX_LATE_SENDERS + 1),
-        mutated(c, 73, "<I", 9),  # senders not ascending
-        mutated(c, 77, "<I", 0),  # a count of 0
+        mutated(c, 69, "<d", float("nan")),  # the telemetry
+        mutated(c, 66, "<B", 2),  # two telemetry floats announced, one there
+        mutated(c, 67, "<H", messages.MAX_LATE_SENDERS + 1),
+        mutated(c, 77, "<I", 9),  # senders not ascending
+        mutated(c, 81, "<I", 0),  # a count of 0
     ]
     for bad in cases:
         with pytest.raises(wire.MalformedMessage):

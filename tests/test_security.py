@@ -190,6 +190,12 @@ def test_credentials_are_refused_by_a_router_without_authentication() -> None:
 # ------------------------------------------------------------------ access control
 
 
+FORGED_SWITCH = messages.encode_switch(os.urandom(messages.SECRET_BYTES), 3, 10, 1)
+"""A well-formed switch of robot 3 (with a MAC no robot can make): the router refuses
+it, so a compromise stays the orchestrator's (tests/test_switching.py: refused even
+where no ACL keeps it out)."""
+
+
 @pytest.mark.processes
 def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_arrive(
     router: Router,
@@ -218,6 +224,7 @@ def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_a
                 wire.beacon_key(RUN, 0, 0),
             ):
                 robot.put(key, b"from robot")
+            robot.put(wire.state_key(RUN, 3), FORGED_SWITCH)  # a compromise it would fake
             orch.put(wire.state_key(RUN, 3), b"from orchestrator")
             orch.put(wire.assign_key(RUN, "x"), b"from orchestrator")
             for sub in orch_subs:
@@ -238,7 +245,7 @@ def test_a_robot_cannot_publish_states_or_assignments_but_beacons_and_controls_a
         while time.monotonic() < end:
             tick()
             time.sleep(0.05)
-        leaked = [(k, p) for k, p in at_other if k in watched and p == b"from robot"]
+        leaked = [(k, p) for k, p in at_other if k in watched and p != b"from orchestrator"]
         assert leaked == []
         # the orchestrator receives controls only (nothing on its control pattern is forged
         # as a state), and a robot's own put is never echoed back through the router

@@ -176,17 +176,11 @@ as inside it: rounding of the updates, not a liar's pull."""
 
 
 def _honest(run: RunResult) -> np.ndarray:
-    """The values (T, H) of the honest robots alive at the end: every robot but those of
-    the [[controller.groups]] entries that are adversaries (`adversary`) and those a
-    compromise fault ever switched."""
-    from fluidswarm.common.faults import Schedule
-    from fluidswarm.common.groups import adversaries
+    """The values (T, H) of the honest robots alive at the end: every robot but those
+    that lie at some time (common.groups.ever_adversaries); all alive if none is."""
+    from fluidswarm.common.groups import ever_adversaries
 
-    own = ~adversaries(run.scenario)
-    for e in Schedule.from_scenario(run.scenario).events:  # compromised at any time
-        if e.kind == "compromise":
-            own[list(e.robots)] = False
-    keep = run.alive & own
+    keep = run.alive & ~ever_adversaries(run.scenario)
     if not keep.any():
         keep = run.alive
     return run.telemetry["value"][:, keep]

@@ -62,8 +62,9 @@ from fluidswarm.orchestrator.view.address import add_view_options
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.epilog = (
         "Faults in a deployment: a kill stops the robot's container; a restart is not "
-        "applied (the robot stays dead); a field_outage or compromise is refused at "
-        "start; in --mode realtime only kill faults and [failure]. --impair-loss delays "
+        "applied (the robot stays dead); a field_outage is refused at start; a compromise "
+        "switches the robot's program in its container; in --mode realtime only kill and "
+        "compromise faults and [failure]. --impair-loss delays "
         "messages, it does not lose them. Linked routers and --swarm are measured on one host only "
         "(docs/deploy.md, docs/scale.md)."
     )

@@ -65,13 +65,14 @@ def check(scn: Scenario) -> None:
     a module of a package that is not in the image (said before anything is built)."""
     spec = loading.spec_in(scn, None)
     _in_image(spec, "controller", '[controller] file = "path/to/controller.py"')
-    for i, g in enumerate(scn.controller.groups):
-        key = f"controller.groups[{i}]"
+    others = [(f"controller.groups[{i}]", g) for i, g in enumerate(scn.controller.groups)]
+    others += [(f"faults[{i}]", f) for i, f in enumerate(scn.faults) if f.kind == "compromise"]
+    for key, g in others:
         if g.file is not None:
             raise DeployError(
                 f"{key}.file: deploy copies only the run's own controller file into the "
-                f"containers; give this group a controller of the image ({key}.use), or run "
-                "it with fluidswarm run --engine processes"
+                f"containers; name a controller of the image ({key}.use), or run it with "
+                "fluidswarm run --engine processes"
             )
         if g.use is not None:
             _in_image(loading.spec_in(scn, None, g), f"{key}.use", "")

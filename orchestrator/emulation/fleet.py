@@ -27,8 +27,8 @@ from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.common.zenohconf import PUT, PUT_DROP, Sender
 from fluidswarm.orchestrator.loading import (
-    compromise_configs,
     compromise_controllers,
+    compromise_programs,
     robot_config,
     robot_configs,
     slot_controllers,
@@ -92,9 +92,14 @@ class Fleet:
         self.configs = robot_configs(scn)  # what each robot is told, by slot
         self.controller = robot_config(scn).controller  # the run's own
         self.controller_names = [cls.name for cls, _ in slot_controllers(scn)]
-        self._own = (list(self.configs), list(self.controller_names))  # when not compromised
-        self._compromised = compromise_configs(scn)  # by fault index
+        self._own_names = list(self.controller_names)  # when not compromised
+        self._programs = compromise_programs(scn)  # by fault index
         self._compromise_names = {i: c.name for i, (c, _) in compromise_controllers(scn).items()}
+        # The switch in force of each slot (None: never switched): its (tick, program),
+        # and the message, authenticated with the slot's secret, that goes before each
+        # of its states (agent/switching.py says why it is repeated).
+        self.switched: list[tuple[int, int] | None] = [None] * self.n
+        self._switch_messages: dict[int, bytes] = {}
         self.m = len(self.controller.telemetry)
         self.uses_field = any(c.controller.uses_field for c in self.configs)
         self.counts = wire.MessageCounts()
@@ -105,6 +110,7 @@ class Fleet:
         self.zids: list[str] = []  # by slot
         self.pids = np.zeros(self.n, np.int64)
         self.robot_malformed = np.zeros(self.n, np.int64)
+        self.switches_refused = np.zeros(self.n, np.int64)  # as each robot last reported
         self.field_failures = np.zeros(self.n, np.int64)
         self.late = np.zeros(self.n, np.int64)
         self.late_from: list[tuple[tuple[int, int], ...]] = [()] * self.n  # per receiver
@@ -347,6 +353,8 @@ class Fleet:
             state = messages.encode_state(
                 tick, heard, x[i], v[i], true_x[i], heard_x[i], channel, bodies
             )
+            if i in self._switch_messages:
+                self._states[i].put(self._switch_messages[i])
             self._states[i].put(state)
         return self._collect(tick, self.deadline, view.active)
 
@@ -411,6 +419,7 @@ class Fleet:
             telemetry[slots] = [c.telemetry for c in taken]
             sent[slots] = [c.sent for c in taken]
             self.robot_malformed[slots] = [c.malformed for c in taken]
+            self.switches_refused[slots] = [c.switches_refused for c in taken]
             self.pids[slots] = [c.pid for c in taken]
             self.field_failures[slots] = [c.field_failures for c in taken]
             self.late[slots] = [c.late for c in taken]
@@ -436,6 +445,8 @@ class Fleet:
             state = messages.encode_state(
                 tick, tick - 1, xs[i], vs[i], ts[i], ts[i], self.channel, sensed
             )
+            if i in self._switch_messages:
+                pub.put(self._switch_messages[i])
             pub.put(state)
 
     def take_newest(self) -> list[messages.RealtimeControl]:
@@ -471,16 +482,23 @@ class Fleet:
                     f"{self.refusals[zid]}"
                 )
 
-    def switch(self, slots: np.ndarray, fault: int) -> None:
-        """What these slots are told at their next assignment: their own controller
-        (fault OWN) or compromise fault `fault`'s (the assignment is the switch: it
-        reaches only the robot process it names, through the router's access control)."""
+    def switch(self, slots: np.ndarray, fault: int, tick: int) -> None:
+        """From `tick` on these slots run their own controller (fault OWN) or compromise
+        fault `fault`'s: a Switch before each of their states from now on, authenticated
+        with the slot's secret (only the orchestrator may put on state keys, and only it
+        and the robot know the secret)."""
+        program = 0 if fault == OWN else self._programs[fault]
         for s in np.asarray(slots).tolist():
-            if fault == OWN:
-                self.configs[s], self.controller_names[s] = self._own[0][s], self._own[1][s]
-            else:
-                self.configs[s] = self._compromised[fault]
-                self.controller_names[s] = self._compromise_names[fault]
+            self.switched[s] = (tick, program)
+            self._sign(s)
+            own = fault == OWN
+            self.controller_names[s] = self._own_names[s] if own else self._compromise_names[fault]
+
+    def _sign(self, slot: int) -> None:
+        """The message of the slot's switch in force, under its (current) secret."""
+        switched, secret = self.switched[slot], self.slot_secrets[slot]
+        if switched is not None and secret is not None:
+            self._switch_messages[slot] = messages.encode_switch(secret, slot, *switched)
 
     def kill(self, slot: int) -> None:
         """The robot's process dies now: SIGKILL if it is our child, else a KILLED stop
@@ -516,6 +534,7 @@ class Fleet:
             raise EmulationError(f"the restarted robot {slot} did not join in time")
         self.zids[slot] = new[0]
         self.slot_secrets[slot] = self.secrets[new[0]]  # the old process's controls: refused
+        self._sign(slot)  # a switch in force goes on in the new process
         self._assign(slot, new[0], x, tick)
         only = np.zeros(self.n, bool)
         only[slot] = True
@@ -556,6 +575,8 @@ class Fleet:
             "hellos_malformed": self.hello_counts.malformed,
             "hellos_refused": self.hellos_refused,
             "robots_malformed": self.robot_malformed.tolist(),
+            "robots_switches_refused": self.switches_refused.tolist(),
+            "switches_refused": int(self.switches_refused.sum()),
             "robots_field_failures": self.field_failures.tolist(),
             "robots_late_beacons": self.late.tolist(),
             "robots_deadline_misses": self.deadline_misses.tolist(),

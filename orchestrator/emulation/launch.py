@@ -56,16 +56,10 @@ def fleet_launched(
     own; without spawn_robots it waits for scn.swarm.count robots to join (anonymous,
     slots given on joining, as always), without spawn_fieldsvc for a field service to
     answer. A robot it did not start is killed by a KILLED stop and is not restarted;
-    field outages need the field service and the robots started here, compromises the
-    robots."""
+    field outages need the field service and the robots started here."""
     if not (spawn_fieldsvc and spawn_robots) and any(f.kind == "field_outage" for f in scn.faults):
         raise ScenarioError(
             "field_outage faults need the robots and field service started by the run"
-        )
-    if not spawn_robots and any(f.kind == "compromise" for f in scn.faults):
-        raise ScenarioError(
-            "compromise faults need the robots started by the run (a switch replaces the "
-            "robot's process): run them with fluidswarm run --engine processes"
         )
     socket_dir = None
     if not (connect or listen):

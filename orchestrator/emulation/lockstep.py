@@ -52,13 +52,8 @@ class LockstepRobots:
         for slot in slots:
             self.fleet.kill(int(slot))
 
-    def restart(
-        self, slots: np.ndarray, x: np.ndarray, tick: int, switch: int | None = None
-    ) -> np.ndarray:
-        """New robot processes for `slots` (engine.Robots): assigned what they ran, or
-        with `switch` their own controller (OWN) or compromise fault `switch`'s."""
-        if switch is not None:
-            self.fleet.switch(slots, switch)
+    def restart(self, slots: np.ndarray, x: np.ndarray, tick: int) -> np.ndarray:
+        """New robot processes for `slots` (engine.Robots), assigned what they ran."""
         back = []
         for slot, xy in zip(slots, x, strict=True):
             if self.fleet.restart(int(slot), xy, int(self.restarts[slot]), tick):
@@ -69,6 +64,9 @@ class LockstepRobots:
         if self.cache is not None:
             self.cache.forget(back_slots)
         return back_slots
+
+    def switch(self, slots: np.ndarray, tick: int, fault: int) -> None:
+        self.fleet.switch(slots, fault, tick)
 
     def set_outage(self, down: bool) -> None:
         if down:

@@ -58,13 +58,14 @@ most this share of their control steps."""
 
 def check_faults(scn: Scenario, time_scale: float) -> None:
     """ScenarioError for what real time cannot do: a bad time scale, or faults other
-    than kills."""
+    than kills and compromises."""
     if not (time_scale > 0.0 and np.isfinite(time_scale)):
         raise ScenarioError(f"--time-scale must be a finite number > 0 or auto, got {time_scale}")
-    other = sorted({f.kind for f in scn.faults} - {"kill"})
+    other = sorted({f.kind for f in scn.faults} - {"kill", "compromise"})
     if other:
         raise ScenarioError(
-            f"real-time mode applies kill faults and [failure] only, not {', '.join(other)}: "
+            "real-time mode applies kill and compromise faults and [failure] only, not "
+            f"{', '.join(other)}: "
             "use lock-step for those"
         )
 
@@ -123,10 +124,12 @@ class RealtimeRobots:
         self.alive[slots] = False
         self.u[slots] = 0.0
 
-    def restart(
-        self, slots: np.ndarray, x: np.ndarray, tick: int, switch: int | None = None
-    ) -> np.ndarray:
+    def restart(self, slots: np.ndarray, x: np.ndarray, tick: int) -> np.ndarray:
         raise ScenarioError("real-time mode cannot restart robots")  # check_faults refuses
+
+    def switch(self, slots: np.ndarray, tick: int, fault: int) -> None:
+        """A switch before each of their states from the next one on (agent/switching.py)."""
+        self.fleet.switch(slots, fault, self.tick0 + tick)
 
     def set_outage(self, down: bool) -> None:
         raise ScenarioError("real-time mode has no field outages")  # check_faults refuses
@@ -188,6 +191,8 @@ class RealtimeRobots:
                 "controls_superseded": self.superseded,
                 "controls_refused": sum(self.fleet.counts.refused.values()),
                 "robots_controls_refused": self.fleet.counts.refused_by_slot(self.n),
+                "switches_refused": totals["switches_refused"],
+                "robots_switches_refused": per_robot["switches_refused"],
                 "last_error": self.fleet.counts.last_error,
             },
             "definitions": (

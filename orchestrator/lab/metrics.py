@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import traceback
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -22,6 +23,7 @@ from shapely.geometry import Polygon
 
 from fluidswarm.common.errors import ControllerError
 from fluidswarm.common.graph import component_series
+from fluidswarm.common.groups import ever_adversaries
 from fluidswarm.common.runresult import RunResult
 
 if TYPE_CHECKING:
@@ -154,22 +156,50 @@ def compute_metrics(
         raise ValueError(f"alive_at_end: need {x.shape[1]} flags, got {run.alive.shape}")
     events = dict(events)
     robot_steps = events.pop("robot_steps", None)
-    alive = run.survivors()
     scn = run.scenario
-    xa, va = alive.x, alive.v
-    if xa.shape[1] == 0:
+    if not run.alive.any():
         raise ValueError("no robot is alive at the end: there is nothing to measure")
-    count, outside = component_series(xa, scn.control.comm_range)
-    split, regroup = split_frame(outside), regroup_frame(count)
-    speed = np.hypot(va[-1, :, 0], va[-1, :, 1])
-    polar = polarisation(va)
     m: dict[str, Any] = {
         "controller": cls.name if cls is not None else None,
         "groups": group_records(scn),
         "n_robots": run.n,
-        "n_alive": xa.shape[1],
         "frames": len(t),
         "duration": float(t[-1]),
+        **measures(run, cls, pairs="min_pair_distance" not in events),
+        "beacons_heard_per_step": beacons_heard_per_step(run.ledger, robot_steps),
+        "ticks": round(float(t[-1] - t[0]) / scn.time.dt),
+        "wall_seconds": None,
+        "ticks_per_second": None,
+    }
+    liars = ever_adversaries(scn)
+    if liars.any():
+        # The same measures apart: the honest robots alive at the end, and the liars'.
+        m["honest"] = measures(replace(run, alive=run.alive & ~liars), cls)
+        m["adversaries"] = {
+            "slots": np.flatnonzero(liars).tolist(),
+            **measures(replace(run, alive=run.alive & liars), None),
+        }
+    return m | events
+
+
+def measures(
+    run: RunResult, cls: type[Controller] | None = None, pairs: bool = True
+) -> dict[str, Any]:
+    """The general metrics over the robots alive at the end (`run.alive`), and the
+    controller's own (`cls`); {} when none is. `pairs`: with min_pair_distance from the
+    frames (the engine's, counted on every tick, replaces it for the whole run)."""
+    alive = run.survivors()
+    scn = run.scenario
+    xa, va = alive.x, alive.v
+    if xa.shape[1] == 0:
+        return {}
+    count, outside = component_series(xa, scn.control.comm_range)
+    split, regroup = split_frame(outside), regroup_frame(count)
+    speed = np.hypot(va[-1, :, 0], va[-1, :, 1])
+    polar = polarisation(va)
+    t = run.t
+    m: dict[str, Any] = {
+        "n_alive": xa.shape[1],
         "final_mean_speed": float(speed.mean()),
         "final_max_speed": float(speed.max()),
         "polarisation": None if np.isnan(polar[-1]) else float(polar[-1]),
@@ -182,17 +212,13 @@ def compute_metrics(
         "obstacle_penetrations": obstacle_penetrations(scn, xa),
         "domain_exits": domain_exits(scn, xa),
         "nonfinite_positions": int((~np.isfinite(xa).all(axis=2)).sum()),
-        "beacons_heard_per_step": beacons_heard_per_step(run.ledger, robot_steps),
         "telemetry": telemetry_summary(alive.telemetry),
-        "ticks": round(float(t[-1] - t[0]) / scn.time.dt),
-        "wall_seconds": None,
-        "ticks_per_second": None,
     }
-    if "min_pair_distance" not in events:
+    if pairs:
         m["min_pair_distance"] = min_pair_distance(xa)
     if cls is not None:
         m |= controller_metrics(cls, run)
-    return m | events
+    return m
 
 
 def controller_metrics(cls: type[Controller], run: RunResult) -> dict[str, Any]:

@@ -226,12 +226,16 @@ class Robots(Protocol):
         """These alive robots die now (in emulation: their processes)."""
         ...
 
-    def restart(
-        self, slots: np.ndarray, x: np.ndarray, tick: int, switch: int | None = None
-    ) -> np.ndarray:
-        """Bring these robots back at tick `tick` with empty state (a new controller)
-        at true positions x (len(slots), 2); the slots that are back. `switch`: None,
-        the controller they ran; OWN, the run's own (a restore); i, compromise fault i's."""
+    def restart(self, slots: np.ndarray, x: np.ndarray, tick: int) -> np.ndarray:
+        """Bring these robots back at tick `tick` with empty state (a new controller of
+        what they ran) at true positions x (len(slots), 2); the slots that are back."""
+        ...
+
+    def switch(self, slots: np.ndarray, tick: int, fault: int) -> None:
+        """These alive robots run new software from tick `tick` on: compromise fault
+        `fault`'s controller, or with OWN their own again (a restore), a new instance
+        (constructed at `tick`) with empty memory; their radio, field answer and motion
+        go on."""
         ...
 
     def set_outage(self, down: bool) -> None:
@@ -349,13 +353,13 @@ class Engine:
                 self.robots.kill(robots[self.alive[robots]])
                 self._restart(self.robots.restart(robots, self.world.x[robots], self.tick))
             elif event.kind in ("compromise", "restore"):
-                # New software on a running robot: its process replaced, motion kept; a
-                # dead robot stays dead.
+                # New software on a running robot (a dead robot stays dead; a restart
+                # later brings it back with the software it was switched to).
                 robots = robots[self.alive[robots]]
-                self.robots.kill(robots)
-                switch = event.fault if event.kind == "compromise" else OWN
-                back = self.robots.restart(robots, self.world.x[robots], self.tick, switch)
-                self._restart(back, event.kind)
+                fault = event.fault if event.kind == "compromise" else OWN
+                if len(robots):
+                    self.robots.switch(robots, self.tick, fault)
+                    self.faults.log(self.tick, event.kind, robots)
             else:
                 raise ValueError(f"unknown robot event {event.kind!r}")
         frozen = self.schedule.frozen_at(self.tick, self.n)
@@ -374,18 +378,16 @@ class Engine:
         self.faults.deaths[robots] += 1
         self.faults.log(self.tick, kind, robots)
 
-    def _restart(self, robots: np.ndarray, kind: str = "restart") -> None:
-        """Back with empty state: a new controller, no beacons, no field answer yet
-        (`kind`: a restart, or a compromise or restore that switched its controller)."""
+    def _restart(self, robots: np.ndarray) -> None:
+        """Back with empty state: a new controller, no beacons, no field answer yet."""
         if not len(robots):
             return
         self.alive[robots] = True
         self.fresh[robots] = True
         self.telemetry[robots] = np.nan
         self.u[robots] = 0.0  # nothing computed yet
-        if kind == "restart":
-            self.faults.restarts[robots] += 1
-        self.faults.log(self.tick, kind, robots)
+        self.faults.restarts[robots] += 1
+        self.faults.log(self.tick, "restart", robots)
 
     # -- one tick --------------------------------------------------------------------
 

@@ -102,15 +102,9 @@ class InprocRobots:
     def kill(self, slots: np.ndarray) -> None:
         pass  # a dead row is simply never asked again
 
-    def restart(
-        self, slots: np.ndarray, x: np.ndarray, tick: int, switch: int | None = None
-    ) -> np.ndarray:
-        """Empty state: a new controller (its construction's draws at `tick`; `switch`:
-        another one, engine.Robots), no beacons, no field answer yet."""
-        if switch is not None:
-            chosen = self.own_slots if switch == OWN else self.compromises[switch]
-            for s in np.asarray(slots).tolist():
-                self.slots[s] = chosen[s] if switch == OWN else chosen
+    def restart(self, slots: np.ndarray, x: np.ndarray, tick: int) -> np.ndarray:
+        """Empty state: a new controller (its construction's draws at `tick`), no
+        beacons, no field answer yet."""
         self.last_direction[slots] = 0.0
         self.radio.forget(slots)
         if self.cache is not None:
@@ -122,6 +116,14 @@ class InprocRobots:
             for s in np.asarray(slots).tolist():
                 self.runtimes[s] = self._runtime(s, tick)
         return slots
+
+    def switch(self, slots: np.ndarray, tick: int, fault: int) -> None:
+        """A new controller instance of compromise fault `fault`'s (OWN: the robot's own)
+        from `tick` on; the robot's radio and field answer go on (engine.Robots)."""
+        honest = (self.cls, self.run_params)
+        for s in np.asarray(slots).tolist():
+            self.slots[s] = self.own_slots[s] if fault == OWN else self.compromises[fault]
+            self.runtimes[s].switch(*self.slots[s], tick, honest)
 
     def set_outage(self, down: bool) -> None:
         pass  # `think` reads view.outage
