@@ -185,7 +185,10 @@ def serve_lockstep(
         except ControllerError as err:
             transport.send_control(failure(state.tick, a.slot, err, secret))
             raise
-        direction = field.direction(*state.x) if robot.runtime.uses_field else None
+        if robot.runtime.uses_field:
+            direction = field.direction(*state.x, state.field_version)
+        else:
+            direction = None
         if PROFILE is not None:  # profile
             PROFILE.lap("field")
         try:

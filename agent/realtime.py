@@ -300,7 +300,8 @@ def serve_realtime(
         if not robot.take(newest):
             continue
         robot.radio.receive(transport.drain_beacons(), started, robot.true_x)
-        robot.steer(field.direction(*newest.x) if robot.runtime.uses_field else None)
+        uses = robot.runtime.uses_field
+        robot.steer(field.direction(*newest.x, newest.field_version) if uses else None)
         try:
             u, beacon, telemetry = robot.step(time.monotonic())
         except ControllerError as err:

@@ -191,13 +191,15 @@ class Transport:
                 return None
         return None
 
-    def field_point(self, x: float, y: float) -> tuple[float, float] | None:
-        """E/|E| at (x, y) from a point query (float64 on the wire: the same bits)."""
-        answer = self._ask(wire.encode_point_request(x, y), wire.decode_point_reply)
+    def field_point(self, x: float, y: float, version: int = 0) -> tuple[float, float] | None:
+        """E/|E| at (x, y) of field `version` from a point query (float64 on the wire:
+        the same bits)."""
+        answer = self._ask(wire.encode_point_request(x, y, version), wire.decode_point_reply)
         return None if answer is None else (answer[1], answer[2])
 
-    def field_tile(self, x: float, y: float) -> fieldtile.Tile | None:
-        """The field tile holding (x, y); a reply for another place is malformed."""
+    def field_tile(self, x: float, y: float, version: int = 0) -> fieldtile.Tile | None:
+        """The tile of field `version` holding (x, y); a reply for another place is
+        malformed."""
         return self._ask(
-            fieldtile.encode_tile_request(x, y), lambda p: fieldtile.decode_tile(p, x, y)
+            fieldtile.encode_tile_request(x, y, version), lambda p: fieldtile.decode_tile(p, x, y)
         )

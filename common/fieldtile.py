@@ -168,9 +168,9 @@ class Tile(NamedTuple):
 # ---------------------------------------------------------------- wire (msgpack maps)
 
 
-def encode_tile_request(x: float, y: float) -> bytes:
-    """{"tile_at": [x, y]}: the tile holding the cell of (x, y)."""
-    return wire.encode({"tile_at": [float(x), float(y)]})
+def encode_tile_request(x: float, y: float, version: int = 0) -> bytes:
+    """{"tile_at": [x, y]}: the tile holding the cell of (x, y), of field `version`."""
+    return wire.encode(wire.with_version({"tile_at": [float(x), float(y)]}, version))
 
 
 def decode_tile_request(m: dict[str, Any]) -> tuple[float, float]:

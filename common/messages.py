@@ -84,9 +84,9 @@ MAC_BYTES = 16
 SENT = 1
 """A control's flags: bit 0, the robot broadcast a beacon at this step."""
 
-_STATE = struct.Struct("<cqq8dd2iHHH")
+_STATE = struct.Struct("<cqq8dd2iHHHI")
 """kind, tick, heard tick, x, y, vx, vy, true x, y, heard x, y, channel loss, latency,
-jitter, zones, cuts, bodies; then the zones, the cuts, the bodies."""
+jitter, zones, cuts, bodies, field version; then the zones, the cuts, the bodies."""
 _BODY = struct.Struct("<2d")
 _ZONE = struct.Struct("<B4dd2i")
 """flags (1 rect, 2 loss, 4 latency, 8 jitter: which are set), rect x0 y0 x1 y1, loss,
@@ -150,7 +150,8 @@ class State(NamedTuple):
     layer only, the true x now, the tick of the previous control step (heard_tick), the
     true x then and the channel of that step: the radio layer hears the beacons sent at
     heard_tick where the robot truly was then, through that channel (the orchestrator
-    owns the channel and its faults)."""
+    owns the channel and its faults); the field version of tick k, which the robot asks
+    the field service for (common/fieldversions.py; 0 without movers in the field)."""
 
     tick: int
     heard_tick: int
@@ -160,6 +161,7 @@ class State(NamedTuple):
     heard_x: Vec
     channel: ChannelState
     bodies: tuple[Vec, ...] = ()
+    field_version: int = 0
 
 
 class Stop(NamedTuple):
@@ -329,9 +331,11 @@ def encode_state(
     heard_x: Vec,
     channel: ChannelState,
     bodies: tuple[Vec, ...] = (),
+    field_version: int = 0,
 ) -> bytes:
     """The state of one robot at `tick` (each vector two floats, m or m/s), with the
-    sensed positions of the bodies around it (m, at most MAX_BODIES)."""
+    sensed positions of the bodies around it (m, at most MAX_BODIES) and the tick's
+    field version."""
     head = _STATE.pack(
         STATE,
         tick,
@@ -350,6 +354,7 @@ def encode_state(
         len(channel.zones),
         len(channel.cuts),
         len(bodies),
+        field_version,
     )
     if channel.plain and not bodies:
         return head
@@ -446,8 +451,9 @@ def decode_state(payload: bytes | None) -> State | Stop | Switch:
         _finite(flat, "state bodies")
         bodies = tuple(zip(flat[0::2], flat[1::2], strict=True))
     return State(
-        tick, heard_tick, (f[3], f[4]), (f[5], f[6]), (f[7], f[8]), (f[9], f[10]), channel, bodies
-    )
+        tick, heard_tick, (f[3], f[4]), (f[5], f[6]), (f[7], f[8]), (f[9], f[10]), channel, bodies,
+        f[17],
+    )  # fmt: skip
 
 
 def _zones(payload: bytes, at: int, count: int) -> tuple[Zone, ...]:

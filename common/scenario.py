@@ -73,7 +73,8 @@ class Mover(_Model):
 
 class Domain(_Model):
     """The world: an outer polygon (walls), polygonal obstacles (grown by safety_margin
-    for the field), and moving obstacles (not in the field)."""
+    for the field), and moving obstacles (in the field where they are, unless
+    `field.movers` is false: common/fieldversions.py)."""
 
     outer: list[FinitePoint] = Field(min_length=3)
     obstacles: list[Annotated[list[FinitePoint], Field(min_length=3)]] = []
@@ -205,6 +206,8 @@ class FieldSettings(_Model):
     order: Literal[1, 2] = 2
     grid_spacing: PositiveFloat | None = None  # sampler grid; default h / 20
     query: Literal["tile", "point"] = "tile"  # how robots ask the field service
+    movers: bool = True  # solve the field with the movers in it (common/fieldversions.py)
+    mover_spacing: PositiveFloat | None = None  # m between two mover fields; default h / 2
 
 
 class Burst(_Model):

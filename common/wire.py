@@ -281,9 +281,26 @@ def _numpy() -> Any:
     return numpy
 
 
-def encode_point_request(x: float, y: float) -> bytes:
-    """A request for the field at one point (x, y), m: {"x", "y"}."""
-    return encode({"x": float(x), "y": float(y)})
+MAX_FIELD_VERSION = 1 << 31
+
+
+def with_version(request: dict[str, Any], version: int) -> dict[str, Any]:
+    """A field request for field `version` (common/fieldversions.py): the key
+    "version" unless it is 0 (a run without movers in its field has only version 0)."""
+    return request | {"version": version} if version else request
+
+
+def take_version(message: dict[str, Any]) -> int:
+    """The field version a decoded request map asks for (default 0), removed from it."""
+    version = message.pop("version", 0)
+    if type(version) is not int or not 0 <= version < MAX_FIELD_VERSION:
+        raise MalformedMessage(f"version must be an integer in [0, {MAX_FIELD_VERSION})")
+    return version
+
+
+def encode_point_request(x: float, y: float, version: int = 0) -> bytes:
+    """A request for the field at one point (x, y), m, of field `version`: {"x", "y"}."""
+    return encode(with_version({"x": float(x), "y": float(y)}, version))
 
 
 def decode_point_reply(payload: bytes | None) -> tuple[float, float, float, int]:

@@ -35,7 +35,8 @@ def cache_key(scn: Scenario) -> str:
         "format": FORMAT_VERSION,
         "domain": scn.domain.model_dump(mode="json", exclude={"movers"}),  # not in the field
         "pattern": scn.pattern.model_dump(mode="json"),
-        "field": scn.field.model_dump(mode="json"),
+        # One field's solution: not which movers go into it, nor how the robots ask.
+        "field": scn.field.model_dump(mode="json", exclude={"movers", "mover_spacing"}),
         "h": scn.sph.h,
     }
     text = json.dumps(parts, sort_keys=True, separators=(",", ":"))

@@ -60,16 +60,18 @@ def electrode(scn: Scenario) -> Electrode | None:
     """Disc of radius min(h/2, d/4) at `interior_max_point`, d its distance to the band.
 
     h is the SPH smoothing length (a physical length, so the radius does not change with
-    the mesh size and the solution converges under refinement).
+    the mesh size and the solution converges under refinement). None where an obstacle
+    covers the point (a mover inside the pattern, common/fieldversions.py): that
+    obstacle is a V = 1 boundary inside the pattern and takes the electrode's place.
     """
     c = geometry.interior_max_point(scn)
     if c is None:
         return None
     centre = Point(c)
-    clearance = min(
-        geometry.band_polygon(scn).distance(centre),
-        geometry.free_space(scn).boundary.distance(centre),
-    )
+    free = geometry.free_space(scn)
+    if not free.contains(centre):
+        return None
+    clearance = min(geometry.band_polygon(scn).distance(centre), free.boundary.distance(centre))
     radius = min(0.5 * scn.sph.h, 0.25 * clearance)
     n = max(
         _ELECTRODE_MIN_SEGMENTS, math.ceil(2.0 * math.pi * radius / (0.5 * scn.field.mesh_size))

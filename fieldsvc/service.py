@@ -27,7 +27,8 @@ import zenoh
 
 from fluidswarm.common import fieldtile, wire, zenohconf
 from fluidswarm.common.scenario import load_scenario, parse_override
-from fluidswarm.fieldsvc import Field
+from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.fieldset import FieldSet
 
 MSGPACK = zenoh.Encoding("application/msgpack")
 QUEUE = 1024  # queries waiting for the worker; beyond it zenoh holds them back
@@ -36,10 +37,11 @@ STOP_POLL_S = 0.2
 
 
 class FieldService:
-    """Answers field queries for one Field on one key; counts what it answered."""
+    """Answers field queries for a run's fields (every version of its movers, the
+    version a request names) on one key; counts what it answered."""
 
-    def __init__(self, field: Field, key: str) -> None:
-        self.field = field
+    def __init__(self, fields: FieldSet | Field, key: str) -> None:
+        self.fields = FieldSet.of(fields)
         self.key = key
         self.counts = wire.MessageCounts()
         self.failed = 0  # well-formed requests the field could not answer (a bug if > 0)
@@ -49,6 +51,11 @@ class FieldService:
         """(True, msgpack reply) or (False, UTF-8 error message) for one request payload."""
         try:
             message = wire.decode_map(payload, wire.MAX_REQUEST_BYTES)
+            version = wire.take_version(message)
+            if version >= self.fields.count:
+                raise wire.MalformedMessage(
+                    f"field version {version}: this run has 0 to {self.fields.count - 1}"
+                )
             if "tile_at" in message:
                 at, request = fieldtile.decode_tile_request(message), None
             else:
@@ -57,11 +64,12 @@ class FieldService:
             self.counts.count_malformed(err)
             return False, f"malformed request: {err}".encode()
         try:
+            field = self.fields.at(version)
             if request is None:
-                reply = fieldtile.encode_tile(self.field.tile_at(*at))
+                reply = fieldtile.encode_tile(field.tile_at(*at))
                 self.tiles += 1
             else:
-                V, E, region = self.field.sample(request.xy)
+                V, E, region = field.sample(request.xy)
                 reply = wire.encode_field_reply(wire.FieldAnswer(V, E, region), request.batch)
         # Whatever goes wrong inside, the client gets an answer and the service lives on.
         except Exception as err:
@@ -150,7 +158,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     scn = load_scenario(args.scenario, dict(parse_override(s) for s in args.set))
     key = wire.field_key(args.run or scn.name)
-    service = FieldService(Field.from_scenario(scn), key)
+    fields = FieldSet.from_scenario(scn, lambda line: print(f"fieldsvc: {line}", flush=True))
+    service = FieldService(fields, key)
     if args.listen:
         conf, where = zenohconf.router_config(args.listen), f"listening on {args.listen}"
     else:

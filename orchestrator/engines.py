@@ -27,7 +27,7 @@ from fluidswarm.common.errors import ScenarioError
 if TYPE_CHECKING:
     from fluidswarm.agent.controller import Controller
     from fluidswarm.common.scenario import Scenario
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.fieldset import FieldSet
     from fluidswarm.orchestrator.sim.engine import Engine
 
 ENGINES = ("inproc", "processes")
@@ -181,7 +181,7 @@ def spec_from_args(args: argparse.Namespace) -> EngineSpec:
 def open_engine(
     spec: EngineSpec,
     scn: Scenario,
-    field: Field | None,
+    field: FieldSet | None,
     out_dir: Path,
     scenario_file: Path,
     log: Callable[[str], None] = print,
@@ -223,7 +223,7 @@ def open_engine(
         spawn_fieldsvc=spec.spawn_fieldsvc,
     ) as fleet:
         if spec.realtime:
-            robots = RealtimeRobots(scn, fleet)
+            robots = RealtimeRobots(scn, fleet, fields=field)
             if scale == "auto":
                 scale = robots.calibrate(fleet.x0, log)
                 log(f"realtime: --time-scale auto chose {scale:g}")

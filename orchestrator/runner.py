@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fluidswarm.common.errors import ControllerError
+from fluidswarm.common.errors import ControllerError, ScenarioError
 from fluidswarm.common.runresult import RunResult
 from fluidswarm.orchestrator.checks import scenario_warnings
 from fluidswarm.orchestrator.engines import EngineSpec, open_engine
@@ -33,22 +33,27 @@ if TYPE_CHECKING:
     from fluidswarm.agent.controller import Controller
     from fluidswarm.common.scenario import Scenario
     from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.fieldset import FieldSet
 
 View = Callable[["Engine", "Field | None"], "contextlib.AbstractContextManager[FrameSink | None]"]
 """What watches a run's frames besides its record (the live view), given the engine."""
 
 
-def field_of(scn: Scenario, cls: type[Controller], log: Callable[[str], None]) -> Field | None:
-    """The run's field, solved or read from the cache; None if the controller uses none."""
+def field_of(scn: Scenario, cls: type[Controller], log: Callable[[str], None]) -> FieldSet | None:
+    """The run's fields (one, or one per mover version: fieldsvc/fieldset.py), solved or
+    read from the cache; None if the controller uses none."""
     if not cls.uses_field:
         log("field: none (the controller does not use the field)")
         return None
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.fieldset import FieldSet
 
     t0 = time.perf_counter()
-    field = Field.from_scenario(scn)
-    log(f"field: {field.info.source} in {time.perf_counter() - t0:.2f} s")
-    return field
+    try:
+        fields = FieldSet.from_scenario(scn, log)
+    except ValueError as err:  # a mover version that cannot be solved: the scenario's
+        raise ScenarioError(f"{scn.name}: {err}") from None
+    log(f"field: {fields.base.info.source} in {time.perf_counter() - t0:.2f} s")
+    return fields
 
 
 def run(
@@ -133,8 +138,9 @@ def run(
         from fluidswarm.orchestrator.lab.states import robot_states
 
         states = robot_states(scn, summary.ledger, result.tick, result.x)
+        base = None if field is None else field.base  # the figures draw the start's field
         render_figures(
-            out, scn, field, result.t, result.x, result.metrics, gif, states, result.telemetry
+            out, scn, base, result.t, result.x, result.metrics, gif, states, result.telemetry
         )
     return result, summary
 
@@ -168,11 +174,11 @@ def adversary_record(scn: Scenario) -> list[dict[str, Any]]:
 
 
 @contextlib.contextmanager
-def _watched(view: View | None, engine: Engine, field: Field | None) -> Iterator[Any]:
+def _watched(view: View | None, engine: Engine, field: FieldSet | None) -> Iterator[Any]:
     if view is None:
         yield None
         return
-    with view(engine, field) as watcher:
+    with view(engine, None if field is None else field.base) as watcher:
         yield watcher
 
 

@@ -70,6 +70,9 @@ FAULTY = (
     "swarm.radius=0.2",
     "domain.movers=[{polygon=[[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], "
     "waypoints=[[6.5, 23.0], [6.5, 12.0]], speed=4.0}]",
+    # The mover in sensing and physics only: a field version every 0.125 s would make
+    # every robot fetch a new tile during the outage (tests/test_movers.py has those).
+    "field.movers=false",
 )
 
 

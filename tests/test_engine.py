@@ -118,7 +118,7 @@ def test_each_robot_alone_equals_the_batch_mid_run(network: dict) -> None:
         eng.step()
     nbrs = eng.robots.radio.inbox(eng.tick)
     x, v = eng.world.x, eng.world.v
-    direction = eng.robots.field.direction(x)
+    direction = eng.robots.fields.at_tick(eng.tick).direction(x)
     law, rho = eng.robots.twin.law, eng.robots.twin.rho  # the sph controller's batch twin
     batch = control(law, RobotState(x, v, rho), nbrs, direction)
     assert nbrs.valid.sum(0).max() >= 5
@@ -129,7 +129,7 @@ def test_each_robot_alone_equals_the_batch_mid_run(network: dict) -> None:
             law,
             RobotState(x[i : i + 1], v[i : i + 1], rho[i : i + 1]),
             nbrs.robot(i),
-            eng.robots.field.direction(x[i : i + 1]),
+            eng.robots.fields.at_tick(eng.tick).direction(x[i : i + 1]),
         )
         assert one.u.tobytes() == batch.u[i : i + 1].tobytes()
         assert one.beacon.tobytes() == batch.beacon[i : i + 1].tobytes()

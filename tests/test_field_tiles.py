@@ -149,8 +149,8 @@ def test_during_an_outage_a_tile_still_answers_on_the_band_edge(field) -> None:
     pts = pts[field.region(pts) != wire.REGION_OBSTACLE]
     model = FieldCacheModel(field, len(pts), "tile")
     active = np.ones(len(pts), bool)
-    assert model.answered(pts, active, outage=False).all()  # each fetches its tile
-    assert model.answered(pts, active, outage=True).all()  # and steers by it
+    assert model.answered(pts, active, outage=False, tick=0).all()  # each fetches its tile
+    assert model.answered(pts, active, outage=True, tick=1).all()  # and steers by it
 
 
 def probed_tile(field) -> tuple[float, float, dict]:

@@ -92,8 +92,8 @@ def test_the_caps_are_the_controller_interface_s() -> None:
 def test_the_fixed_layouts_are_small() -> None:
     """What a robot decodes ~20 times per control step: no keys, no per-field tags."""
     assert len(messages.encode_beacon(1, 2, (0.0,) * 6, (0.0, 0.0))) == 77
-    assert len(state(ChannelState(0.0, 0, 0))) == 103
-    assert len(state(ChannelState(0.0, 0, 0), BODIES)) == 103 + 16 * 3
+    assert len(state(ChannelState(0.0, 0, 0))) == 107
+    assert len(state(ChannelState(0.0, 0, 0), BODIES)) == 107 + 16 * 3
     assert len(messages.encode_control(control(late_from=(), telemetry=()))) == 69
     assert len(messages.encode_control(control(late_from=()))) == 69 + 8
     assert len(messages.encode_switch(SECRET, 3, 10, 1)) == 26
@@ -118,7 +118,7 @@ def mutated(payload: bytes, at: int, fmt: str, value: object) -> bytes:
         (mutated(state(), 81, "<d", 1.5), "loss"),
         (mutated(state(), 89, "<i", -1), "latency"),
         (mutated(state(), 97, "<H", 65), "at most"),
-        (mutated(state(), 103, "<B", 16), "flags"),
+        (mutated(state(), 107, "<B", 16), "flags"),
         (mutated(state(bodies=BODIES), 101, "<H", 257), "at most 256 bodies"),
         (mutated(state(bodies=BODIES), 101, "<H", 2), "bytes"),
         (state(bodies=BODIES)[:-8], "bytes"),

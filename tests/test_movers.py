@@ -1,4 +1,4 @@
-"""Moving obstacles (orchestrator/sim/movers.py, docs/scenarios.md `[[domain.movers]]`):
+"""Moving obstacles (common/movers.py, docs/scenarios.md `[[domain.movers]]`):
 the path in time, a mover that pushes a robot standing in its way (no overlap, the
 robot takes its normal velocity, one contact), the sensed points that move with it;
 the refusals, by key and value, of a path that leaves the domain, a robot that starts
@@ -12,8 +12,8 @@ from test_physics import OBSTACLE, OUTER
 
 from fluidswarm import scenarios
 from fluidswarm.common.errors import ScenarioError
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.common.scenario import Mover, load_scenario, scenario_from_dict
-from fluidswarm.orchestrator.sim.movers import MoverPath
 from fluidswarm.orchestrator.sim.physics import Polygon, World
 from fluidswarm.orchestrator.sim.sensing import BodySensor
 

@@ -22,9 +22,9 @@ import shapely
 
 from fluidswarm.common.band import in_band
 from fluidswarm.common.geometry import band_polygon
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator.lab.record import load_trajectory
-from fluidswarm.orchestrator.sim.movers import MoverPath
 
 pytestmark = pytest.mark.processes  # each run is a `fluidswarm run` child process
 

@@ -216,8 +216,15 @@ class FakeFleet:
         self._tick = -1
 
     def publish_newest(
-        self, tick: int, x: np.ndarray, v: np.ndarray, true_x: np.ndarray, bodies: object
+        self,
+        tick: int,
+        x: np.ndarray,
+        v: np.ndarray,
+        true_x: np.ndarray,
+        bodies: object,
+        field_version: int = 0,
     ) -> None:
+        assert field_version == 0  # no movers in the field here
         self.published.append(tick)
         self.bodies.append(bodies)
         self.noise.append(float(np.abs(x - true_x).max()))

@@ -338,10 +338,13 @@ class Fleet:
         )  # fmt: skip
         self.session.put(wire.assign_key(self.run, zid), messages.encode_assignment(a), **PUT)
 
-    def exchange(self, view: TickView) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def exchange(
+        self, view: TickView, field_version: int = 0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Publish state_tick to the active robots (what the view gives each: sensed x,
         v; for its radio layer the true x now, the previous control step, the true x
-        then and that step's channel). Then wait for their controls: u (n, 2), telemetry
+        then and that step's channel; the tick's field version). Then wait for their
+        controls: u (n, 2), telemetry
         (n, M), which robots answered (n,) and which broadcast a beacon (n,). One that
         has not answered within `deadline` s is a deadline miss; one whose token
         vanished is not waited for."""
@@ -351,7 +354,7 @@ class Fleet:
         for i in np.flatnonzero(view.active).tolist():
             bodies = () if sensed is None else sensed.robot(i)
             state = messages.encode_state(
-                tick, heard, x[i], v[i], true_x[i], heard_x[i], channel, bodies
+                tick, heard, x[i], v[i], true_x[i], heard_x[i], channel, bodies, field_version
             )
             if i in self._switch_messages:
                 self._states[i].put(self._switch_messages[i])
@@ -434,16 +437,17 @@ class Fleet:
         v: np.ndarray,
         true_x: np.ndarray,
         bodies: Bodies | None = None,
+        field_version: int = 0,
     ) -> None:
-        """Real time: state_tick of every robot, sensed x, v and true x, each (n, 2), and
-        the bodies each senses (None: none)."""
+        """Real time: state_tick of every robot, sensed x, v and true x, each (n, 2), the
+        bodies each senses (None: none) and the field version of the world's tick."""
         xs, vs, ts = x.tolist(), v.tolist(), true_x.tolist()
         for i, pub in enumerate(self._newest):
             sensed = () if bodies is None else bodies.robot(i)
             # heard_tick and heard_x (lock-step's previous control step) are not read by a
             # real-time robot.
             state = messages.encode_state(
-                tick, tick - 1, xs[i], vs[i], ts[i], ts[i], self.channel, sensed
+                tick, tick - 1, xs[i], vs[i], ts[i], ts[i], self.channel, sensed, field_version
             )
             if i in self._switch_messages:
                 pub.put(self._switch_messages[i])

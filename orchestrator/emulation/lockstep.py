@@ -21,7 +21,7 @@ import numpy as np
 from fluidswarm.agent.radio import Radio, RadioModel
 from fluidswarm.common import cells
 from fluidswarm.common.scenario import Scenario
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.fieldset import FieldSet
 from fluidswarm.orchestrator.emulation.fleet import Fleet
 from fluidswarm.orchestrator.sim.engine import Thought, TickView
 from fluidswarm.orchestrator.sim.fieldcache import FieldCacheModel
@@ -31,14 +31,17 @@ class LockstepRobots:
     """`Robots` whose think step is one exchange with the robot processes of a Fleet.
     Its `radio` only keeps the ledger: the robots' keyed decisions, without contents."""
 
-    def __init__(self, scn: Scenario, field: Field | None, fleet: Fleet) -> None:
+    def __init__(self, scn: Scenario, field: FieldSet | None, fleet: Fleet) -> None:
         self.n = fleet.n
         self.period = scn.period_ticks
         self.fleet = fleet
         self.m = fleet.m
         self.radio = Radio(RadioModel.from_scenario(scn), np.arange(self.n), self.n)
         # What the robots' field caches will do, for the ledger's field failures.
-        self.cache = FieldCacheModel(field, self.n, scn.field.query) if fleet.uses_field else None
+        self.fields = None if field is None else FieldSet.of(field)
+        self.cache = (
+            FieldCacheModel(self.fields, self.n, scn.field.query) if fleet.uses_field else None
+        )
         self.max_move = cells.MOVE_MARGIN * scn.control.comm_range
         self.fast_ticks = 0  # ticks in which a robot moved farther than its cells allow
         self.restarts = np.zeros(self.n, np.int64)
@@ -78,12 +81,14 @@ class LockstepRobots:
         if self.cache is None:
             field_failed = np.zeros(self.n, bool)
         else:
-            field_failed = view.active & ~self.cache.answered(view.x, view.active, view.outage)
+            answered = self.cache.answered(view.x, view.active, view.outage, view.tick)
+            field_failed = view.active & ~answered
         self.radio.inbox(view.tick)  # the ledger's radio releases (counts what was heard)
         d = view.true_x - view.heard_x
         if view.tick > 0 and (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).max() > self.max_move**2:
             self.fast_ticks += 1
-        u, telemetry, got, sent = self.fleet.exchange(view)
+        version = self.fields.version_at(view.tick) if self.fields is not None else 0
+        u, telemetry, got, sent = self.fleet.exchange(view, version)
         return Thought(u, telemetry, got, field_failed, None, sent)
 
     def ledger(self) -> dict[str, Any]:

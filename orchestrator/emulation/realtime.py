@@ -83,9 +83,13 @@ class RealtimeRobots:
         fleet: Fleet,
         clock: Any = time.monotonic,
         sleep: Any = time.sleep,
+        fields: Any = None,
     ) -> None:
+        """fields: the run's FieldSet (None without the field): which version each state
+        names, by the world's tick."""
         n = self.n = fleet.n
         self.fleet = fleet
+        self.fields = fields
         self.clock = clock
         self.sleep = sleep
         self.dt = scn.time.dt
@@ -161,7 +165,8 @@ class RealtimeRobots:
         self._stopped(~view.active)  # died since (noticed by the engine): motors stop
         if view.tick % self.steps == 0:
             tick = self.tick0 + view.tick
-            self.fleet.publish_newest(tick, view.x, view.v, view.true_x, view.bodies)
+            version = self.fields.version_at(view.tick) if self.fields is not None else 0
+            self.fleet.publish_newest(tick, view.x, view.v, view.true_x, view.bodies, version)
         self._take()
         self._account(view.tick)
         ones = np.ones(self.n, bool)

@@ -23,6 +23,7 @@ from matplotlib.patches import Polygon as PolygonPatch
 
 from fluidswarm.common.band import CONVERGED_FRACTION, in_band_series
 from fluidswarm.common.geometry import band_polygon, free_space
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.fieldsvc.plot import BAND, draw_world
 from fluidswarm.orchestrator.lab.record import (
     ANIMATION_GIF,
@@ -31,7 +32,6 @@ from fluidswarm.orchestrator.lab.record import (
     TELEMETRY_PNG,
 )
 from fluidswarm.orchestrator.lab.states import DEAD, robot_states, state_names
-from fluidswarm.orchestrator.sim.movers import MoverPath
 
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario

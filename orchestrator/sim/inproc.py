@@ -29,7 +29,7 @@ from fluidswarm.common.faults import OWN
 from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.robotconfig import RadioModel
 from fluidswarm.common.scenario import Scenario
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.fieldset import FieldSet
 from fluidswarm.orchestrator.loading import (
     compromise_controllers,
     controller_of,
@@ -46,7 +46,7 @@ class InprocRobots:
     def __init__(
         self,
         scn: Scenario,
-        field: Field | None,
+        field: FieldSet | None,
         n: int,
         cls: type[Controller] | None = None,
         batch: bool = True,
@@ -61,9 +61,9 @@ class InprocRobots:
         self.radio: Radio = Radio(model, np.arange(n), n, len(cls.beacon))
         self.uses_field = cls.uses_field
         if self.uses_field and field is None:
-            raise ValueError(f"controller {cls.name} uses the field: give the run's Field")
-        self.field = field
-        self.cache = FieldCacheModel(field, n, scn.field.query) if self.uses_field else None
+            raise ValueError(f"controller {cls.name} uses the field: give the run's FieldSet")
+        self.fields = None if field is None else FieldSet.of(field)
+        self.cache = FieldCacheModel(self.fields, n, scn.field.query) if self.uses_field else None
         self.last_direction = np.zeros((n, 2))  # what each robot last got from the field
         self.m = len(cls.telemetry)
         self.width = len(cls.beacon)
@@ -134,9 +134,9 @@ class InprocRobots:
         `last_direction` (the last one where none came); None without the field."""
         if self.cache is None:
             return None
-        answered = self.cache.answered(view.x, view.active, view.outage)
+        answered = self.cache.answered(view.x, view.active, view.outage, view.tick)
         if answered.any():
-            d = self.field.direction(view.x)
+            d = self.fields.at_tick(view.tick).direction(view.x)
             if answered.all():
                 self.last_direction = d
             else:
@@ -245,7 +245,7 @@ class InprocRobots:
 
 
 def inproc_engine(
-    scn: Scenario, field: Field | None, cls: type[Controller] | None = None, batch: bool = True
+    scn: Scenario, field: FieldSet | None, cls: type[Controller] | None = None, batch: bool = True
 ) -> Engine:
     """The in-process engine of a scenario: its robots at their start positions."""
     x0 = start_positions(scn)

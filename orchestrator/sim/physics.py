@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.sim.contact import CONTACT_SKIN_H, Walls, keep_off_walls, separate
-from fluidswarm.orchestrator.sim.movers import MoverPath
 
 CLOSE_PAIR_FRACTION = 0.2
 """Two robots closer than this many h are a close pair (the acceptance threshold)."""

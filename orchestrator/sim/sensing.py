@@ -27,8 +27,8 @@ from scipy.spatial import cKDTree
 from fluidswarm.agent.batch import Bodies
 from fluidswarm.common import streams
 from fluidswarm.common.messages import MAX_BODIES
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.common.scenario import Scenario, Sensing
-from fluidswarm.orchestrator.sim.movers import MoverPath
 
 _AXES = np.arange(2)
 

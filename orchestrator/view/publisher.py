@@ -23,9 +23,9 @@ from fluidswarm.common import wire
 from fluidswarm.common.band import in_band
 from fluidswarm.common.graph import components
 from fluidswarm.common.groups import adversaries
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.lab.states import alive_in_band, frame_states
-from fluidswarm.orchestrator.sim.movers import MoverPath
 from fluidswarm.orchestrator.view.frame import NO_LINKS, Frame, decode_rate, encode_frame
 from fluidswarm.orchestrator.view.scene import mover_offsets
 

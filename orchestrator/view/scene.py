@@ -10,11 +10,11 @@ import numpy as np
 import shapely
 
 from fluidswarm.common.geometry import band_polygon, pattern_curve
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.lab.figures import DirectionField, describe, dot_radius
 from fluidswarm.orchestrator.lab.figures import field_arrows as arrow_grid
 from fluidswarm.orchestrator.lab.states import state_names
-from fluidswarm.orchestrator.sim.movers import MoverPath
 
 
 def _points(xy: Any) -> list[list[float]]:

@@ -23,6 +23,7 @@ import zenoh
 from fluidswarm.common import wire
 from fluidswarm.common.errors import EmulationError
 from fluidswarm.common.graph import component_series
+from fluidswarm.common.movers import MoverPath
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.lab.record import (
     LEDGER_JSON,
@@ -31,7 +32,6 @@ from fluidswarm.orchestrator.lab.record import (
     record_scenario,
 )
 from fluidswarm.orchestrator.lab.states import alive_in_band, robot_states
-from fluidswarm.orchestrator.sim.movers import MoverPath
 from fluidswarm.orchestrator.view.frame import (
     DEFAULT_HZ,
     Frame,
