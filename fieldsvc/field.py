@@ -209,6 +209,10 @@ class Field:
         a = _point_array(xy)
         return self._region_map().local(locate(self.grid, a)[0], a)
 
+    def prepare(self) -> None:
+        """Build now what the first answer would: the region map (fieldsvc/regionmap.py)."""
+        self._region_map()
+
     def _region_map(self) -> RegionMap:
         """Built on first use (~0.5 s for fig3): loading a field to plot it needs none."""
         if self._map is None:

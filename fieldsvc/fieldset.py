@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 
 from fluidswarm.common.fieldversions import FieldVersions
 from fluidswarm.common.scenario import Scenario
@@ -28,7 +28,10 @@ from fluidswarm.fieldsvc.sampler import Grid
 class FieldSet:
     """The field of each version (one field, version 0, without versions), loaded from
     the cache when first asked for; at most KEEP versions are held at once (the run
-    moves forward in time: an evicted one is loaded again if asked for)."""
+    moves forward in time: an evicted one is loaded again if asked for). When version v
+    is asked for, v + 1 is loaded and prepared on a thread of its own: a version costs
+    ~0.25 s to load and to build its region map, which the run's own thread then does
+    not wait for (the field is the same whichever thread built it)."""
 
     KEEP = 4
 
@@ -39,6 +42,8 @@ class FieldSet:
         self.versions = versions
         self.dt = dt
         self._held: dict[int, Field] = {}
+        self._next: tuple[int, Future[Field]] | None = None
+        self._loader: ThreadPoolExecutor | None = None
 
     @classmethod
     def of(cls, field: Field | FieldSet) -> FieldSet:
@@ -73,11 +78,23 @@ class FieldSet:
         if field is None:
             if not 0 <= version < len(self.scenarios):
                 raise IndexError(f"field version {version}: the run has 0 to {self.count - 1}")
-            field = Field.from_scenario(self.scenarios[version])
+            if self._next is not None and self._next[0] == version:
+                field = self._next[1].result()
+                self._next = None
+            else:
+                field = _prepared(self.scenarios[version])
             if len(self._held) >= self.KEEP:
                 del self._held[max(self._held, key=lambda v: abs(v - version))]
             self._held[version] = field
+            self._prefetch(version + 1)
         return field
+
+    def _prefetch(self, version: int) -> None:
+        if version >= len(self.scenarios) or version in self._held or self._next is not None:
+            return
+        if self._loader is None:
+            self._loader = ThreadPoolExecutor(1, thread_name_prefix="fieldset")
+        self._next = (version, self._loader.submit(_prepared, self.scenarios[version]))
 
     def at_tick(self, tick: int) -> Field:
         return self.at(self.version_at(tick))
@@ -116,6 +133,13 @@ class FieldSet:
             f"{cls.KEEP} held)"
         )
         return fields
+
+
+def _prepared(scn: Scenario | None) -> Field:
+    """A version's field from the cache, its region map built."""
+    field = Field.from_scenario(scn)
+    field.prepare()
+    return field
 
 
 def _solved(scn: Scenario) -> str | None:

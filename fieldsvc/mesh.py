@@ -95,11 +95,16 @@ def mesh_free_space(scn: Scenario) -> FreeSpaceMesh:
         holes.append(disc.center)
     vertices, segments = _pslg([_resample(np.asarray(r.coords)[:-1], size) for r in rings])
 
-    inside_band = band.representative_point()
+    # One seed per piece of the band in free space: an obstacle over the band (a mover,
+    # common/fieldversions.py) may cover a seed or cut the band in pieces.
+    pieces = band.intersection(free)
+    seeds = [p.representative_point() for p in getattr(pieces, "geoms", [pieces]) if p.area > 0]
+    if not seeds:
+        raise ValueError("field: no part of the band is free space (obstacles cover it all)")
     tri_in = {
         "vertices": vertices,
         "segments": segments,
-        "regions": np.array([[inside_band.x, inside_band.y, _BAND_ATTRIBUTE, 0.0]]),
+        "regions": np.array([[q.x, q.y, _BAND_ATTRIBUTE, 0.0] for q in seeds]),
     }
     if holes:
         tri_in["holes"] = np.asarray(holes, dtype=float)

@@ -104,3 +104,42 @@ def test_the_service_answers_each_version_and_refuses_one_the_run_lacks() -> Non
         ok, body = service.answer(wire.encode({"x": x, "y": y, "version": bad}))
         assert not ok and b"version must be an integer" in body
     assert service.counts.malformed == 4 and service.counts.ok == 2
+
+
+def test_a_mover_over_the_band_is_solved_and_one_over_all_of_it_is_refused() -> None:
+    """A box over the band's left side cuts it (the band's seed point may lie under it):
+    solved. A box over the whole circle leaves no band: the error names the mover, the
+    time and where it is."""
+    scn = small()
+    v = FieldVersions.from_scenario(scn)
+    over = v.scenario(scn, 0)
+    box = [(25.3, 19.0), (27.3, 19.0), (27.3, 21.0), (25.3, 21.0)]
+    over = over.model_copy(
+        update={
+            "domain": over.domain.model_copy(update={"obstacles": [*over.domain.obstacles, box]})
+        }
+    )
+    from fluidswarm.fieldsvc.regions import REGION_BAND
+
+    V, E, region = Field.solve(over).sample(np.array([[24.5, 20.0], [23.0, 20.0]]))
+    assert region[0] == REGION_BAND and V[0] == 0.0  # the band left of the box is band
+    assert 0.0 < V[1] < 1.0 and E[1, 0] > 0.9  # and the field outside leads to it
+    mover = (
+        "{polygon=[[-7, -7], [7, -7], [7, 7], [-7, 7]], waypoints=[[30, 20], [30, 21]], speed=1}"
+    )
+    covers = load_scenario(
+        SCENARIOS / "fig3_crossing.toml",
+        dict(
+            map(
+                parse_override,
+                [
+                    "time.duration=1.0",
+                    "swarm.count=6",
+                    'swarm.start={kind="grid", origin=[3, 30], rows=2, cols=3}',
+                    f"domain.movers=[{mover}]",
+                ],
+            )
+        ),
+    )
+    with pytest.raises(ValueError, match=r"at t = 0 s \(domain.movers\[0\] at \(30, 20\)\)"):
+        FieldSet.from_scenario(covers, workers=1)

@@ -395,3 +395,22 @@ def test_a_blown_up_robot_is_reported_not_fatal(star) -> None:
     assert m["min_pair_distance"] == pytest.approx(star.swarm.start.spacing)
     assert m["in_band_fraction"] == 0.0
     assert not math.isfinite(m["max_curve_distance"])  # written as null in metrics.json
+
+
+def test_trapped_counts_the_robots_something_solid_holds_off_a_band_with_room() -> None:
+    """fig3_crossing's box stopped below the circle at (30, 12): a robot 0.68 h below
+    the band's edge and above the box (as the static field leaves three there) is
+    trapped, one 3 m clear of everything is not, and none is when the band is full."""
+    scn = load_scenario(SCENARIOS / "fig3_crossing.toml")
+    end = scn.time.duration
+    x = np.array(scn.swarm.start.points, dtype=float)
+    curve = band.scenario_curve(scn)
+    inside = band.nearest_on_curve(curve, x[None])[0][0] <= band.in_band_distance(scn)
+    assert inside.all()  # the start is the formed circle
+    held, free = [30.0, 12.5 + 0.68], [8.0, 30.0]  # above the box's top (y 12.5); far away
+    for point, expected in ((held, 1), (free, 0)):
+        final = np.vstack([x[:40], [point]])  # 40 in band: room for more
+        in_final = np.r_[np.ones(40, bool), False]
+        assert sph_metrics.trapped(scn, final, in_final, end) == expected
+    crowd = np.vstack([x, x[:14], [held]])  # 95 in band: full (capacity 56.5 / 0.6 = 94.2)
+    assert sph_metrics.trapped(scn, crowd, np.r_[np.ones(95, bool), False], end) == 0

@@ -97,6 +97,41 @@ def choices(scn: Scenario) -> dict[str, dict[str, Any]]:
     }
 
 
+TRAPPED_H = 1.0
+"""A robot off the band is trapped when a mover, a wall or an obstacle is within this
+many h of it (or 2 robot radii, if larger). One h, not half: the boundary force (13)
+holds a robot pressed against a body at about 0.66-0.7 h from it (fig3_crossing's
+min_clearance), so at 0.5 h no held robot would count."""
+FULL_FILL = 0.6
+"""The band is full when it holds capacity / FULL_FILL robots, capacity 2 band L / d0^2:
+the shipped scenarios have capacity 0.6-0.85 N (docs/model.md, "Band capacity"), so a
+formed band holds up to capacity / 0.6 robots (the fluid packs below rest spacing)."""
+
+
+def trapped(scn: Scenario, final: np.ndarray, in_final: np.ndarray, t: float) -> int:
+    """Robots off the band at the end that something solid holds there: within
+    max(2 r, h) of a mover (where it is at `t`, s), a wall or an obstacle, while the
+    band has room for them (it holds fewer robots than its capacity 2 band L / d0^2,
+    common.geometry.band_capacity, over FULL_FILL). 0 when the band is full: then the
+    robots off it are the ones it cannot hold."""
+    from shapely import distance, points
+
+    from fluidswarm.common.geometry import band_capacity, free_space
+    from fluidswarm.common.movers import MoverPath
+
+    off = ~in_final
+    if not off.any() or int(in_final.sum()) >= band_capacity(scn) / FULL_FILL:
+        return 0
+    solid = [free_space(scn).boundary]  # walls and obstacles (grown by the safety margin)
+    solid += [Polygon(MoverPath(m).vertices(t)) for m in scn.domain.movers]
+    reach = max(2.0 * scn.swarm.radius, TRAPPED_H * scn.sph.h)
+    where = points(final[off])
+    near = np.zeros(int(off.sum()), bool)
+    for body in solid:
+        near |= distance(where, body) <= reach
+    return int(near.sum())
+
+
 def band_metrics(run: RunResult) -> dict[str, Any]:
     """The band metrics of a run, over the robots alive at the end (the pattern is what
     the survivors form)."""
@@ -127,6 +162,7 @@ def band_metrics(run: RunResult) -> dict[str, Any]:
         m[f"edge_coverage{suffix}"] = cover
         m[f"min_edge_coverage{suffix}"] = min(cover) if cover else None
     m |= {
+        "trapped": trapped(scn, final, in_final, float(t[-1])),
         "max_interior_depth": band.interior_depth(scn, final, d_final),
         "t95": band.first_time_at_least(t, series, CONVERGED_FRACTION),
         "pass_side_obstacle": None if sides is None else sides[0],
