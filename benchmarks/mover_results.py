@@ -10,8 +10,13 @@ Runs, in process, each with `field.movers` true and false:
       speed c1/c2 is 1 m/s).
 Prints in band, components, trapped, contacts and min_clearance at the end of each, writes
 them to OUT/results.json and draws docs/img/fig3_mover_stops.png: the box on its way
-(with the field of that moment) and both ends. About 6 min on 2 cores (the first time
-also the fields: ~30 s per scenario).
+(with the field of that moment), both ends, and the end of the stop on the band. Then
+(e) the direction error of the versions: at times half-way between two samples (the
+mover s/2 from where both fields have it), E/|E| of the version in force against the
+field solved with the mover exactly there, at the free points off the band from s/2 to
+2 h from the mover (nearer, a point may lie inside the version's mover), and the static
+field's against the same. About 7 min on 2 cores (the
+first time also the fields: ~30 s per scenario).
 """
 
 from __future__ import annotations
@@ -57,25 +62,27 @@ def run_cases() -> tuple[dict[str, Any], dict[bool, Any]]:
             row = {k: r.metrics[k] for k in KEYS}
             out[f"{name}, field.movers {str(movers).lower()}"] = row
             print(f"{name}, field.movers {movers}: {row}", flush=True)
-            if name == "stops beside":
-                kept[movers] = r
+            if name == "stops beside" or (name == "stops on the band" and movers):
+                kept[(name, movers)] = r
     return out, kept
 
 
-def figure(kept: dict[bool, Any], path: Path) -> None:
-    """(a) the box on its way, with the field of that moment; (b), (c) the ends."""
-    r = kept[True]
+def figure(kept: dict[tuple[str, bool], Any], path: Path) -> None:
+    """(a) the box on its way, with the field of that moment; (b), (c) the ends; (d) the
+    end of the box that stops on the band."""
+    r = kept[("stops beside", True)]
+    on_band = kept[("stops on the band", True)]
     scn = r.scenario
     fields = FieldSet.from_scenario(scn)
-    mover = MoverPath(scn.domain.movers[0])
     t_way = 30.0
     k = int(np.searchsorted(r.t, t_way))
     panels = [
         (r, k, fields.at_tick(int(r.tick[k])), f"(a) on its way, t = {r.t[k]:.0f} s, its field"),
         (r, -1, fields.at_tick(int(r.tick[-1])), "(b) the end, the mover in the field"),
-        (kept[False], -1, None, "(c) the end, the static field (field.movers = false)"),
+        (kept[("stops beside", False)], -1, None, "(c) the end, the static field"),
+        (on_band, -1, None, "(d) a box that stops on the band, the end"),
     ]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 5.4))
+    fig, axes = plt.subplots(1, 4, figsize=(19, 5.4))
     ring = band_polygon(scn)
     curve = band.scenario_curve(scn)
     for ax, (run, frame, field, title) in zip(axes, panels, strict=True):
@@ -86,7 +93,8 @@ def figure(kept: dict[bool, Any], path: Path) -> None:
             ax.add_patch(PolygonPatch(np.asarray(hole.coords), color="white", zorder=0))
         for obstacle in scn.domain.obstacles:
             ax.add_patch(PolygonPatch(np.asarray(obstacle), color="0.5"))
-        ax.add_patch(PolygonPatch(mover.vertices(float(run.t[frame])), color="#9b7fd1", ec="k"))
+        where = MoverPath(run.scenario.domain.movers[0]).vertices(float(run.t[frame]))
+        ax.add_patch(PolygonPatch(where, color="#9b7fd1", ec="k"))
         if field is not None:
             p, d = field_arrows(scn, field)
             ax.quiver(
@@ -111,13 +119,88 @@ def figure(kept: dict[bool, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def direction_error(name: str = "fig3_crossing", samples: int = 6) -> dict[str, Any]:
+    """(e): angles (degrees) between the version's direction and the exact one."""
+    from shapely import Polygon, contains_xy, distance, points
+
+    from fluidswarm.common.fieldversions import FieldVersions
+    from fluidswarm.fieldsvc.field import Field
+
+    scn = fs.load_scenario(name)
+    versions = FieldVersions.from_scenario(scn)
+    fields = FieldSet.from_scenario(scn)
+    static = (
+        fields.at(0)
+        if versions is None
+        else Field.from_scenario(
+            scn.model_copy(update={"field": scn.field.model_copy(update={"movers": False})})
+        )
+    )
+    path = MoverPath(scn.domain.movers[0])
+    moving = list(versions.times[1:-1])  # samples while the mover moves
+    picked = moving[:: max(1, len(moving) // samples)][:samples]
+    grid = np.stack(np.meshgrid(np.arange(0.25, 40, 0.25), np.arange(0.25, 40, 0.25)), -1)
+    grid = grid.reshape(-1, 2)
+    ring = band_polygon(scn)
+    out: dict[str, list[float]] = {"version": [], "static": []}
+    for t in picked:
+        mid = float(t + versions.step / 2)  # s/2 from both samples' positions
+        exact_scn = versions.scenario(scn, 0)
+        exact_scn = exact_scn.model_copy(
+            update={
+                "domain": exact_scn.domain.model_copy(
+                    update={
+                        "obstacles": [
+                            *scn.domain.obstacles,
+                            [tuple(map(float, v)) for v in path.vertices(mid)],
+                        ]
+                    }
+                )
+            }
+        )
+        exact = Field.solve(exact_scn)
+        box = Polygon(path.vertices(mid))
+        d = distance(points(grid), box)
+        half = versions.step * scn.domain.movers[0].speed / 2  # s/2: where the edge may be
+        near = grid[(d > half + 0.05) & (d < 2.0 * scn.sph.h)]
+        near = near[~contains_xy(ring, near[:, 0], near[:, 1])]
+        want = exact.direction(near)
+        ok = np.hypot(*want.T) > 0.5
+        for key, field in (("version", fields.at(versions.at_time(mid))), ("static", static)):
+            got = field.direction(near)
+            cos = np.clip((got[ok] * want[ok]).sum(1) / np.hypot(*got[ok].T).clip(1e-12), -1, 1)
+            out[key] += np.degrees(np.arccos(cos)).tolist()
+    summary = {
+        key: {
+            "median": float(np.median(v)),
+            "p75": float(np.percentile(v, 75)),
+            "p90": float(np.percentile(v, 90)),
+            "p95": float(np.percentile(v, 95)),
+            "within_10_deg": float(np.mean(np.asarray(v) <= 10.0)),
+            "max": float(np.max(v)),
+            "points": len(v),
+        }
+        for key, v in out.items()
+    }
+    summary["spacing_m"] = float(versions.step * scn.domain.movers[0].speed)
+    print(f"direction error, {name}: {summary}", flush=True)
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "mover_results")
     parser.add_argument("--img", type=Path, default=ROOT / "docs" / "img")
+    parser.add_argument(
+        "--error-only", action="store_true", help="only (e), the direction error (no runs)"
+    )
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.error_only:
+        direction_error()
+        return 0
     results, kept = run_cases()
+    results["direction_error"] = direction_error()
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     figure(kept, args.img / "fig3_mover_stops.png")
     return 0

@@ -192,6 +192,8 @@ class Control(_Model):
     max_speed: PositiveFloat | None = None  # optional actuator limits (physics)
     max_accel: PositiveFloat | None = None
     period: PositiveFloat | None = None  # s, a multiple of time.dt; default time.dt
+    # Real time: each robot's states at its own phase of the period, or all at once.
+    phases: Literal["spread", "together"] = "spread"
     repulsion_distance: PositiveFloat = 0.75  # h: sensed bodies repel closer than this (13)
     repulsion_strength: PositiveFloat | None = None  # m^2/s^2, D of (13); default (c1/c2)^2
 

@@ -137,9 +137,10 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
         "--time-scale",
         type=time_scale,
         default=DEFAULT_TIME_SCALE,
-        metavar="S|auto",
+        metavar="S|auto[:MAX]",
         help=f"--realtime: simulated seconds per wall second (default {DEFAULT_TIME_SCALE:g}); "
-        "auto: the largest at which the robots keep up, measured in a warm-up",
+        "auto: the largest up to 1 (auto:MAX: up to MAX) at which the robots keep up, "
+        "measured in a warm-up once every robot has its field tile and its neighbours",
     )
     parser.add_argument(
         "--deadline",
@@ -152,13 +153,21 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
 
 
 def time_scale(text: str) -> float | str:
-    """A --time-scale value: a finite number > 0, or "auto"."""
-    if text == "auto":
+    """A --time-scale value: a finite number > 0, or "auto" / "auto:MAX" (checked)."""
+    if text.startswith("auto"):
+        from fluidswarm.orchestrator.emulation.realtime import auto_scales
+
+        try:
+            auto_scales(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
         return text
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0 or auto, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected a number > 0, auto or auto:MAX, got {text!r}"
+        ) from None
     if not (value > 0.0 and value != float("inf")):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return value
@@ -202,12 +211,17 @@ def open_engine(
     # Emulation: zenoh and the process machinery, only now.
     from fluidswarm.orchestrator.emulation.launch import fleet_launched
     from fluidswarm.orchestrator.emulation.lockstep import LockstepRobots
-    from fluidswarm.orchestrator.emulation.realtime import AUTO_SCALES, RealtimeRobots, check_faults
+    from fluidswarm.orchestrator.emulation.realtime import (
+        RealtimeRobots,
+        auto_scales,
+        check_faults,
+    )
     from fluidswarm.orchestrator.sim.clock import WallClock
 
     scale = spec.time_scale
+    auto = auto_scales(scale) if isinstance(scale, str) else None
     if spec.realtime:
-        check_faults(scn, AUTO_SCALES[0] if scale == "auto" else float(scale))
+        check_faults(scn, auto[0] if auto else float(scale))
     with fleet_launched(
         scn,
         scenario_file,
@@ -216,7 +230,7 @@ def open_engine(
         log,
         mode=spec.timing,
         # auto: the robots are told the slowest scale (their queries may take longest).
-        time_scale=(AUTO_SCALES[0] if scale == "auto" else float(scale)) if spec.realtime else 1.0,
+        time_scale=(auto[0] if auto else float(scale)) if spec.realtime else 1.0,
         deadline=spec.deadline,
         connect=spec.connect,
         spawn_robots=spec.spawn_robots,
@@ -224,9 +238,9 @@ def open_engine(
     ) as fleet:
         if spec.realtime:
             robots = RealtimeRobots(scn, fleet, fields=field)
-            if scale == "auto":
-                scale = robots.calibrate(fleet.x0, log)
-                log(f"realtime: --time-scale auto chose {scale:g}")
+            if auto:
+                scale = robots.calibrate(fleet.x0, log, auto)
+                log(f"realtime: --time-scale {spec.time_scale} chose {scale:g}")
             robots.set_time_scale(float(scale))
             clock = WallClock(scn.time.dt, float(scale))
             log(

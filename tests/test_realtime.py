@@ -7,6 +7,7 @@ applies the loss, records everything and leaves no process behind."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -211,6 +212,7 @@ class FakeFleet:
         self.gone: dict[int, float] = {}
         self.polls = 0
         self.published: list[int] = []
+        self.slots: list[list[int]] = []  # the robots each state went to
         self.noise: list[float] = []  # largest |sensed x - true x| of each state (m)
         self.bodies: list[object] = []  # the Bodies of each state (None: none sensed)
         self._tick = -1
@@ -223,8 +225,10 @@ class FakeFleet:
         true_x: np.ndarray,
         bodies: object,
         field_version: int = 0,
+        slots: list[int] | None = None,
     ) -> None:
         assert field_version == 0  # no movers in the field here
+        self.slots.append(list(range(len(x))) if slots is None else slots)
         self.published.append(tick)
         self.bodies.append(bodies)
         self.noise.append(float(np.abs(x - true_x).max()))
@@ -256,6 +260,28 @@ def rt_control(slot: int, loop: int, state_tick: int, u: tuple) -> messages.Real
     return messages.RealtimeControl(loop, state_tick, slot, np.array(u), (999.0,), counts)
 
 
+@pytest.mark.parametrize("how", ["spread", "together"])
+def test_each_robot_gets_its_states_at_its_own_phase_of_the_period(how: str) -> None:
+    """A control period of 5 ticks: every robot gets one state per period, at the tick of
+    its phase (slot i at floor(5 i / n)), or all at tick 0 of it ("together")."""
+    changes = [*SMALL, "control.period=0.05", f"control.phases={how}"]
+    scn = load_scenario(SCENARIO, dict(parse_override(s) for s in changes))
+    clock = FakeClock()
+    fleet = FakeFleet(scn, clock, {})
+    realtime_engine(scn, fleet, clock).run(ticks=20)
+    n, steps = fleet.n, scn.period_ticks
+    assert steps == 5 and n >= steps
+    got: dict[int, list[int]] = {i: [] for i in range(n)}
+    for tick, slots in zip(fleet.published, fleet.slots, strict=True):
+        for i in slots:
+            got[i].append(tick)
+    for i, ticks in got.items():
+        phase = (i * steps) // n if how == "spread" else 0
+        assert ticks == list(range(phase, 20, steps)), i
+    per_tick = {len(s) for s in fleet.slots}
+    assert per_tick == ({n} if how == "together" else {n // steps, -(-n // steps)} - {0})
+
+
 def test_physics_holds_the_latest_control_and_counts_overruns_and_ages() -> None:
     scn = load_scenario(SCENARIO, dict(parse_override(s) for s in SMALL))
     clock = FakeClock()
@@ -268,6 +294,7 @@ def test_physics_holds_the_latest_control_and_counts_overruns_and_ages() -> None
     engine = realtime_engine(scn, fleet, clock)
     summary = engine.run(ticks=12)
     assert fleet.published == list(range(12))
+    assert fleet.slots == [list(range(fleet.n))] * 12  # a control step every tick: one phase
     # The same physics with the held controls: zero, then (1, 0) from tick 2, (0, 2) from 6.
     world = World(scn, fleet.x0)
     for k in range(12):
@@ -437,3 +464,44 @@ def test_the_ledger_says_when_the_robots_fall_behind() -> None:
     assert not verdicts["late"]["ok"]
     assert "control age p95" in verdicts["late"]["reason"]
     assert verdicts["late"]["control_age_p95_periods"] > 2.0
+
+
+def test_auto_tries_the_scales_up_to_its_maximum_and_refuses_a_bad_one() -> None:
+    from fluidswarm.orchestrator.emulation.realtime import auto_scales
+
+    assert auto_scales("auto") == (0.1, 0.2, 0.3, 0.5, 0.7, 1.0)
+    assert auto_scales("auto:2") == (0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0)
+    assert auto_scales("auto:0.4") == (0.1, 0.2, 0.3, 0.4)
+    for bad, says in (
+        ("auto:0.05", "the maximum 0.05 is below the smallest scale auto tries, 0.1"),
+        ("auto:x", "MAX must be a number"),
+        ("auto:-1", "MAX must be a finite number > 0"),
+        ("automatic", "expected a number > 0, auto or auto:MAX"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(f"--time-scale {bad}: {says}")):
+            auto_scales(bad)
+
+
+@pytest.mark.processes
+def test_auto_chooses_a_scale_that_the_whole_run_then_keeps_up_with(tmp_path: Path) -> None:
+    """Nine robots at a control period of 5 ticks: the warm-up waits for every robot's
+    tile and neighbours, says what each scale measured, and the run at the scale it
+    chose ends keeping up."""
+    out = tmp_path / "auto"
+    argv = ["run", str(SCENARIO), "--out", str(out), "--engine", "processes", "--realtime"]
+    argv += ["--time-scale", "auto", "--quiet", "--allow-unstable"]
+    argv += [a for s in [*SMALL, "control.period=0.05"] for a in ("--set", s)]
+    assert cli.main(argv) == 0
+    log = (out / "log.txt").read_text()
+    assert "warm-up: every robot computed 3 steps" in log
+    tried = re.findall(r"warm-up at time scale ([\d.]+): (keeps up|falls behind)", log)
+    assert tried and tried[0] == ("0.1", "keeps up")
+    assert all(
+        "measured control age p95" in line for line in log.splitlines() if "warm-up at" in line
+    )
+    chosen = float(re.search(r"--time-scale auto chose ([\d.]+)", log).group(1))
+    assert chosen == max(float(s) for s, verdict in tried if verdict == "keeps up")
+    assert chosen >= 0.5  # nine robots: far from the machine's limit
+    ledger = json.loads((out / "ledger.json").read_text())
+    assert ledger["schedule"]["time_scale"] == chosen
+    assert ledger["keeping_up"]["ok"], ledger["keeping_up"]

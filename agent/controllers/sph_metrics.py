@@ -119,7 +119,7 @@ def trapped(scn: Scenario, final: np.ndarray, in_final: np.ndarray, t: float) ->
     from fluidswarm.common.geometry import band_capacity, free_space
     from fluidswarm.common.movers import MoverPath
 
-    off = ~in_final
+    off = ~in_final & np.isfinite(final).all(axis=1)  # a blown-up robot is held by nothing
     if not off.any() or int(in_final.sum()) >= band_capacity(scn) / FULL_FILL:
         return 0
     solid = [free_space(scn).boundary]  # walls and obstacles (grown by the safety margin)

@@ -438,11 +438,15 @@ class Fleet:
         true_x: np.ndarray,
         bodies: Bodies | None = None,
         field_version: int = 0,
+        slots: list[int] | None = None,
     ) -> None:
-        """Real time: state_tick of every robot, sensed x, v and true x, each (n, 2), the
-        bodies each senses (None: none) and the field version of the world's tick."""
+        """Real time: state_tick of the robots in `slots` (default every one; the robots
+        whose phase this tick is, orchestrator.emulation.realtime.phases): sensed x, v
+        and true x, each (n, 2), the bodies each senses (None: none) and the field
+        version of the world's tick."""
         xs, vs, ts = x.tolist(), v.tolist(), true_x.tolist()
-        for i, pub in enumerate(self._newest):
+        for i in range(self.n) if slots is None else slots:
+            pub = self._newest[i]
             sensed = () if bodies is None else bodies.robot(i)
             # heard_tick and heard_x (lock-step's previous control step) are not read by a
             # real-time robot.

@@ -47,9 +47,52 @@ KEEP_UP_AGE = 2.0
 control computed from the state of a step and held until the next one is at most one
 period plus the robot's reaction time old."""
 AUTO_SCALES = (0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0)
-"""The time scales `--time-scale auto` tries, in this order."""
+"""The time scales `--time-scale auto` tries, in this order, up to its maximum (1 for
+`auto`, MAX for `auto:MAX`, which is tried last if it is not one of these)."""
+AUTO_MAX = 1.0
+READY_STEPS = 3
+"""Before the first trial every robot computes this many control steps at the smallest
+scale: its first fetches its field tile and meets its neighbours (the start's costs, not
+the run's)."""
+READY_S = 60.0
+"""... waiting at most this long (wall s) for the slowest robot."""
+SETTLE_S = 1.0
+"""Wall seconds at the start of each trial that are not measured: the robots' backlog
+from the previous scale drains, and the ring of states refills."""
 WARMUP_S = 3.0
-"""Wall seconds of each `--time-scale auto` trial."""
+"""Wall seconds of each `--time-scale auto` trial that are measured."""
+AUTO_AGE = 1.0
+AUTO_SKIPPED = 0.01
+"""A trial passes only with margin: control age p95 at most AUTO_AGE periods and at most
+AUTO_SKIPPED of the states skipped (the run's verdict allows 2 and 5%). The trials run on
+the frozen start state, where the robots do less than in the run (no new beacon cells,
+no crowding into the band): measured on fig3 (docs/benchmarks.md), a trial at 1.0 with
+p95 1.2 periods and 0.3% skipped was followed by a run at p95 4 and 8% skipped."""
+
+
+def auto_scales(text: str) -> tuple[float, ...]:
+    """The scales `--time-scale auto` or `auto:MAX` tries; ValueError naming the option
+    for anything else, or a maximum below the smallest scale."""
+    if text == "auto":
+        top = AUTO_MAX
+    elif text.startswith("auto:"):
+        try:
+            top = float(text[5:])
+        except ValueError:
+            raise ValueError(f"--time-scale {text}: MAX must be a number, e.g. auto:2") from None
+        if not (top > 0.0 and math.isfinite(top)):
+            raise ValueError(f"--time-scale {text}: MAX must be a finite number > 0")
+    else:
+        raise ValueError(f"--time-scale {text}: expected a number > 0, auto or auto:MAX")
+    if top < AUTO_SCALES[0]:
+        raise ValueError(
+            f"--time-scale {text}: the maximum {top:g} is below the smallest scale auto tries, "
+            f"{AUTO_SCALES[0]:g}; give a time scale instead"
+        )
+    scales = tuple(s for s in AUTO_SCALES if s <= top)
+    return scales if scales[-1] == top else (*scales, top)
+
+
 KEEP_UP_SKIPPED = 0.05
 """... and while they skip at most this share of the states (a robot that computes
 slower than the states come skips the older ones), and overrun their period in at
@@ -68,6 +111,17 @@ def check_faults(scn: Scenario, time_scale: float) -> None:
             f"{', '.join(other)}: "
             "use lock-step for those"
         )
+
+
+def phases(n: int, steps: int, how: str = "spread") -> np.ndarray:
+    """(n,) int: the tick of the control period (0 .. steps - 1) at which each robot gets
+    its states. "spread": slot i at floor(i steps / n), so the robots' control steps
+    fall evenly over the period, as real robots' unsynchronised clocks do, instead of
+    all waking together on one tick (docs/architecture.md, "Real-time mode");
+    "together": every robot at 0 (all states at once, as before)."""
+    if how == "together" or steps == 1:
+        return np.zeros(n, np.int64)
+    return (np.arange(n) * steps) // n
 
 
 class RealtimeRobots:
@@ -95,6 +149,9 @@ class RealtimeRobots:
         self.dt = scn.time.dt
         self.tick0 = 0  # the robots' clock: state tick = tick0 + engine tick (warm-ups)
         self.steps = scn.period_ticks  # ticks between two states: the control period
+        # Each robot's phase: the ticks k with k % steps == its phase are its states'.
+        phase = phases(n, self.steps, scn.control.phases)
+        self._due = [np.flatnonzero(phase == r).tolist() for r in range(self.steps)]
         self.tick_s = scn.time.dt / fleet.time_scale  # wall s per tick
         self.u = np.zeros((n, 2))
         self.telemetry = np.full((n, fleet.m), np.nan)
@@ -163,10 +220,11 @@ class RealtimeRobots:
 
     def think(self, view: TickView) -> Thought:
         self._stopped(~view.active)  # died since (noticed by the engine): motors stop
-        if view.tick % self.steps == 0:
+        due = self._due[view.tick % self.steps]
+        if due:
             tick = self.tick0 + view.tick
             version = self.fields.version_at(view.tick) if self.fields is not None else 0
-            self.fleet.publish_newest(tick, view.x, view.v, view.true_x, view.bodies, version)
+            self.fleet.publish_newest(tick, view.x, view.v, view.true_x, view.bodies, version, due)
         self._take()
         self._account(view.tick)
         ones = np.ones(self.n, bool)
@@ -223,19 +281,34 @@ class RealtimeRobots:
     def set_time_scale(self, time_scale: float) -> None:
         self.tick_s = self.dt / time_scale
 
-    def calibrate(self, x0: np.ndarray, log: Any) -> float:
-        """`--time-scale auto`: the robots run at increasing time scales (AUTO_SCALES) on
-        the start state, the world frozen (nothing integrates, their controls are
-        dropped), WARMUP_S wall seconds each; the largest scale at which they keep up
-        (the first at which they do not ends the search). The counts start afresh
-        after it; the robots keep what they heard (their neighbours at the start)."""
+    def calibrate(self, x0: np.ndarray, log: Any, scales: tuple[float, ...] = ()) -> float:
+        """`--time-scale auto`: once every robot has computed READY_STEPS control steps
+        (its field tile fetched, its neighbours heard), the robots run at increasing time
+        scales (`scales`, default auto's up to 1) on the start state, the world frozen
+        (nothing integrates, their controls are dropped), SETTLE_S wall seconds unmeasured
+        and then WARMUP_S measured each; the largest scale at which they keep up (the
+        first at which they do not ends the search). The log says what each measured.
+        The counts start afresh after it; the robots keep what they heard."""
+        scales = scales or auto_scales("auto")
+        self._ready(scales[0], x0, log)
         best = None
-        for scale in AUTO_SCALES:
+        for scale in scales:
             verdict = self._trial(scale, x0)
+            p95 = verdict["control_age_p95_periods"]
+            if verdict["ok"] and (
+                p95 > AUTO_AGE or verdict["skipped_states_fraction"] > AUTO_SKIPPED
+            ):
+                verdict["ok"] = False
+                verdict["reason"] = (
+                    f"no margin: control age p95 {p95} periods > {AUTO_AGE:g} or skipped "
+                    f"states {verdict['skipped_states_fraction']:.1%} > {AUTO_SKIPPED:.0%}"
+                )
             log(
                 f"realtime: warm-up at time scale {scale:g}: "
                 + ("keeps up" if verdict["ok"] else f"falls behind ({verdict['reason']})")
-                + f", control age p95 {verdict['control_age_p95_periods']} periods"
+                + f"; measured control age p95 {verdict['control_age_p95_periods']} periods, "
+                f"skipped states {verdict['skipped_states_fraction']:.1%}, robot overruns "
+                f"{verdict['robot_overruns_fraction']:.1%} of their steps"
             )
             if not verdict["ok"]:
                 break
@@ -244,33 +317,63 @@ class RealtimeRobots:
         if best is None:
             raise ScenarioError(
                 f"--time-scale auto: the robots keep up at no time scale, not even "
-                f"{AUTO_SCALES[0]:g} (see the run log)"
+                f"{scales[0]:g} (see the run log)"
             )
         self.set_time_scale(best)
         return best
 
-    def _trial(self, scale: float, x0: np.ndarray) -> dict[str, Any]:
-        """Run the frozen world at `scale` for WARMUP_S: the keeping_up verdict."""
+    def _ready(self, scale: float, x0: np.ndarray, log: Any) -> None:
+        """Run the frozen world at `scale` until every robot has computed READY_STEPS
+        controls (at most READY_S)."""
         self._fresh()
+        start = self.clock()
+        self._frozen(scale, x0, READY_S, lambda: bool((self.controls >= READY_STEPS).all()))
+        slow = np.flatnonzero(self.controls < READY_STEPS).tolist()
+        waited = self.clock() - start
+        if slow:
+            log(
+                f"realtime: warm-up: robots {slow[:10]}{'...' if len(slow) > 10 else ''} had "
+                f"not computed {READY_STEPS} steps after {waited:.1f} s; trying the scales"
+            )
+        else:
+            log(
+                f"realtime: warm-up: every robot computed {READY_STEPS} steps (tile and "
+                f"neighbours) after {waited:.1f} s"
+            )
+
+    def _frozen(self, scale: float, x0: np.ndarray, seconds: float, done: Any = None) -> None:
+        """The frozen world at `scale` for `seconds` wall s (or until `done()`), its
+        states at the robots' phases."""
         self.set_time_scale(scale)
         v0 = np.zeros_like(x0)
         start = self.clock()
         k = 0
-        while (now := self.clock()) < start + WARMUP_S:
-            due = start + k * self.tick_s
-            if now < due:
-                self.sleep(due - now)
-            if k % self.steps == 0:
-                self.fleet.publish_newest(self.tick0 + k, x0, v0, x0)
+        # Whole control periods only: every robot gets one state in each, so none sees a
+        # gap (a skipped state) where one call ends and the next begins.
+        while ((now := self.clock()) < start + seconds or k % self.steps) and not (
+            done and k and k % self.steps == 0 and done()
+        ):
+            due_at = start + k * self.tick_s
+            if now < due_at:
+                self.sleep(due_at - now)
+            due = self._due[k % self.steps]
+            if due:
+                self.fleet.publish_newest(self.tick0 + k, x0, v0, x0, slots=due)
             self._take()
             self._account(k)
             k += 1
+        self.tick0 += -(-k // self.steps) * self.steps  # the next states are newer
+
+    def _trial(self, scale: float, x0: np.ndarray) -> dict[str, Any]:
+        """The frozen world at `scale`: SETTLE_S unmeasured, then WARMUP_S measured; the
+        keeping_up verdict of the measured part."""
+        self._frozen(scale, x0, SETTLE_S)
+        self._fresh()
+        self._frozen(scale, x0, WARMUP_S)
         totals = dict.fromkeys(("skipped_states", "overruns"), 0)
         for key in totals:
             totals[key] = int(self.counts[:, messages.REALTIME_COUNTS.index(key)].sum())
-        verdict = self.keeping_up(self._age_summary(), totals)
-        self.tick0 += -(-k // self.steps) * self.steps  # the next trial's states are newer
-        return verdict
+        return self.keeping_up(self._age_summary(), totals)
 
     def _fresh(self) -> None:
         """Forget the controls held and the ages counted (the robots' own counts stay)."""
@@ -309,6 +412,7 @@ class RealtimeRobots:
             "control_age_p95_periods": p95,
             "skipped_states_fraction": skipped,
             "robot_overruns": totals["overruns"],
+            "robot_overruns_fraction": overran,
             "reason": "; ".join(problems),
         }
 
