@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -145,19 +146,9 @@ def direction_error(name: str = "fig3_crossing", samples: int = 6) -> dict[str, 
     out: dict[str, list[float]] = {"version": [], "static": []}
     for t in picked:
         mid = float(t + versions.step / 2)  # s/2 from both samples' positions
-        exact_scn = versions.scenario(scn, 0)
-        exact_scn = exact_scn.model_copy(
-            update={
-                "domain": exact_scn.domain.model_copy(
-                    update={
-                        "obstacles": [
-                            *scn.domain.obstacles,
-                            [tuple(map(float, v)) for v in path.vertices(mid)],
-                        ]
-                    }
-                )
-            }
-        )
+        # The mover exactly where it is at `mid`: a one-version set of that offset.
+        there = replace(versions, offsets=np.array([[path.offset(mid)]]))
+        exact_scn = there.scenario(scn, 0)
         exact = Field.solve(exact_scn)
         box = Polygon(path.vertices(mid))
         d = distance(points(grid), box)

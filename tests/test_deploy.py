@@ -85,6 +85,15 @@ def project_of(output: str) -> str:
     return found.group(1)
 
 
+def deployed(argv: list[str]) -> tuple[int, str]:
+    """Run a deploy command to its end: its exit status and its output (stdout, then
+    stderr), after checking that it left no container, network or volume behind."""
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=DEPLOY_TIMEOUT_S)
+    output = done.stdout + done.stderr
+    assert_nothing_left(project_of(output))
+    return done.returncode, output
+
+
 def assert_nothing_left(project: str) -> None:
     for kind in ("container", "network", "volume"):
         assert leftovers(project, kind) == [], f"{kind}s of {project} left"
@@ -168,16 +177,8 @@ stopped under it)."""
 @docker_tier
 def test_fig3_with_20_robot_containers_converges_and_leaves_nothing(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
-    done = subprocess.run(
-        deploy_argv(out, ROBOTS, FIG3_20),
-        capture_output=True,
-        text=True,
-        timeout=DEPLOY_TIMEOUT_S,
-    )
-    output = done.stdout + done.stderr
-    project = project_of(output)
-    assert_nothing_left(project)
-    assert done.returncode == 0, output
+    code, output = deployed(deploy_argv(out, ROBOTS, FIG3_20))
+    assert code == 0, output
     assert "access control on" in output
 
     metrics = json.loads((out / "metrics.json").read_text())
@@ -293,15 +294,8 @@ def test_router_restart_mid_run_is_survived(tmp_path: Path) -> None:
 @docker_tier
 def test_two_linked_routers_with_20_robot_containers_keep_the_bits(tmp_path: Path) -> None:
     out = tmp_path / "deploy"
-    done = subprocess.run(
-        [*deploy_argv(out, ROBOTS, FIG3_20_SHORT), "--routers", "2"],
-        capture_output=True,
-        text=True,
-        timeout=DEPLOY_TIMEOUT_S,
-    )
-    output = done.stdout + done.stderr
-    assert_nothing_left(project_of(output))
-    assert done.returncode == 0, output
+    code, output = deployed([*deploy_argv(out, ROBOTS, FIG3_20_SHORT), "--routers", "2"])
+    assert code == 0, output
     assert "two linked routers, robots 10 + 10" in output
     metrics, status, ledger = record(out)
     assert status["state"] == "complete"
@@ -391,15 +385,8 @@ def test_a_file_controller_reaches_every_container_and_keeps_the_bits(tmp_path: 
     robots behind both routers load the same copy, and the trajectory and telemetry are
     the in-process run's, bit for bit."""
     out = tmp_path / "deploy"
-    done = subprocess.run(
-        [*deploy_argv(out, 6, PROBE_6), "--routers", "2"],
-        capture_output=True,
-        text=True,
-        timeout=DEPLOY_TIMEOUT_S,
-    )
-    output = done.stdout + done.stderr
-    assert_nothing_left(project_of(output))
-    assert done.returncode == 0, output
+    code, output = deployed([*deploy_argv(out, 6, PROBE_6), "--routers", "2"])
+    assert code == 0, output
     digest = hashlib.sha256(PROBE_CONTROLLER.read_bytes()).hexdigest()[:16]
     assert f'deploy: controller probe (file = "{PROBE_CONTROLLER}", sha256 {digest}...' in output
     assert "/scenario/probe_controller.py in the containers); a field service" in output
@@ -448,15 +435,8 @@ def test_a_compromise_switches_a_robot_container_and_keeps_the_bits(tmp_path: Pa
     scenario = tmp_path / "compromised6.toml"
     scenario.write_text(COMPROMISED_6)
     out = tmp_path / "deploy"
-    done = subprocess.run(
-        deploy_argv(out, 6, [], scenario),
-        capture_output=True,
-        text=True,
-        timeout=DEPLOY_TIMEOUT_S,
-    )
-    output = done.stdout + done.stderr
-    assert_nothing_left(project_of(output))
-    assert done.returncode == 0, output
+    code, output = deployed(deploy_argv(out, 6, [], scenario))
+    assert code == 0, output
     _, status, ledger = record(out)
     assert status["state"] == "complete"
     events = [(e["kind"], e["tick"], e["robots"]) for e in ledger["faults"]["events"]]
@@ -504,15 +484,8 @@ def test_a_robot_whose_controller_file_differs_is_refused_and_the_deploy_fails(
     small = ["swarm.start.rows=1", "swarm.start.cols=2"]
     argv = deploy_argv(out, 2, small, scenario)
     assert argv[3] == "deploy"
-    done = subprocess.run(
-        [sys.executable, "-c", TAMPERED, str(override), *argv[3:]],
-        capture_output=True,
-        text=True,
-        timeout=DEPLOY_TIMEOUT_S,
-    )
-    output = done.stdout + done.stderr
-    assert_nothing_left(project_of(output))
-    assert done.returncode != 0, output
+    code, output = deployed([sys.executable, "-c", TAMPERED, str(override), *argv[3:]])
+    assert code != 0, output
     assert "no field service (it uses no field)" in output
     mine = hashlib.sha256((theirs / "drift.py").read_bytes()).hexdigest()
     orchestrators = hashlib.sha256(DRIFT.encode()).hexdigest()

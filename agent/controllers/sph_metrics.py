@@ -11,11 +11,13 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import shapely
 from shapely.geometry import LineString, Polygon
 
 from fluidswarm.common import band
 from fluidswarm.common.band import CONVERGED_FRACTION, COVERAGE_SPACINGS
-from fluidswarm.common.geometry import curve_geometry
+from fluidswarm.common.geometry import band_capacity, curve_geometry, free_space
+from fluidswarm.common.movers import MoverPath
 
 if TYPE_CHECKING:
     from fluidswarm.common.runresult import RunResult
@@ -114,21 +116,16 @@ def trapped(scn: Scenario, final: np.ndarray, in_final: np.ndarray, t: float) ->
     band has room for them (it holds fewer robots than its capacity 2 band L / d0^2,
     common.geometry.band_capacity, over FULL_FILL). 0 when the band is full: then the
     robots off it are the ones it cannot hold."""
-    from shapely import distance, points
-
-    from fluidswarm.common.geometry import band_capacity, free_space
-    from fluidswarm.common.movers import MoverPath
-
     off = ~in_final & np.isfinite(final).all(axis=1)  # a blown-up robot is held by nothing
     if not off.any() or int(in_final.sum()) >= band_capacity(scn) / FULL_FILL:
         return 0
     solid = [free_space(scn).boundary]  # walls and obstacles (grown by the safety margin)
     solid += [Polygon(MoverPath(m).vertices(t)) for m in scn.domain.movers]
     reach = max(2.0 * scn.swarm.radius, TRAPPED_H * scn.sph.h)
-    where = points(final[off])
+    where = shapely.points(final[off])
     near = np.zeros(int(off.sum()), bool)
     for body in solid:
-        near |= distance(where, body) <= reach
+        near |= shapely.distance(where, body) <= reach
     return int(near.sum())
 
 
