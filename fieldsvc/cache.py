@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
 
 # Bump whenever what is stored, or how it is computed, changes.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the region map is stored with the field
 ENV_VAR = "FLUIDSWARM_CACHE"
 
 

@@ -214,7 +214,8 @@ class Field:
         self._region_map()
 
     def _region_map(self) -> RegionMap:
-        """Built on first use (~0.5 s for fig3): loading a field to plot it needs none."""
+        """Stored in the cache with the field; built here (~0.2 s for fig3) only for a
+        field just solved, on first use."""
         if self._map is None:
             self._map = RegionMap.build(self._regions, self.grid)
         return self._map
@@ -270,6 +271,7 @@ class Field:
             "values": g.values,
             "origin": np.array([g.x0, g.y0, g.spacing]),
             "info": np.array(json.dumps(info)),
+            **self._region_map().to_arrays(),
         }
 
     @classmethod
@@ -287,7 +289,9 @@ class Field:
         ):
             raise ValueError(f"{path}: grid does not match the scenario")
         info = FieldInfo(**json.loads(str(arrays["info"])), source="cache", cache_path=path)
-        return cls(scn, Grid(x0=x0, y0=y0, spacing=spacing, values=values), info)
+        field = cls(scn, Grid(x0=x0, y0=y0, spacing=spacing, values=values), info)
+        field._map = RegionMap.from_arrays(arrays, nx * ny)
+        return field
 
 
 def _blocks(n: int) -> list[slice]:

@@ -29,9 +29,11 @@ class FieldSet:
     """The field of each version (one field, version 0, without versions), loaded from
     the cache when first asked for; at most KEEP versions are held at once (the run
     moves forward in time: an evicted one is loaded again if asked for). When version v
-    is asked for, v + 1 is loaded and prepared on a thread of its own: a version costs
-    ~0.25 s to load and to build its region map, which the run's own thread then does
-    not wait for (the field is the same whichever thread built it)."""
+    is asked for, v + 1 is loaded on a thread of its own, which the run's own thread
+    then does not wait for (the field is the same whichever thread loaded it). Loading
+    is mostly file reading, which leaves the interpreter lock to the run: the region
+    map comes from the cache too (fieldsvc/cache.py), since building it on the thread
+    took the lock from the run for ~0.2 s a version."""
 
     KEEP = 4
 

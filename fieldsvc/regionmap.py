@@ -27,6 +27,7 @@ it, so they agree by construction; GEOS decides only the outermost ring.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +54,7 @@ class RegionMap:
 
     codes: np.ndarray
     probe: np.ndarray
-    probes: list[regionprobe.Probe]
+    probes: Sequence[regionprobe.Probe]
 
     @classmethod
     def build(cls, regions: Regions, grid: Grid) -> RegionMap:
@@ -83,6 +84,48 @@ class RegionMap:
         probe, probes = _probes(regions, grid, codes)
         return cls(codes, probe, probes)
 
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The map as plain arrays for the field cache (fieldsvc/cache.py): building it
+        costs ~0.2 s of GEOS and Python per field, which a run with mover versions would
+        otherwise pay for each version while it runs (fieldsvc/fieldset.py)."""
+        probes = [self.probes[k] for k in range(len(self.probes))]
+        counts = np.array([[len(e) for e in p.edges] for p in probes], np.int32).reshape(-1, 3)
+        edges = [edge for p in probes for g in p.edges for edge in g]
+        return {
+            "map_codes": self.codes,
+            "map_probe": self.probe,
+            "probe_ref": np.array([(p.rx, p.ry) for p in probes], np.float64).reshape(-1, 2),
+            "probe_inside": np.array([p.inside for p in probes], np.int8),
+            "probe_counts": counts,
+            "probe_edges": np.array(edges, np.float64).reshape(-1, 4),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], cells: int) -> RegionMap:
+        """The map `to_arrays` stored, for a grid of `cells` cells; KeyError if it is
+        missing, ValueError if it does not fit (the field is then solved again)."""
+        codes, probe = arrays["map_codes"], arrays["map_probe"]
+        ref, inside = arrays["probe_ref"], arrays["probe_inside"]
+        counts, edges = arrays["probe_counts"], arrays["probe_edges"]
+        m = len(ref)
+        if (
+            codes.shape != (cells,)
+            or codes.dtype != np.int8
+            or probe.shape != (cells,)
+            or probe.dtype != np.int32
+            or ref.shape != (m, 2)
+            or inside.shape != (m,)
+            or counts.shape != (m, 3)
+            or edges.ndim != 2
+            or edges.shape[1] != 4
+            or (counts < 0).any()
+            or int(counts.sum()) != len(edges)
+            or not -1 <= int(probe.min()) <= int(probe.max()) < m
+            or not (np.isfinite(ref).all() and np.isfinite(edges).all())
+        ):
+            raise ValueError("the stored region map does not fit the grid")
+        return cls(codes, probe, _StoredProbes(ref, inside, counts, edges))
+
     def local(self, cell: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Region codes (n,) int8 of points xy (n, 2) in grid cells `cell`
         (sampler.locate) from the map and the probes: UNSURE only in the outermost ring
@@ -110,6 +153,41 @@ class RegionMap:
             return code
         p = int(self.probe[cell])
         return self.probes[p].region(x, y) if p >= 0 else regions.classify_one(x, y)
+
+
+class _StoredProbes(Sequence[regionprobe.Probe]):
+    """The probes of a stored map, each made a `Probe` when first asked for: a run
+    touches a few hundred of fig3's ~9,500, and making all of them costs ~0.1 s of
+    Python per field version, on the run's interpreter lock (fieldsvc/fieldset.py)."""
+
+    def __init__(
+        self, ref: np.ndarray, inside: np.ndarray, counts: np.ndarray, edges: np.ndarray
+    ) -> None:
+        self._ref, self._inside, self._counts, self._edges = ref, inside, counts, edges
+        self._start = np.concatenate([[0], np.cumsum(counts.sum(axis=1))]).astype(np.intp)
+        self._made: dict[int, regionprobe.Probe] = {}
+
+    def __len__(self) -> int:
+        return len(self._ref)
+
+    def __getitem__(self, k):  # type: ignore[override]  # an index or a slice, as a list's
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self._ref)))]
+        made = self._made.get(k)
+        if made is None:
+            if not 0 <= k < len(self._ref):
+                raise IndexError(f"probe {k}: the map has {len(self._ref)}")
+            at = int(self._start[k])
+            groups = []
+            for n in self._counts[k].tolist():
+                groups.append(tuple(tuple(e) for e in self._edges[at : at + n].tolist()))
+                at += n
+            rx, ry = self._ref[k].tolist()
+            made = regionprobe.Probe(
+                rx, ry, int(self._inside[k]), (groups[0], groups[1], groups[2])
+            )
+            self._made[k] = made
+        return made
 
 
 def _edges(g: shapely.Geometry) -> np.ndarray:

@@ -63,7 +63,15 @@ def _another_geometry(path: Path, other: Path) -> None:
     path.write_bytes(other.read_bytes())
 
 
-@pytest.mark.parametrize("damage", [_garbage, _truncated, _another_geometry])
+def _bad_probe_index(path: Path, other: Path) -> None:
+    with np.load(path) as npz:
+        arrays = {name: npz[name] for name in npz.files}
+    arrays["map_probe"][np.flatnonzero(arrays["map_probe"] >= 0)[0]] = len(arrays["probe_ref"])
+    key = arrays.pop("key")
+    cache.save(path, str(key), arrays)
+
+
+@pytest.mark.parametrize("damage", [_garbage, _truncated, _another_geometry, _bad_probe_index])
 def test_a_damaged_or_foreign_file_is_recomputed(tmp_path: Path, damage: object) -> None:
     good = Field.from_scenario(_small(), cache_dir=tmp_path)
     other = Field.from_scenario(small_scenario(radius=2.5), cache_dir=tmp_path)
@@ -123,3 +131,25 @@ def test_the_key_follows_the_geometry_only() -> None:
         assert cache.cache_key(load_scenario(path, {key: value})) != base, key
     # The same geometry under another name shares the field.
     assert cache.cache_key(load_scenario(SCENARIOS / "fig3_circle_obstacle.toml")) == base
+
+
+def test_the_region_map_comes_from_the_cache_as_it_was_built(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Building the map is the cost a run with mover versions paid per version: a hit
+    takes the stored one, the same codes, probes and edges as one built from scratch."""
+    from fluidswarm.fieldsvc.regionmap import RegionMap
+
+    Field.from_scenario(_small(), cache_dir=tmp_path)
+    built = RegionMap.build(
+        Field.from_scenario(_small(), use_cache=False)._regions,
+        Field.from_scenario(_small(), cache_dir=tmp_path).grid,
+    )
+    monkeypatch.setattr(RegionMap, "build", classmethod(lambda *a: pytest.fail("map built")))
+    stored = Field.from_scenario(_small(), cache_dir=tmp_path)
+    assert stored.info.source == "cache"
+    assert stored._map is not None
+    assert stored._map.codes.tobytes() == built.codes.tobytes()
+    assert stored._map.probe.tobytes() == built.probe.tobytes()
+    assert list(stored._map.probes) == built.probes and len(built.probes) > 0
+    _probe(stored)  # answers without building one
