@@ -1,4 +1,6 @@
-"""`fluidswarm fieldsvc`: a scenario's field served as the zenoh queryable fluidswarm/<run>/field.
+"""A scenario's field served as the zenoh queryable fluidswarm/<run>/field: `FieldService`
+answers, `serve` runs it (`fluidswarm fieldsvc`, its command line in
+orchestrator/commands/fieldsvc.py).
 
 Requests and replies are the msgpack maps of common/wire.py (docs/protocol.md). Every
 query gets exactly one reply: the field values, or `reply_err` with a UTF-8 message when
@@ -15,18 +17,15 @@ service uses no CPU (docs/benchmarks.md).
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import signal
-import sys
 import threading
 import time
 
 import zenoh
 
-from fluidswarm.common import fieldtile, wire, zenohconf
-from fluidswarm.common.scenario import load_scenario, parse_override
+from fluidswarm.common import fieldtile, wire
 from fluidswarm.fieldsvc.field import Field
 from fluidswarm.fieldsvc.fieldset import FieldSet
 
@@ -115,56 +114,10 @@ class FieldService:
         )
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="scenario TOML file")
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="join the zenoh router at ENDPOINT as a client (repeatable); the default is "
-        f"--connect {zenohconf.DEFAULT_ENDPOINT}, where `fluidswarm router` listens by default "
-        "(`fluidswarm run --engine processes` starts its own service on its own router)",
-    )
-    where.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="be a zenoh router listening on ENDPOINT (repeatable), so clients can reach "
-        "the service with no other router, e.g. tcp/127.0.0.1:7447",
-    )
-    parser.add_argument(
-        "--run",
-        metavar="NAME",
-        help="run name in the key fluidswarm/NAME/field (default: the scenario's name)",
-    )
-    parser.add_argument(
-        "--spin-us",
-        type=float,
-        default=DEFAULT_SPIN_US,
-        metavar="US",
-        help="after a query, poll this long for the next before sleeping; 0 never polls "
-        f"(default {DEFAULT_SPIN_US})",
-    )
-    parser.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, e.g. --set field.mesh_size=0.25 (repeatable)",
-    )
-
-
-def main(args: argparse.Namespace) -> int:
-    scn = load_scenario(args.scenario, dict(parse_override(s) for s in args.set))
-    key = wire.field_key(args.run or scn.name)
-    fields = FieldSet.from_scenario(scn, lambda line: print(f"fieldsvc: {line}", flush=True))
-    service = FieldService(fields, key)
-    if args.listen:
-        conf, where = zenohconf.router_config(args.listen), f"listening on {args.listen}"
-    else:
-        connect = args.connect or [zenohconf.DEFAULT_ENDPOINT]
-        conf, where = zenohconf.client_config(connect), f"client of {connect}"
+def serve(service: FieldService, conf: zenoh.Config, where: str, spin_s: float) -> int:
+    """Open a zenoh session with `conf` (`where` says which, for the log) and answer the
+    service's queries until SIGINT or SIGTERM: the exit status (1 if the worker that
+    answers them crashed)."""
     signals = (signal.SIGINT, signal.SIGTERM)
     previous = {s: signal.getsignal(s) for s in signals}
     stop = threading.Event()
@@ -183,14 +136,14 @@ def main(args: argparse.Namespace) -> int:
 
             def work() -> None:
                 try:
-                    service.drain(queryable.handler, args.spin_us * 1e-6)
+                    service.drain(queryable.handler, spin_s)
                     drained.append(True)
                 finally:
                     stop.set()  # a crashed worker must not leave a service that never answers
 
             worker = threading.Thread(target=work, name="fieldsvc-worker")
             worker.start()
-            print(f"fieldsvc: serving {key}", flush=True)
+            print(f"fieldsvc: serving {service.key}", flush=True)
             # The kernel may deliver a signal to any thread (zenoh's, numpy's): Python then
             # runs its handler only when the main thread next executes bytecode, so the
             # main thread must wake up now and then rather than block for good.
@@ -203,9 +156,3 @@ def main(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
     print(f"fieldsvc: {service.summary()}", flush=True)
     return 0 if drained else 1
-
-
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="fieldsvc", description=__doc__)
-    configure(parser)
-    sys.exit(main(parser.parse_args()))

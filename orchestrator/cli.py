@@ -1,9 +1,11 @@
 """The `fluidswarm` command: one subcommand per role or task.
 
-Subcommand modules are imported only when chosen, so `fluidswarm agent` never loads
-plotting or meshing code and `fluidswarm --help` stays fast. This module itself is the
-entry point of every robot process: it imports nothing heavy (no pydantic, shapely or
-scipy; tests/test_validate.py checks).
+Every subcommand's command line is a module of orchestrator/commands/ with
+`configure(parser)` and `main(args)`; the module is imported only when chosen, so
+`fluidswarm agent` never loads plotting or meshing code and `fluidswarm --help` stays
+fast. This module itself is the entry point of every robot process a container starts
+(`fluidswarm agent`): it imports nothing heavy (no pydantic, shapely or scipy;
+tests/test_validate.py and tests/test_robot_process.py check).
 """
 
 from __future__ import annotations
@@ -31,16 +33,19 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "check a scenario; print it resolved, with its derived quantities",
     ),
     "sweep": (
-        "fluidswarm.orchestrator.lab.sweep",
+        "fluidswarm.orchestrator.commands.sweep",
         "run a grid of runs over scenario keys and seeds, and report",
     ),
     "field": (
-        "fluidswarm.fieldsvc.command",
+        "fluidswarm.orchestrator.commands.field",
         "solve a scenario's field: plot it (paper Fig. 2) or sample it",
     ),
-    "fieldsvc": ("fluidswarm.fieldsvc.service", "serve a scenario's field as a zenoh queryable"),
+    "fieldsvc": (
+        "fluidswarm.orchestrator.commands.fieldsvc",
+        "serve a scenario's field as a zenoh queryable",
+    ),
     "router": (
-        "fluidswarm.orchestrator.emulation.router",
+        "fluidswarm.orchestrator.commands.router",
         "a standalone zenoh router (for deployments)",
     ),
     "deploy": (
@@ -56,13 +61,15 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "the swarm in a web browser: replay a record, or attach to a running emulation",
     ),
     "agent": (
-        "fluidswarm.agent.process",
+        "fluidswarm.orchestrator.commands.agent",
         "one robot process (run --engine processes starts them; or start them yourself)",
     ),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser of `fluidswarm ARGV...`: the options of the subcommand `argv` chooses
+    only (its module imported), the others named with their help."""
     parser = argparse.ArgumentParser(
         prog="fluidswarm",
         description=(
@@ -83,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
         "failed and where the traceback was written); also FLUIDSWARM_DEBUG=1",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    chosen = _chosen(sys.argv[1:])
+    chosen = _chosen(argv)
     for name, (module, helptext) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=helptext, description=helptext)
         if name == chosen:
@@ -109,10 +116,10 @@ def _chosen(argv: list[str]) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    if argv is not None:
-        sys.argv[1:] = argv
-    parser = build_parser()
-    args = parser.parse_args()
+    """`fluidswarm ARGV...` (the process's own arguments if None): the exit status."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv).parse_args(argv)
+    args._argv = argv  # the command line as given (a sweep records it in sweep.json)
     module = importlib.import_module(args._module)
     try:
         return int(module.main(args) or 0)

@@ -453,7 +453,7 @@ import sys
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.deploy import compose
 
-OVERRIDE, ARGV = sys.argv[1], sys.argv[2:]  # cli.main rewrites sys.argv
+OVERRIDE, ARGV = sys.argv[1], sys.argv[2:]
 
 
 class Tampered(compose.ComposeProject):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from field_helpers import SCENARIOS, ShippedField
 
-from fluidswarm.fieldsvc import command
+from fluidswarm.orchestrator.commands import field as command
 
 FIG2 = SCENARIOS / "fig2_field.toml"
 

@@ -27,7 +27,8 @@ from fluidswarm import fieldsvc
 from fluidswarm.common import geometry, wire, zenohconf
 from fluidswarm.common.scenario import load_scenario
 from fluidswarm.fieldsvc import Field
-from fluidswarm.fieldsvc.service import FieldService, configure
+from fluidswarm.fieldsvc.service import FieldService
+from fluidswarm.orchestrator.commands.fieldsvc import configure
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig2_field.toml"

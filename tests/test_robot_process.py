@@ -51,6 +51,48 @@ def test_the_robot_entry_point_loads_nothing_heavy() -> None:
     assert not loaded & {*HEAVY, "numpy"}, sorted(loaded & {*HEAVY, "numpy"})
 
 
+ROBOT_SIDE_OF_THE_CLI = {
+    "fluidswarm.orchestrator",
+    "fluidswarm.orchestrator.cli",
+    "fluidswarm.orchestrator.commands",
+    "fluidswarm.orchestrator.commands.agent",
+}
+"""All of the orchestrator a robot process loads: the command line and its agent command."""
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize(
+    "code",
+    [
+        "from fluidswarm.orchestrator import cli\n"
+        "try:\n"
+        "    cli.main(['agent', '--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n",
+        "import fluidswarm.orchestrator.commands.agent\n",
+    ],
+    ids=["agent --help", "import commands.agent"],
+)
+def test_the_agent_command_loads_only_robot_code(code: str) -> None:
+    """`fluidswarm agent --help`, and the agent command's module (orchestrator/commands/
+    agent.py), load the robot's code and the command line only: no numpy, no scenario
+    model, geometry, FEM or plotting, no engine, no field service."""
+    out = subprocess.run(
+        [sys.executable, "-c", f"import json, sys\n{code}print(json.dumps(sorted(sys.modules)))"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    modules = set(json.loads(out.stdout.strip().splitlines()[-1]))
+    loaded = {m.split(".")[0] for m in modules}
+    assert not loaded & {*HEAVY, "numpy"}, sorted(loaded & {*HEAVY, "numpy"})
+    ours = {m for m in modules if m.startswith("fluidswarm.")}
+    robot = {m for m in ours if m.split(".")[1] in ("agent", "common")}
+    assert ours - robot <= ROBOT_SIDE_OF_THE_CLI, sorted(ours - robot - ROBOT_SIDE_OF_THE_CLI)
+    assert "fluidswarm.orchestrator.commands.agent" in ours
+    assert "fluidswarm.agent.process" in robot  # the robot's own command line, handed on
+
+
 @pytest.mark.processes
 def test_a_robot_refuses_an_assignment_format_it_does_not_know(
     tmp_path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]

@@ -386,7 +386,7 @@ def test_a_failed_cell_is_reported_and_the_others_run(
         return real(*args)
 
     monkeypatch.setattr(executors, "fluidswarm_command", command)
-    monkeypatch.setattr(sys, "argv", ["fluidswarm"])  # cli.main rewrites sys.argv[1:]
+    monkeypatch.setattr(sys, "argv", ["fluidswarm"])  # as a console script would have it
     out = tmp_path / "fail"
     assert cli.main(sweep_args(out, "--seeds", "2")) == 1
     assert "run seed=2 failed (exit status 3)" in capsys.readouterr().err

@@ -255,7 +255,7 @@ def test_a_worker_of_another_version_is_refused(tmp_path: Path) -> None:
 def test_jobs_with_a_cluster_address_is_refused(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:
-    monkeypatch.setattr(sys, "argv", ["fluidswarm"])  # cli.main rewrites sys.argv[1:]
+    monkeypatch.setattr(sys, "argv", ["fluidswarm"])  # as a console script would have it
     argv = sweep_args(tmp_path / "sw", "--cluster", "tcp://127.0.0.1:1", "--jobs", "2")
     assert cli.main(argv) == 2
     assert "--jobs with --cluster tcp://127.0.0.1:1" in capsys.readouterr().err

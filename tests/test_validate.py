@@ -39,7 +39,7 @@ def fluidswarm(cwd: Path, *argv: str) -> subprocess.CompletedProcess:
 
 
 def main(monkeypatch: pytest.MonkeyPatch, *argv: str) -> int:
-    """cli.main in this process (it rewrites sys.argv, which is put back after)."""
+    """cli.main in this process (sys.argv as a console script would have it)."""
     monkeypatch.setattr(sys, "argv", ["fluidswarm"])
     return cli.main(list(argv))
 
@@ -255,6 +255,17 @@ def test_version(tmp_path: Path) -> None:
     done = fluidswarm(tmp_path, "--version")
     assert done.returncode == 0
     assert done.stdout == f"fluidswarm {version('fluidswarm')}\n"
+
+
+def test_the_command_line_is_parsed_from_its_argument_not_sys_argv(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """cli.main(argv) parses argv and leaves sys.argv as it was (build_parser takes the
+    arguments; nothing is written into sys.argv for it to read back)."""
+    monkeypatch.setattr(sys, "argv", ["fluidswarm", "render", "--not-an-option"])
+    assert cli.main(["validate", "fig3_circle_obstacle"]) == 0
+    assert sys.argv == ["fluidswarm", "render", "--not-an-option"]
+    assert "fig3_circle_obstacle" in capsys.readouterr().out
 
 
 HEAVY = ("pydantic", "shapely", "scipy")

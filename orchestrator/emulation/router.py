@@ -1,4 +1,5 @@
-"""`fluidswarm router`: a standalone zenoh router for deployments.
+"""A standalone zenoh router for deployments: `fluidswarm router` (its command line in
+orchestrator/commands/router.py) runs `serve`.
 
 `fluidswarm run --engine processes` opens its own router inside the orchestrator; this
 command is for when the router must live apart from it (a container of its own, one
@@ -18,9 +19,7 @@ router on this one (security.acl_rules).
 
 from __future__ import annotations
 
-import argparse
 import fcntl
-import os
 import signal
 import socket
 import struct
@@ -40,77 +39,29 @@ later)."""
 _SIOCGIFADDR = 0x8915
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"accept sessions on ENDPOINT (repeatable; default {zenohconf.DEFAULT_ENDPOINT}); "
-        "use tcp/0.0.0.0:7447 inside a container",
-    )
-    parser.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="also link to the router at ENDPOINT (repeatable): router-to-router, e.g. one "
-        "router per host",
-    )
-    parser.add_argument(
-        "--max-sessions",
-        type=int,
-        default=zenohconf.MAX_SESSIONS,
-        metavar="N",
-        help=f"client sessions accepted at once (default {zenohconf.MAX_SESSIONS})",
-    )
-    parser.add_argument(
-        "--users",
-        type=Path,
-        metavar="FILE",
-        help="require user/password authentication against FILE (lines user:password; "
-        "docker/make-credentials.sh writes one)",
-    )
-    parser.add_argument(
-        "--acl",
-        metavar="RUN",
-        help="enforce the per-role access control (orchestrator, fieldsvc, robot, viewer) on "
-        "the keys of run RUN; needs --users",
-    )
-
-
-def main(args: argparse.Namespace) -> int:
-    listen = args.listen or [zenohconf.DEFAULT_ENDPOINT]
-    if args.acl is not None and args.users is None:
-        print("router: --acl needs --users (the ACL matches user names)", file=sys.stderr)
-        return 2
-    if args.users is not None and not args.users.is_file():
-        print(f"router: users file {args.users} not found", file=sys.stderr)
-        return 2
-    link_user = link_password = None
-    if args.connect and args.users is not None:
-        try:
-            link_user, link_password = zenohconf.environ_credentials(os.environ)
-        except ValueError as err:
-            print(f"router: {err}", file=sys.stderr)
-            return 2
-        if not (link_user and link_password):
-            print(
-                f"router: --connect with --users needs {zenohconf.USER_ENV} and "
-                f"{zenohconf.PASSWORD_ENV} (the other router's `{security.ROUTER_USER}` user)",
-                file=sys.stderr,
-            )
-            return 2
+def serve(
+    listen: list[str],
+    *,
+    connect: list[str],
+    max_sessions: int,
+    users: Path | None,
+    acl_run: str | None,
+    link_user: str | None,
+    link_password: str | None,
+) -> int:
+    """Be the router until SIGINT or SIGTERM, saying what it does on stdout: the exit
+    status (2 if the access control cannot be set up)."""
     try:
-        links = tuple(interface_towards(e) for e in args.connect) if args.acl else ()
-        acl = None if args.acl is None else security.acl_rules(args.acl, links)
+        links = tuple(interface_towards(e) for e in connect) if acl_run else ()
+        acl = None if acl_run is None else security.acl_rules(acl_run, links)
     except (ValueError, OSError) as err:
         print(f"router: {err}", file=sys.stderr)
         return 2
     conf = zenohconf.router_config(
         listen,
-        max_sessions=args.max_sessions,
-        connect=args.connect,
-        users=args.users,
+        max_sessions=max_sessions,
+        connect=connect,
+        users=users,
         acl=acl,
         link_user=link_user,
         link_password=link_password,
@@ -120,12 +71,12 @@ def main(args: argparse.Namespace) -> int:
         signal.signal(s, lambda _signum, _frame: stop.set())
     with zenoh.open(conf) as session:
         print(f"router {session.info.zid()}: listening on {listen}", flush=True)
-        if args.connect:
+        if connect:
             via = f" (link interfaces {list(links)})" if acl else ""
-            print(f"router: linking to {args.connect}{via}", flush=True)
-        if args.users is not None:
-            what = f"access control for run {args.acl}" if acl else "no access control"
-            print(f"router: authentication on ({args.users}), {what}", flush=True)
+            print(f"router: linking to {connect}{via}", flush=True)
+        if users is not None:
+            what = f"access control for run {acl_run}" if acl else "no access control"
+            print(f"router: authentication on ({users}), {what}", flush=True)
         while not stop.wait(STATUS_EVERY_S):
             peers = len(list(session.info.peers_zid())) + len(list(session.info.routers_zid()))
             print(f"router: {peers} peer or router links", flush=True)
@@ -158,9 +109,3 @@ def interface_towards(endpoint: str) -> str:
             if address == local:
                 return name
     raise OSError(f"no local interface has the address {local} that reaches {endpoint}")
-
-
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="router", description=__doc__)
-    configure(parser)
-    sys.exit(main(parser.parse_args()))

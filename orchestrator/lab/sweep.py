@@ -1,4 +1,5 @@
-"""`fluidswarm sweep`: a grid of runs over scenario keys and seeds (docs/sweeps.md).
+"""A grid of runs over scenario keys and seeds: `fluidswarm sweep` (docs/sweeps.md; its
+command line in orchestrator/commands/sweep.py) runs `run`.
 
     fluidswarm sweep scenarios/fig3_circle_obstacle.toml \\
         --set network.loss=0,0.1,0.2,0.4 --set network.latency=0,2,5 --seeds 5 --out runs/sw
@@ -37,7 +38,6 @@ from typing import Any
 
 from tqdm import tqdm
 
-from fluidswarm.common.errors import ClusterError
 from fluidswarm.common.scenario import (
     Scenario,
     ScenarioError,
@@ -46,8 +46,7 @@ from fluidswarm.common.scenario import (
     parse_override,
 )
 from fluidswarm.orchestrator import loading
-from fluidswarm.orchestrator.commands.options import SCENARIO_HELP, add_allow_unstable
-from fluidswarm.orchestrator.engines import ENGINES, EngineSpec
+from fluidswarm.orchestrator.engines import EngineSpec
 from fluidswarm.orchestrator.lab.executors import (
     LOCAL_CLUSTER,
     Executor,
@@ -314,58 +313,7 @@ def open_executor(
     return dask_cluster.opened(cluster, jobs, shared)
 
 
-# ---------------------------------------------------------------------------- command
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "scenario", type=Path, nargs="?", help=f"{SCENARIO_HELP} (not with --report-only)"
-    )
-    parser.add_argument("--out", type=Path, required=True, help="sweep directory")
-    parser.add_argument(
-        "--set",
-        dest="axes",
-        action="append",
-        default=[],
-        metavar="KEY=V1,V2,...",
-        help="a swept scenario key (TOML values, split on top-level commas); "
-        "one value is a fixed override (repeatable)",
-    )
-    parser.add_argument(
-        "--seeds", type=int, default=1, metavar="N", help="seeds per grid point (1)"
-    )
-    parser.add_argument(
-        "--seed-base",
-        type=int,
-        metavar="S",
-        help="first seed; seeds are S .. S+N-1 (default: the scenario's seed)",
-    )
-    parser.add_argument(
-        "--engine", choices=ENGINES, default="inproc", help="how each run's robots run (inproc)"
-    )
-    parser.add_argument(
-        "--jobs",
-        type=int,
-        metavar="N",
-        help="runs at once (default: the number of CPUs with --engine inproc, 1 with "
-        "--engine processes, whose every run already starts a process per robot)",
-    )
-    parser.add_argument(
-        "--cluster",
-        metavar="ADDRESS",
-        help="run on the Dask cluster whose scheduler is at ADDRESS (tcp://HOST:8786; the "
-        "sweep directory and the scenario on a file system its workers share), or "
-        "'local' for a local one of --jobs workers (docs/sweeps.md)",
-    )
-    parser.add_argument(
-        "--record-every", type=int, default=10, metavar="N", help="keep every N-th tick (10)"
-    )
-    parser.add_argument(
-        "--report-only",
-        action="store_true",
-        help="only rewrite summary.csv and report.md from the cells in --out",
-    )
-    add_allow_unstable(parser)
+# -------------------------------------------------------------------------- the sweep
 
 
 def build_report(out: Path) -> dict[str, Path]:
@@ -378,29 +326,12 @@ def build_report(out: Path) -> dict[str, Path]:
     return report.build(out)
 
 
-def main(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, jobs: int) -> int:
+    """The sweep `args` describe (`fluidswarm sweep`, its options checked), `jobs` runs at
+    once: the grid loaded and checked before any run, sweep.json, the cells not yet
+    complete run, the report written; the exit status (1 if a run failed, 130 if
+    interrupted)."""
     out: Path = args.out
-    if args.report_only:
-        if not (out / SWEEP_JSON).is_file():
-            raise ScenarioError(f"{out}: no {SWEEP_JSON} (not a sweep directory)")
-        paths = build_report(out)
-        print(report_note(paths))
-        return 0
-    if args.scenario is None:
-        raise ScenarioError("a scenario file is required (or --report-only)")
-    if args.seeds < 1:
-        raise ScenarioError(f"--seeds must be >= 1, got {args.seeds}")
-    if args.record_every < 1:
-        raise ScenarioError(f"--record-every must be >= 1, got {args.record_every}")
-    if args.cluster not in (None, LOCAL_CLUSTER) and args.jobs is not None:
-        raise ClusterError(
-            f"--jobs with --cluster {args.cluster}: the cluster's workers decide how many "
-            "runs go at once (--jobs sizes --cluster local only)"
-        )
-    jobs = args.jobs if args.jobs is not None else default_jobs(args.engine)
-    if jobs < 1:
-        raise ScenarioError(f"--jobs must be >= 1, got {jobs}")
-
     scenario = find_scenario(args.scenario).resolve()  # a shipped one by name, too
     axes = parse_axes(args.axes)
     check = not args.allow_unstable
@@ -506,8 +437,9 @@ def sweep_description(
             "raw": list(a.raw),
         } | ({"unit": units[a.key]} if a.key in units else {})
 
+    given = getattr(args, "_argv", sys.argv[1:])  # as cli.main got them, else this process's
     return {
-        "command": shlex.join(["fluidswarm", *sys.argv[1:]]),
+        "command": shlex.join(["fluidswarm", *given]),
         "scenario": str(args.scenario),
         "scenario_name": scenario_name,
         "engine": args.engine,
