@@ -34,8 +34,8 @@ from fluidswarm.common.errors import ControllerError
 from fluidswarm.common.robotconfig import RobotConfig
 
 PROFILE = profile.from_env()
-"""Per-part CPU of the lock-step loop (agent/profile.py): None unless FLUIDSWARM_PROFILE
-is set. Its call sites below are marked `# profile`."""
+"""Per-part CPU of the lock-step loop (agent/profile.py): profile.OFF, whose calls do
+nothing, unless FLUIDSWARM_PROFILE is set."""
 
 
 class LockstepRobot:
@@ -120,13 +120,11 @@ class LockstepRobot:
             del self._buffer[old]
         self.tick = state.tick
         heard = self.radio.inbox(state.tick)
-        if PROFILE is not None:  # profile
-            PROFILE.lap("radio")
+        PROFILE.lap("radio")
         out = self.runtime.step(
             state.tick, state.tick * self.dt, state.x, state.v, heard, state.bodies, direction
         )
-        if PROFILE is not None:  # profile
-            PROFILE.lap("controller")
+        PROFILE.lap("controller")
         return out
 
 
@@ -165,20 +163,16 @@ def serve_lockstep(
 
     transport.subscribe_around(*a.x0)
     transport.send_control(control(messages.READY_TICK, (0.0, 0.0), telemetry, False))
-    if PROFILE is not None:  # profile
-        PROFILE.start()
+    PROFILE.start()
     while True:
         state = transport.next_state()
-        if PROFILE is not None:  # profile
-            PROFILE.lap("state")
+        PROFILE.lap("state")
         if isinstance(state, messages.Stop):
-            if PROFILE is not None:  # profile
-                PROFILE.write(slot=a.slot, pid=pid)
+            PROFILE.write(slot=a.slot, pid=pid)
             return state.reason, robot, field
         for b in transport.drain_beacons():
             robot.buffer(b)
-        if PROFILE is not None:  # profile
-            PROFILE.lap("beacons")
+        PROFILE.lap("beacons")
         try:
             if transport.switches:  # sent before this state: in force from its tick
                 robot.programs.take(transport.take_switches(), robot.runtime)
@@ -189,8 +183,7 @@ def serve_lockstep(
             direction = field.direction(*state.x, state.field_version)
         else:
             direction = None
-        if PROFILE is not None:  # profile
-            PROFILE.lap("field")
+        PROFILE.lap("field")
         try:
             u, beacon, telemetry = robot.step(state, direction)
         except ControllerError as err:
@@ -200,14 +193,12 @@ def serve_lockstep(
         # before this control, on the same FIFO link (docs/architecture.md).
         for b in transport.subscribe_around(*state.true_x):
             robot.buffer(b)
-        if PROFILE is not None:  # profile
-            PROFILE.lap("other")
+        PROFILE.lap("other")
         if beacon is not None:
             transport.publish_beacon(state.tick, beacon, state.true_x)
         transport.send_control(control(state.tick, u, telemetry, beacon is not None))
-        if PROFILE is not None:  # profile
-            PROFILE.lap("publish")
-            PROFILE.tick()
+        PROFILE.lap("publish")
+        PROFILE.tick()
 
 
 def failure(tick: int, slot: int, err: ControllerError, secret: bytes) -> bytes:

@@ -1,12 +1,13 @@
 """Where a robot's lock-step tick goes: CPU time of its Python thread per part, on request.
 
 Off unless the environment variable FLUIDSWARM_PROFILE is set when the robot process
-starts. Off, `from_env()` gives None and every call site is one `is not None` test: no
-clock is read. On, each call site `lap(part)` charges the time since the previous lap to
-`part`: CPU time of the calling thread (`time.thread_time_ns`, so the zenoh runtime's own
-threads are not in it) and wall time (`time.perf_counter_ns`; a part that waits, the
-state's arrival or the field's round trip, shows it there). The parts partition the loop:
-their sum is the loop's whole time on that thread.
+starts. Off, `from_env()` gives `OFF`, a `NullProfile` whose calls do nothing: no clock is
+read, nothing is written, and the loop calls it as it would a `Profile`, with no test of
+its own. On, it gives a `Profile`, and each call site `lap(part)` charges the time since
+the previous lap to `part`: CPU time of the calling thread (`time.thread_time_ns`, so
+the zenoh runtime's own threads are not in it) and wall time (`time.perf_counter_ns`; a
+part that waits, the state's arrival or the field's round trip, shows it there). The
+parts partition the loop: their sum is the loop's whole time on that thread.
 
 At stop the robot writes one JSON line (`Profile.report`): to its stderr (its log in the
 run's processes/ folder) when the variable is "1" or "stderr", else appended to the file
@@ -21,7 +22,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Protocol
 
 ENV = "FLUIDSWARM_PROFILE"
 PARTS = ("state", "beacons", "radio", "controller", "field", "publish", "other")
@@ -31,6 +32,15 @@ query (a round trip); publish: encode and publish the beacon and the control; ot
 rest of the loop (beacon-cell subscriptions, bookkeeping)."""
 
 Clock = Callable[[], int]
+
+
+class Profiler(Protocol):
+    """What the robot's loop calls: a `Profile`, or `OFF` (a `NullProfile`)."""
+
+    def start(self) -> None: ...
+    def lap(self, part: str) -> None: ...
+    def tick(self) -> None: ...
+    def write(self, **extra: Any) -> None: ...
 
 
 class Profile:
@@ -89,8 +99,28 @@ class Profile:
             os.close(fd)
 
 
-def from_env(environ: Mapping[str, str] = os.environ, **clocks: Clock) -> Profile | None:
-    """A Profile writing to ENV's value if ENV is set (non-empty) in `environ`, else None
-    (nothing is created and no clock is read)."""
+class NullProfile:
+    """Profiling off: every call does nothing (no clock read, nothing written)."""
+
+    def start(self) -> None:
+        pass
+
+    def lap(self, part: str) -> None:
+        pass
+
+    def tick(self) -> None:
+        pass
+
+    def write(self, **extra: Any) -> None:
+        pass
+
+
+OFF = NullProfile()
+"""The profiler of a robot that was not asked to profile."""
+
+
+def from_env(environ: Mapping[str, str] = os.environ, **clocks: Clock) -> Profiler:
+    """A Profile writing to ENV's value if ENV is set (non-empty) in `environ`, else OFF
+    (no Profile is created and no clock is read)."""
     value = environ.get(ENV, "")
-    return Profile(value, **clocks) if value else None
+    return Profile(value, **clocks) if value else OFF

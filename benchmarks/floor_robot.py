@@ -94,41 +94,34 @@ def robot(args: argparse.Namespace) -> int:
         send_control(READY)
         beacons = 0
         prof = profile.from_env()  # the real robot's parts (radio, controller: 0)
-        if prof is not None:
-            prof.start()
+        prof.start()
         while True:
             m = messages.decode_state(states.handler.recv().payload.to_bytes())
-            if prof is not None:
-                prof.lap("state")
+            prof.lap("state")
             if isinstance(m, messages.Stop):
                 break
             for sub in subs.values():
                 while (sample := sub.handler.try_recv()) is not None:
                     sample.payload.to_bytes()
                     beacons += 1
-            if prof is not None:
-                prof.lap("beacons")
+            prof.lap("beacons")
             if field is not None:
                 request = wire.encode_point_request(*m.x)  # as the robot's point query
                 for reply in session.get(field, payload=request, timeout=FIELD_TIMEOUT_S):
                     if reply.ok is not None:
                         reply.ok.payload.to_bytes()
-                if prof is not None:
-                    prof.lap("field")
+                prof.lap("field")
             subscribe_around(*m.true_x)
-            if prof is not None:
-                prof.lap("other")
+            prof.lap("other")
             cell = cells.cell_of(*m.true_x, args.cell_size)
             sender = beacons.get(cell)
             if sender is None:
                 sender = beacons[cell] = Sender(session, wire.beacon_key(args.run, *cell), PUT)
             sender.put(messages.encode_beacon(m.tick, slot, (0.0,) * 6, m.true_x))
             send_control(m.tick)
-            if prof is not None:
-                prof.lap("publish")
-                prof.tick()
-        if prof is not None:
-            prof.write(slot=slot, pid=os.getpid())
+            prof.lap("publish")
+            prof.tick()
+        prof.write(slot=slot, pid=os.getpid())
     cpu = os.times()
     print(f"floor robot {slot}: {beacons} beacons; cpu {cpu.user + cpu.system:.2f} s", flush=True)
     return 0

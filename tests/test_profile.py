@@ -1,4 +1,5 @@
-"""agent/profile.py: off, nothing exists and no clock is read; on, laps partition the time."""
+"""agent/profile.py: off, a null profile reads no clock and writes nothing; on, laps
+partition the time."""
 
 from __future__ import annotations
 
@@ -25,16 +26,32 @@ def _clock(*readings: int) -> Callable[[], int]:
     return lambda: next(it)
 
 
-def test_off_without_the_variable_and_reads_no_clock() -> None:
+def test_off_without_the_variable_and_reads_no_clock(capsys: pytest.CaptureFixture[str]) -> None:
     for env in ({}, {profile.ENV: ""}, {"OTHER": "1"}):
-        assert profile.from_env(env, cpu_clock=_never, wall_clock=_never) is None
+        off = profile.from_env(env, cpu_clock=_never, wall_clock=_never)
+        assert off is profile.OFF
+        off.start()  # what the robot's loop calls, as on a Profile: nothing happens
+        off.lap("state")
+        off.tick()
+        off.write(slot=0)
+    assert capsys.readouterr() == ("", "")
+
+
+def test_the_null_profile_offers_what_the_loop_calls() -> None:
+    """Profile and NullProfile both are a Profiler: the same methods, the same signatures."""
+    import inspect
+
+    for name in ("start", "lap", "tick", "write"):
+        want = inspect.signature(getattr(profile.Profiler, name))
+        assert inspect.signature(getattr(profile.Profile, name)) == want, name
+        assert inspect.signature(getattr(profile.NullProfile, name)) == want, name
 
 
 @pytest.mark.processes
 def test_the_robot_loop_is_off_unless_asked() -> None:
     # In a fresh interpreter without the variable, whatever this one's environment holds.
     env = {k: v for k, v in os.environ.items() if k != profile.ENV}
-    code = "from fluidswarm.agent import lockstep; print(lockstep.PROFILE is None)"
+    code = "from fluidswarm.agent import lockstep, profile; print(lockstep.PROFILE is profile.OFF)"
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     )
@@ -46,7 +63,7 @@ def test_laps_charge_each_part_and_sum_to_the_loop() -> None:
     cpu = _clock(0, 100, 130, 180, 200, 1200, 1210)
     wall = _clock(0, 1000, 1500, 1600, 1700, 9700, 9750)
     p = profile.from_env({profile.ENV: "stderr"}, cpu_clock=cpu, wall_clock=wall)
-    assert p is not None
+    assert isinstance(p, profile.Profile)
     p.start()  # 100 / 1000: what came before is not charged
     for part in ("state", "beacons", "field"):
         p.lap(part)
@@ -87,7 +104,7 @@ def test_reports_go_to_stderr_or_are_appended_to_a_file(
     target = tmp_path / "profile.jsonl"
     for slot in (1, 2):
         p = profile.from_env({profile.ENV: str(target)}, cpu_clock=ticking, wall_clock=ticking)
-        assert p is not None
+        assert isinstance(p, profile.Profile)
         p.write(slot=slot)
     rows = [json.loads(s) for s in target.read_text().splitlines()]
     assert [r["slot"] for r in rows] == [1, 2]
