@@ -6,7 +6,8 @@
   fault kinds) is in a table, with its allowed string values;
 - docs/metrics.md documents exactly the keys a run writes to metrics.json: the general
   ones in "The metrics", each shipped controller's own in "The NAME controller's
-  metrics" (a short in-process run of each makes one);
+  metrics" (a short in-process run of each makes one); the general ones are exactly
+  the metric registry's (orchestrator/lab/metrics.py METRICS);
 - no file of the repository points outside it (the design notes the project started
   from are not part of it);
 - the repository paths, `fluidswarm` subcommands and Python imports the docs name exist.
@@ -355,6 +356,34 @@ def test_every_documented_metric_is_written(metrics, controller: str) -> None:
     documented = metric_keys(text) | metric_keys(text, f"The {controller} controller's metrics")
     absent = sorted(documented - set(metrics[controller]))
     assert not absent, f"docs/metrics.md documents metrics a run does not write: {absent}"
+
+
+GENERAL_SECTIONS = ("The metrics", "Real-time runs only")
+"""The sections of docs/metrics.md that document the general metrics of every run."""
+
+
+def test_the_metric_registry_is_what_the_docs_document() -> None:
+    """Every metric of lab/metrics.py METRICS has its row in docs/metrics.md, and every
+    general metric documented there is declared once in METRICS."""
+    from fluidswarm.orchestrator.lab.metrics import METRICS
+
+    text = (DOCS / "metrics.md").read_text()
+    documented = set().union(*(metric_keys(text, s) for s in GENERAL_SECTIONS))
+    declared = [m.key for m in METRICS]
+    assert len(declared) == len(set(declared)), "a metric declared twice in METRICS"
+    assert sorted(set(declared) - documented) == [], "declared, not in docs/metrics.md"
+    assert sorted(documented - set(declared)) == [], "in docs/metrics.md, not in METRICS"
+
+
+@pytest.mark.parametrize("controller", list(SHIPPED_RUNS))
+def test_every_general_metric_written_is_declared(metrics, controller: str) -> None:
+    """What a run writes beside its controller's own metrics (and the adversaries'
+    measures) is the registry's."""
+    from fluidswarm.orchestrator.lab.metrics import BY_KEY
+
+    text = (DOCS / "metrics.md").read_text()
+    own = metric_keys(text, f"The {controller} controller's metrics") | {"honest", "adversaries"}
+    assert sorted(set(metrics[controller]) - own - set(BY_KEY)) == []
 
 
 # --- (c) nothing outside the repository -------------------------------------------------

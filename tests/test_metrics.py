@@ -414,3 +414,42 @@ def test_trapped_counts_the_robots_something_solid_holds_off_a_band_with_room() 
         assert sph_metrics.trapped(scn, final, in_final, end) == expected
     crowd = np.vstack([x, x[:14], [held]])  # 95 in band: full (capacity 56.5 / 0.6 = 94.2)
     assert sph_metrics.trapped(scn, crowd, np.r_[np.ones(95, bool), False], end) == 0
+
+
+# ------------------------------------------------------------------ the metric registry
+
+
+def test_metrics_json_follows_the_registry_then_the_engines_events(circle) -> None:
+    """The run metrics and the block over the robots in METRICS order, the controller's
+    own after that block; events the registry computes keep their place, the engine's
+    own come last."""
+    t, x, v = frames(start_positions(circle), start_positions(circle) + 0.1)
+    m = metrics_of(circle, t, x, v, {"min_clearance": 0.5, "min_pair_distance": 0.4})
+    general = [k for k in m if k in M.BY_KEY]
+    computed = [d.key for d in M.METRICS if d.over != M.ENGINE and d.key != "min_pair_distance"]
+    assert general == [*computed, "min_clearance", "min_pair_distance"]  # the engine's: last
+    own = list(m)[list(m).index("telemetry") + 1 : list(m).index("beacons_heard_per_step")]
+    assert own and all(k not in M.BY_KEY for k in own)  # the sph controller's, in the block
+
+
+def test_a_metric_is_one_declaration(circle, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A new entry in METRICS is computed, in its place, and printed."""
+    from fluidswarm.orchestrator.commands.run import summary_text
+
+    extra = M.Metric("spread", lambda f: float(np.ptp(f.alive.x[-1, :, 0])), "m", "how wide",
+                     over=M.ROBOTS, summary=99)  # fmt: skip
+    monkeypatch.setattr(M, "METRICS", (*M.METRICS, extra))
+    x0 = start_positions(circle)
+    t, x, v = frames(x0, x0)
+    m = metrics_of(circle, t, x, v, {})
+    assert m["spread"] == pytest.approx(np.ptp(x0[:, 0]))
+    assert list(m).index("spread") < list(m).index("in_band_fraction")  # in the block
+    assert M.summary_rows()[-1] == ("spread", "m", "how wide")
+    assert "  spread" in summary_text(circle, (), m, Path("out")).splitlines()[-2]
+
+
+def test_each_place_in_a_listing_is_declared_once() -> None:
+    for where in ("summary", "plotted"):
+        places = [getattr(m, where) for m in M.METRICS if getattr(m, where) is not None]
+        assert len(places) == len(set(places)), f"two metrics at one {where} place"
+    assert all((m.value is None) == (m.over == M.ENGINE) for m in M.METRICS)

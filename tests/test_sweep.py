@@ -435,10 +435,11 @@ def test_the_report_plots_the_controllers_headline_then_general_metrics() -> Non
     other = {"name": "b", "headline": [["y", "", ""], ["x", "s", "another x"]]}
     runs = [run(x=1.5, n=2, y=None, polarisation=None, final_components=1)]
     assert report.plotted(runs, [layout.controller_entry(Probe), other]) == [
-        report.Metric("x", "m", "the x"),  # the first controller's entry for x
-        report.Metric("n", "", ""),  # a bare key
-        report.Metric("y", "", ""),  # a headline metric null in every run stays
-        report.Metric("final_components", "", "radio-range groups at the end"),
+        report.Plotted("x", "m", "the x"),  # the first controller's entry for x
+        report.Plotted("n", "", ""),  # a bare key
+        report.Plotted("y", "", ""),  # a headline metric null in every run stays
+        # a general metric as the registry declares it (lab/metrics.py METRICS)
+        report.Plotted("final_components", "", "radio-range components at the end", True),
     ]  # polarisation, null in every run, and the general metrics the runs lack are left out
     assert report._is_count(runs, "n") and not report._is_count(runs, "x")
 
@@ -489,6 +490,6 @@ def test_a_sweep_over_a_controller_parameter(tmp_path: Path) -> None:
     ]
     assert "## Runs that did not converge" not in text  # the band metrics' table
     metrics = report.plotted(load_runs(out, desc), report.controllers(out, desc, []))
-    assert metrics[3] == report.Metric(
+    assert metrics[3] == report.Plotted(
         "decay_predicted", "/step", "max(|1 - eps l2|, |1 - eps ln|) of the start graph"
     )  # what titles its panel

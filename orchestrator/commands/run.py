@@ -29,26 +29,13 @@ from fluidswarm.orchestrator.commands.options import (
     resolve_warned,
 )
 from fluidswarm.orchestrator.engines import EngineSpec, add_engine_options, spec_from_args
+from fluidswarm.orchestrator.lab.metrics import summary_rows
 from fluidswarm.orchestrator.loading import controller_of
 from fluidswarm.orchestrator.sim.engine import Engine, FrameSink
 from fluidswarm.orchestrator.view.address import add_view_options
 
 if TYPE_CHECKING:
     from fluidswarm.fieldsvc.field import Field
-
-SUMMARY_KEYS = (
-    ("final_components", "", "radio-range components at the end"),
-    ("max_components", "", "most components at any frame"),
-    ("min_clearance", "m", "closest two robots, or a robot and a wall, came (surfaces)"),
-    ("obstacle_penetrations", "", "robot-frames inside an obstacle"),
-    ("domain_exits", "", "robot-frames outside the walls"),
-    ("final_mean_speed", "m/s", "mean speed at the end"),
-    ("polarisation", "", "alignment of the headings at the end, 0 to 1"),
-    ("beacons_heard_per_step", "", "beacons a robot's controller got per control step"),
-    ("ticks_per_second", "ticks/s", "how fast the run went"),
-)
-"""What `fluidswarm run` prints of every run after the controller's headline metrics:
-key, unit, meaning (docs/metrics.md)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -136,7 +123,8 @@ def summary_text(scn: Scenario, headline: tuple, metrics: dict[str, Any], out: P
         f"{scn.name}: {metrics['n_robots']} robots, controller {metrics['controller']}, "
         f"{metrics['duration']:g} s -> {out}"
     ]
-    rows = [(h, "", "") if isinstance(h, str) else h for h in headline] + list(SUMMARY_KEYS)
+    # The general rows are the metric registry's (`summary` in lab/metrics.py METRICS).
+    rows = [(h, "", "") if isinstance(h, str) else h for h in headline] + list(summary_rows())
     for key, unit, meaning in rows:
         value = metrics.get(key)
         shown = f"{value:.4g}" if isinstance(value, float) else str(value)

@@ -2,18 +2,25 @@
 controller's own (docs/metrics.md).
 
 Each metric is defined in docs/metrics.md (definition, unit, how it is computed); this
-module is the computation. Lengths are metres, times seconds, everything in the world
-frame of the scenario. A trajectory is `t` (T,) and `x`, `v` (T, N, 2): frame 0 is the
-start, frame T-1 the end ("final" metrics are taken there). The controller's metrics
-come from its class's `metrics(run)` (the paper's band metrics are the `sph`
-controller's: agent/controllers/sph_metrics.py), merged in beside these.
+module is the computation, and METRICS the registry every consumer reads: what
+metrics.json holds and in which order, the terminal summary of `fluidswarm run` and
+`deploy`, the sweep's figures, table of means and timing.csv, the docs test.
+
+Lengths are metres, times seconds, everything in the world frame of the scenario. A
+trajectory is `t` (T,) and `x`, `v` (T, N, 2): frame 0 is the start, frame T-1 the end
+("final" metrics are taken there). The controller's metrics come from its class's
+`metrics(run)` (the paper's band metrics are the `sph` controller's:
+agent/controllers/sph_metrics.py), merged in beside these; its `headline` says which of
+them the terminal summary and the sweep's figures show first.
 """
 
 from __future__ import annotations
 
 import math
 import traceback
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -140,11 +147,174 @@ def group_records(scn: Any) -> list[dict[str, Any]]:
     ]
 
 
+class Frames:
+    """What the metrics are computed from: the run (all its robots; `run.alive` says
+    which are measured), the controller class (None: no controller's metrics) and the
+    robot control steps the engine counted. The series several metrics share are
+    computed once, on first use, over the robots alive at the end."""
+
+    def __init__(
+        self, run: RunResult, cls: type[Controller] | None = None, robot_steps: int | None = None
+    ) -> None:
+        self.run = run
+        self.cls = cls
+        self.robot_steps = robot_steps
+        self.scenario = run.scenario
+
+    @cached_property
+    def alive(self) -> RunResult:
+        """The run over the robots alive at the end."""
+        return self.run.survivors()
+
+    @cached_property
+    def components(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per frame: components of the radio-range graph, robots outside the largest."""
+        return component_series(self.alive.x, self.scenario.control.comm_range)
+
+    @cached_property
+    def final_speed(self) -> np.ndarray:
+        """m/s, per robot at the end."""
+        va = self.alive.v
+        return np.hypot(va[-1, :, 0], va[-1, :, 1])
+
+    @cached_property
+    def polarisation(self) -> np.ndarray:
+        """Per frame (NaN where no robot moves)."""
+        return polarisation(self.alive.v)
+
+    @cached_property
+    def split(self) -> int | None:
+        return split_frame(self.components[1])
+
+    @cached_property
+    def regroup(self) -> int | None:
+        return regroup_frame(self.components[0])
+
+
+RUN, ROBOTS, ENGINE = "run", "robots", "engine"
+"""What a metric is over. RUN: the whole run. ROBOTS: the robots alive at the end (and
+again over the honest ones and the adversaries, "Runs with adversaries"); the
+controller's own metrics follow these. ENGINE: counted by the engine on every tick and
+passed in its events, not computed from the frames."""
+
+
+@dataclass(frozen=True)
+class Metric:
+    """A general metric, declared once: its key in metrics.json, how it is computed,
+    its unit and title as printed and plotted, and where it appears. Its definition is
+    its row in docs/metrics.md."""
+
+    key: str
+    value: Callable[[Frames], Any] | None
+    """The computation; None for an ENGINE metric."""
+    unit: str = ""
+    """As printed after the value ("" for counts and ratios)."""
+    title: str = ""
+    """What it means, in a few words: the terminal summary's and the figures' text."""
+    over: str = RUN
+    summary: int | None = None
+    """Its place in the terminal summary of `fluidswarm run` and `deploy`, after the
+    controller's headline (ascending); None: not shown."""
+    plotted: int | None = None
+    """Its place among the general metrics of a sweep's figures and table of means,
+    after the controllers' headline (ascending); None: not plotted."""
+    count: bool = False
+    """A whole number (a sweep's figures give it an integer axis)."""
+    wall_clock: bool = False
+    """Differs between equal runs: in a sweep's timing.csv instead of summary.csv."""
+    costly: bool = False
+    """Estimated from the frames only when the engine's events do not have it."""
+
+
+def _final(series: np.ndarray) -> float | None:
+    return None if np.isnan(series[-1]) else float(series[-1])
+
+
+def _time(f: Frames, frame: int | None) -> float | None:
+    return None if frame is None else float(f.run.t[frame])
+
+
+# metrics.json has the RUN metrics in this order, the ROBOTS block (with the
+# controller's own after it) where its first metric is, then the engine's events.
+METRICS: tuple[Metric, ...] = (
+    Metric("controller", lambda f: f.cls.name if f.cls is not None else None,
+           title="the controller the robots ran"),
+    Metric("groups", lambda f: group_records(f.scenario),
+           title="who ran which controller"),
+    Metric("n_robots", lambda f: f.run.n, title="robots in the run, dead ones included",
+           count=True),
+    Metric("frames", lambda f: len(f.run.t), title="recorded frames", count=True),
+    Metric("duration", lambda f: float(f.run.t[-1]), "s", "time of the last frame"),
+    Metric("n_alive", lambda f: f.alive.x.shape[1], title="robots alive at the end",
+           over=ROBOTS, count=True),
+    Metric("final_mean_speed", lambda f: float(f.final_speed.mean()), "m/s",
+           "mean speed at the end", over=ROBOTS, summary=6),
+    Metric("final_max_speed", lambda f: float(f.final_speed.max()), "m/s",
+           "largest speed at the end", over=ROBOTS),
+    Metric("polarisation", lambda f: _final(f.polarisation), "",
+           "alignment of the headings at the end, 0 to 1", over=ROBOTS, summary=7, plotted=3),
+    Metric("mean_polarisation",
+           lambda f: None if np.isnan(f.polarisation).all() else float(np.nanmean(f.polarisation)),
+           "", "mean alignment of the headings over the frames", over=ROBOTS),
+    Metric("max_components", lambda f: int(f.components[0].max()), "",
+           "most components at any frame", over=ROBOTS, summary=2, count=True),
+    Metric("final_components", lambda f: int(f.components[0][-1]), "",
+           "radio-range components at the end", over=ROBOTS, summary=1, plotted=2, count=True),
+    Metric("split_frame", lambda f: f.split, title="frame of the widest split", over=ROBOTS,
+           count=True),
+    Metric("split_time", lambda f: _time(f, f.split), "s", "time of the widest split",
+           over=ROBOTS),
+    Metric("regroup_time", lambda f: _time(f, f.regroup), "s",
+           "time from which the group stays one", over=ROBOTS),
+    Metric("obstacle_penetrations", lambda f: obstacle_penetrations(f.scenario, f.alive.x), "",
+           "robot-frames inside an obstacle", over=ROBOTS, summary=4, count=True),
+    Metric("domain_exits", lambda f: domain_exits(f.scenario, f.alive.x), "",
+           "robot-frames outside the walls", over=ROBOTS, summary=5, count=True),
+    Metric("nonfinite_positions", lambda f: int((~np.isfinite(f.alive.x).all(axis=2)).sum()),
+           "", "robot-frames with a non-finite position", over=ROBOTS, count=True),
+    Metric("telemetry", lambda f: telemetry_summary(f.alive.telemetry),
+           title="the controller's telemetry summarised", over=ROBOTS),
+    Metric("min_pair_distance", lambda f: min_pair_distance(f.alive.x), "m",
+           "closest two robots, whole run", over=ROBOTS, plotted=1, costly=True),
+    Metric("beacons_heard_per_step",
+           lambda f: beacons_heard_per_step(f.run.ledger, f.robot_steps), "",
+           "beacons a robot's controller got per control step", summary=8, plotted=4),
+    Metric("ticks", lambda f: round(float(f.run.t[-1] - f.run.t[0]) / f.scenario.time.dt),
+           title="simulated ticks", count=True),
+    Metric("wall_seconds", lambda f: None, "s", "wall time of the run", wall_clock=True),
+    Metric("ticks_per_second", lambda f: None, "ticks/s", "how fast the run went", summary=9,
+           wall_clock=True),
+    Metric("close_pair_ticks", None, title="pair-ticks closer than 0.2 h", over=ENGINE,
+           count=True),
+    Metric("min_dead_distance", None, "m", "closest a live robot came to a dead one",
+           over=ENGINE),
+    Metric("contacts", None, title="contacts that began", over=ENGINE),
+    Metric("penetrating_robots", None, title="robots that entered an obstacle", over=ENGINE),
+    Metric("exiting_robots", None, title="robots that left the walls", over=ENGINE),
+    Metric("min_clearance", None, "m", "closest two robots, or a robot and a wall, came (surfaces)",
+           over=ENGINE, summary=3),
+    Metric("realtime_kept_up", None, title="the robots kept up with the world (real time)",
+           over=ENGINE),
+    Metric("control_age_p95_periods", None, "periods",
+           "95th percentile of the control age (real time)", over=ENGINE),
+)  # fmt: skip
+"""Every general metric of a run, whatever its controller (docs/metrics.md, "The
+metrics" and "Real-time runs only"). A new one is one entry here and one row there."""
+BY_KEY = {m.key: m for m in METRICS}
+
+
+def summary_rows() -> tuple[tuple[str, str, str], ...]:
+    """The terminal summary's general rows after the controller's headline: key, unit,
+    title, in their `summary` order."""
+    shown = sorted((m for m in METRICS if m.summary is not None), key=lambda m: m.summary)
+    return tuple((m.key, m.unit, m.title) for m in shown)
+
+
 def compute_metrics(
     run: RunResult, events: dict[str, Any], cls: type[Controller] | None = None
 ) -> dict[str, Any]:
-    """The general metrics of docs/metrics.md for the run, the controller's own (`cls`,
-    its `metrics(run)`), and the `events` the engine counted on every tick
+    """The general metrics of docs/metrics.md for the run (METRICS), the controller's own
+    (`cls`, its `metrics(run)`), and the `events` the engine counted on every tick
     (obstacle_penetrations, min_pair_distance, ticks, wall_seconds, ticks_per_second,
     ...), which take precedence over what can only be estimated from the recorded
     frames. Every metric computed here is over the robots alive at the end
@@ -155,23 +325,18 @@ def compute_metrics(
     if run.alive.shape != (x.shape[1],):
         raise ValueError(f"alive_at_end: need {x.shape[1]} flags, got {run.alive.shape}")
     events = dict(events)
-    robot_steps = events.pop("robot_steps", None)
-    scn = run.scenario
+    frames = Frames(run, cls, events.pop("robot_steps", None))
     if not run.alive.any():
         raise ValueError("no robot is alive at the end: there is nothing to measure")
-    m: dict[str, Any] = {
-        "controller": cls.name if cls is not None else None,
-        "groups": group_records(scn),
-        "n_robots": run.n,
-        "frames": len(t),
-        "duration": float(t[-1]),
-        **measures(run, cls, pairs="min_pair_distance" not in events),
-        "beacons_heard_per_step": beacons_heard_per_step(run.ledger, robot_steps),
-        "ticks": round(float(t[-1] - t[0]) / scn.time.dt),
-        "wall_seconds": None,
-        "ticks_per_second": None,
-    }
-    liars = ever_adversaries(scn)
+    m: dict[str, Any] = {}
+    measured = False
+    for metric in METRICS:
+        if metric.over == RUN:
+            m[metric.key] = metric.value(frames)
+        elif metric.over == ROBOTS and not measured:  # all of them, where the first is
+            m |= _measures(frames, pairs="min_pair_distance" not in events)
+            measured = True
+    liars = ever_adversaries(run.scenario)
     if liars.any():
         # The same measures apart: the honest robots alive at the end, and the liars'.
         m["honest"] = measures(replace(run, alive=run.alive & ~liars), cls)
@@ -185,39 +350,22 @@ def compute_metrics(
 def measures(
     run: RunResult, cls: type[Controller] | None = None, pairs: bool = True
 ) -> dict[str, Any]:
-    """The general metrics over the robots alive at the end (`run.alive`), and the
+    """The ROBOTS metrics over the robots alive at the end (`run.alive`), and the
     controller's own (`cls`); {} when none is. `pairs`: with min_pair_distance from the
     frames (the engine's, counted on every tick, replaces it for the whole run)."""
-    alive = run.survivors()
-    scn = run.scenario
-    xa, va = alive.x, alive.v
-    if xa.shape[1] == 0:
+    return _measures(Frames(run, cls), pairs)
+
+
+def _measures(frames: Frames, pairs: bool) -> dict[str, Any]:
+    if frames.alive.x.shape[1] == 0:
         return {}
-    count, outside = component_series(xa, scn.control.comm_range)
-    split, regroup = split_frame(outside), regroup_frame(count)
-    speed = np.hypot(va[-1, :, 0], va[-1, :, 1])
-    polar = polarisation(va)
-    t = run.t
-    m: dict[str, Any] = {
-        "n_alive": xa.shape[1],
-        "final_mean_speed": float(speed.mean()),
-        "final_max_speed": float(speed.max()),
-        "polarisation": None if np.isnan(polar[-1]) else float(polar[-1]),
-        "mean_polarisation": None if np.isnan(polar).all() else float(np.nanmean(polar)),
-        "max_components": int(count.max()),
-        "final_components": int(count[-1]),
-        "split_frame": split,
-        "split_time": None if split is None else float(t[split]),
-        "regroup_time": None if regroup is None else float(t[regroup]),
-        "obstacle_penetrations": obstacle_penetrations(scn, xa),
-        "domain_exits": domain_exits(scn, xa),
-        "nonfinite_positions": int((~np.isfinite(xa).all(axis=2)).sum()),
-        "telemetry": telemetry_summary(alive.telemetry),
+    m = {
+        metric.key: metric.value(frames)
+        for metric in METRICS
+        if metric.over == ROBOTS and (pairs or not metric.costly)
     }
-    if pairs:
-        m["min_pair_distance"] = min_pair_distance(xa)
-    if cls is not None:
-        m |= controller_metrics(cls, run)
+    if frames.cls is not None:
+        m |= controller_metrics(frames.cls, frames.run)
     return m
 
 

@@ -46,29 +46,31 @@ from fluidswarm.orchestrator.lab.layout import (
     metric_figure_name,
     read_cell,
 )
+from fluidswarm.orchestrator.lab.metrics import BY_KEY, METRICS
 from fluidswarm.orchestrator.lab.record import SCENARIO_TOML
 
-TIMING_KEYS = ("wall_seconds", "ticks_per_second")  # wall clock: differ between equal runs
+TIMING_KEYS = tuple(m.key for m in METRICS if m.wall_clock)
+"""The wall-clock metrics (they differ between equal runs): timing.csv, not summary.csv."""
 
 
-class Metric(NamedTuple):
-    """A plotted metric: its key in metrics.json, its unit and what it means (a
-    controller's `headline` entry, or one of GENERAL)."""
+class Plotted(NamedTuple):
+    """A plotted metric: its key in metrics.json, its unit, what it means (a
+    controller's `headline` entry, or one of GENERAL) and whether it is a whole number
+    (None: not declared, judged from the runs' values)."""
 
     key: str
     unit: str = ""
     meaning: str = ""
+    count: bool | None = None
 
 
-GENERAL = (
-    Metric("min_pair_distance", "m", "closest two robots, whole run"),
-    Metric("final_components", "", "radio-range groups at the end"),
-    Metric("polarisation", "", "alignment of the headings at the end, 0 to 1"),
-    Metric("beacons_heard_per_step", "", "beacons a robot's controller got per control step"),
+GENERAL = tuple(
+    Plotted(m.key, m.unit, m.title, m.count)
+    for m in sorted((m for m in METRICS if m.plotted is not None), key=lambda m: m.plotted)
 )
-"""The general metrics of every run (docs/metrics.md) plotted and tabulated after the
-controller's headline; one that is null in every run (polarisation where no robot
-moves) is left out."""
+"""The general metrics of every run (lab/metrics.py METRICS, `plotted`) plotted and
+tabulated after the controller's headline; one that is null in every run (polarisation
+where no robot moves) is left out."""
 KEY_UNITS = {
     "network.loss": "probability",
     "network.latency": "ticks",
@@ -280,14 +282,15 @@ def controllers(out: Path, sweep: dict[str, Any], runs: list[Run]) -> list[dict[
     return []
 
 
-def plotted(runs: list[Run], found: list[dict[str, Any]]) -> list[Metric]:
+def plotted(runs: list[Run], found: list[dict[str, Any]]) -> list[Plotted]:
     """What the figures and the table of means show: the headline metrics of the
     controllers `found` (several when the controller is swept: each key once, in order),
     then the GENERAL metrics that are not among them and not null in every complete run."""
-    metrics: dict[str, Metric] = {}
+    metrics: dict[str, Plotted] = {}
     for c in found:
         for key, unit, meaning in c["headline"]:
-            metrics.setdefault(key, Metric(key, unit, meaning))
+            declared = BY_KEY[key].count if key in BY_KEY else None
+            metrics.setdefault(key, Plotted(key, unit, meaning, declared))
     done = [r for r in runs if r.complete]
     for m in GENERAL:
         if m.key not in metrics and any(_metric(r, m.key) is not None for r in done):
@@ -295,7 +298,7 @@ def plotted(runs: list[Run], found: list[dict[str, Any]]) -> list[Metric]:
     return list(metrics.values())
 
 
-def _title(metric: Metric) -> str:
+def _title(metric: Plotted) -> str:
     """A panel's title: what the metric means, then its key and unit."""
     what = f"{metric.key}, {metric.unit}" if metric.unit else metric.key
     return f"{_wrapped(metric.meaning, 48)}\n({what})" if metric.meaning else what
@@ -330,7 +333,7 @@ def _panels(n: int) -> tuple[Figure, list[Any]]:
 
 
 def metric_figure(
-    path: Path, sweep: dict[str, Any], runs: list[Run], which: int, metrics: list[Metric]
+    path: Path, sweep: dict[str, Any], runs: list[Run], which: int, metrics: list[Plotted]
 ) -> tuple[Path, bool]:
     """`metrics` against swept axis `which`: mean over seeds and its 95 % interval, one
     series per combination of the other axes' values, or (more than MAX_LINES of them)
@@ -356,7 +359,8 @@ def metric_figure(
     dt = _dt(runs)
     fig, panels = _panels(len(metrics))
     for ax, metric in zip(panels, metrics, strict=True):
-        key, count = metric.key, _is_count(runs, metric.key)
+        key = metric.key
+        count = _is_count(runs, key) if metric.count is None else metric.count
         if all(_metric(r, key) is None for r in runs):
             _no_values(ax)
         spread_seen: list[float] = []
@@ -455,7 +459,7 @@ def _constant_note(ax: Any, values: list[float], spread: list[float], count: boo
 
 
 def heatmap_figure(
-    path: Path, sweep: dict[str, Any], runs: list[Run], a: int, b: int, metrics: list[Metric]
+    path: Path, sweep: dict[str, Any], runs: list[Run], a: int, b: int, metrics: list[Plotted]
 ) -> Path:
     """`metrics`' mean over seeds (and over any other axes) on the (a, b) grid."""
     axes = sweep["axes"]
@@ -538,7 +542,7 @@ def report_text(
     heatmaps: list[tuple[str, Path]],
     out: Path,
     found: list[dict[str, Any]],
-    metrics: list[Metric],
+    metrics: list[Plotted],
 ) -> str:
     axes = sweep["axes"]
     keys = [a["key"] for a in axes]
