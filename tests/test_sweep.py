@@ -25,9 +25,11 @@ from procscan import processes_with
 
 from fluidswarm.agent.controller import Controller
 from fluidswarm.orchestrator import cli
-from fluidswarm.orchestrator.lab import executors, layout, report
-from fluidswarm.orchestrator.lab.report import TIMING_KEYS, flatten, load_runs, mean_ci
+from fluidswarm.orchestrator.lab import executors, layout, report_metrics
+from fluidswarm.orchestrator.lab.seed_statistics import is_count, mean_ci
+from fluidswarm.orchestrator.lab.summary_csv import TIMING_KEYS, flatten
 from fluidswarm.orchestrator.lab.sweep import expand, parse_axes, seed_list, split_top_level
+from fluidswarm.orchestrator.lab.sweep_runs import Run, load_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
@@ -429,19 +431,19 @@ class Probe(Controller):
 
 
 def test_the_report_plots_the_controllers_headline_then_general_metrics() -> None:
-    def run(**metrics: object) -> report.Run:
-        return report.Run("cell", {}, (0,), 1, dict(metrics), "complete", 1.0)
+    def run(**metrics: object) -> Run:
+        return Run("cell", {}, (0,), 1, dict(metrics), "complete", 1.0)
 
     other = {"name": "b", "headline": [["y", "", ""], ["x", "s", "another x"]]}
     runs = [run(x=1.5, n=2, y=None, polarisation=None, final_components=1)]
-    assert report.plotted(runs, [layout.controller_entry(Probe), other]) == [
-        report.Plotted("x", "m", "the x"),  # the first controller's entry for x
-        report.Plotted("n", "", ""),  # a bare key
-        report.Plotted("y", "", ""),  # a headline metric null in every run stays
+    assert report_metrics.plotted(runs, [layout.controller_entry(Probe), other]) == [
+        report_metrics.Plotted("x", "m", "the x"),  # the first controller's entry for x
+        report_metrics.Plotted("n", "", ""),  # a bare key
+        report_metrics.Plotted("y", "", ""),  # a headline metric null in every run stays
         # a general metric as the registry declares it (lab/metrics.py METRICS)
-        report.Plotted("final_components", "", "radio-range components at the end", True),
+        report_metrics.Plotted("final_components", "", "radio-range components at the end", True),
     ]  # polarisation, null in every run, and the general metrics the runs lack are left out
-    assert report._is_count(runs, "n") and not report._is_count(runs, "x")
+    assert is_count(runs, "n") and not is_count(runs, "x")
 
 
 @pytest.mark.processes
@@ -489,7 +491,9 @@ def test_a_sweep_over_a_controller_parameter(tmp_path: Path) -> None:
         "beacons_heard_per_step",  # not polarisation: no robot moves
     ]
     assert "## Runs that did not converge" not in text  # the band metrics' table
-    metrics = report.plotted(load_runs(out, desc), report.controllers(out, desc, []))
-    assert metrics[3] == report.Plotted(
+    metrics = report_metrics.plotted(
+        load_runs(out, desc), report_metrics.controllers(out, desc, [])
+    )
+    assert metrics[3] == report_metrics.Plotted(
         "decay_predicted", "/step", "max(|1 - eps l2|, |1 - eps ln|) of the start graph"
     )  # what titles its panel

@@ -425,7 +425,7 @@ def sweep_description(
     controllers: list[dict[str, Any]],
     controller_of_cell: dict[str, str],
 ) -> dict[str, Any]:
-    """DIR/sweep.json: what orchestrator.lab.report needs to read the cells back, and
+    """DIR/sweep.json: what orchestrator.lab.sweep_runs needs to read the cells back, and
     the controllers they run (controllers_run): what the report plots."""
     units = axis_units(axes, controllers)
 
