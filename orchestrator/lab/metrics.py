@@ -147,7 +147,7 @@ def group_records(scn: Any) -> list[dict[str, Any]]:
     ]
 
 
-class Frames:
+class MetricInputs:
     """What the metrics are computed from: the run (all its robots; `run.alive` says
     which are measured), the controller class (None: no controller's metrics) and the
     robot control steps the engine counted. The series several metrics share are
@@ -205,7 +205,7 @@ class Metric:
     its row in docs/metrics.md."""
 
     key: str
-    value: Callable[[Frames], Any] | None
+    value: Callable[[MetricInputs], Any] | None
     """The computation; None for an ENGINE metric."""
     unit: str = ""
     """As printed after the value ("" for counts and ratios)."""
@@ -230,7 +230,7 @@ def _final(series: np.ndarray) -> float | None:
     return None if np.isnan(series[-1]) else float(series[-1])
 
 
-def _time(f: Frames, frame: int | None) -> float | None:
+def _time(f: MetricInputs, frame: int | None) -> float | None:
     return None if frame is None else float(f.run.t[frame])
 
 
@@ -325,7 +325,7 @@ def compute_metrics(
     if run.alive.shape != (x.shape[1],):
         raise ValueError(f"alive_at_end: need {x.shape[1]} flags, got {run.alive.shape}")
     events = dict(events)
-    frames = Frames(run, cls, events.pop("robot_steps", None))
+    frames = MetricInputs(run, cls, events.pop("robot_steps", None))
     if not run.alive.any():
         raise ValueError("no robot is alive at the end: there is nothing to measure")
     m: dict[str, Any] = {}
@@ -353,10 +353,10 @@ def measures(
     """The ROBOTS metrics over the robots alive at the end (`run.alive`), and the
     controller's own (`cls`); {} when none is. `pairs`: with min_pair_distance from the
     frames (the engine's, counted on every tick, replaces it for the whole run)."""
-    return _measures(Frames(run, cls), pairs)
+    return _measures(MetricInputs(run, cls), pairs)
 
 
-def _measures(frames: Frames, pairs: bool) -> dict[str, Any]:
+def _measures(frames: MetricInputs, pairs: bool) -> dict[str, Any]:
     if frames.alive.x.shape[1] == 0:
         return {}
     m = {
