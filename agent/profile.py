@@ -1,4 +1,4 @@
-"""Where a robot's lock-step tick goes: CPU time of its Python thread per part, on request.
+"""Where a robot's control step goes: CPU time of its Python thread per part, on request.
 
 Off unless the environment variable FLUIDSWARM_PROFILE is set when the robot process
 starts. Off, `from_env()` gives `OFF`, a `NullProfile` whose calls do nothing: no clock is
@@ -9,10 +9,15 @@ the zenoh runtime's own threads are not in it) and wall time (`time.perf_counter
 part that waits, the state's arrival or the field's round trip, shows it there). The
 parts partition the loop: their sum is the loop's whole time on that thread.
 
+A real-time robot (agent/realtime.py) has parts of its own (REALTIME_PARTS) and also
+marks each step (`mark`): when it began to wait for a state, when it started its step
+with one and when its control was sent, on the machine's monotonic clock, which the
+world's own record (orchestrator/emulation/steptimes.py) reads too.
+
 At stop the robot writes one JSON line (`Profile.report`): to its stderr (its log in the
 run's processes/ folder) when the variable is "1" or "stderr", else appended to the file
 the variable names (one write per robot, so many robots can share a file).
-benchmarks/robot_tick_bench.py reads it.
+benchmarks/robot_tick_bench.py and benchmarks/realtime_breakdown.py read it.
 """
 
 from __future__ import annotations
@@ -30,6 +35,11 @@ PARTS = ("state", "beacons", "radio", "controller", "field", "publish", "other")
 the radio layer (hear, inbox); controller: agent.controller.control; field: the field
 query (a round trip); publish: encode and publish the beacon and the control; other: the
 rest of the loop (beacon-cell subscriptions, bookkeeping)."""
+REALTIME_PARTS = ("state", "beacons", "field", "controller", "subscribe", "publish")
+"""A real-time robot's: state: wait for the newest state and decode it (its switches
+too); beacons: drain the beacon cells into the radio layer; field: the field answer;
+controller: the radio's inbox and the controller's step; subscribe: the beacon-cell
+subscriptions; publish: the beacon, the counts and the control."""
 
 Clock = Callable[[], int]
 
@@ -40,6 +50,7 @@ class Profiler(Protocol):
     def start(self) -> None: ...
     def lap(self, part: str) -> None: ...
     def tick(self) -> None: ...
+    def mark(self, tick: int, waited: float, started: float, done: float) -> None: ...
     def write(self, **extra: Any) -> None: ...
 
 
@@ -51,13 +62,15 @@ class Profile:
         target: str = "stderr",
         cpu_clock: Clock = time.thread_time_ns,
         wall_clock: Clock = time.perf_counter_ns,
+        parts: tuple[str, ...] = PARTS,
     ) -> None:
         self.target = target  # where `write` goes: "1" or "stderr", else a file path
         self._cpu_clock = cpu_clock
         self._wall_clock = wall_clock
-        self.cpu_ns = dict.fromkeys(PARTS, 0)
-        self.wall_ns = dict.fromkeys(PARTS, 0)
+        self.cpu_ns = dict.fromkeys(parts, 0)
+        self.wall_ns = dict.fromkeys(parts, 0)
         self.ticks = 0
+        self.steps: list[tuple[int, float, float, float]] = []
         self._cpu = cpu_clock()
         self._wall = wall_clock()
 
@@ -76,13 +89,20 @@ class Profile:
     def tick(self) -> None:
         self.ticks += 1
 
+    def mark(self, tick: int, waited: float, started: float, done: float) -> None:
+        """A step with the state of `tick`: when the robot began to wait for it, started
+        its step and sent its control (monotonic s)."""
+        self.steps.append((tick, waited, started, done))
+
     def report(self, **extra: Any) -> dict[str, Any]:
         """The totals as plain data, with `extra` fields (e.g. the robot's slot)."""
+        marked = {"steps": self.steps} if self.steps else {}
         return {
             **extra,
             "ticks": self.ticks,
             "cpu_ns": dict(self.cpu_ns),
             "wall_ns": dict(self.wall_ns),
+            **marked,
         }
 
     def write(self, **extra: Any) -> None:
@@ -111,6 +131,9 @@ class NullProfile:
     def tick(self) -> None:
         pass
 
+    def mark(self, tick: int, waited: float, started: float, done: float) -> None:
+        pass
+
     def write(self, **extra: Any) -> None:
         pass
 
@@ -119,8 +142,10 @@ OFF = NullProfile()
 """The profiler of a robot that was not asked to profile."""
 
 
-def from_env(environ: Mapping[str, str] = os.environ, **clocks: Clock) -> Profiler:
-    """A Profile writing to ENV's value if ENV is set (non-empty) in `environ`, else OFF
-    (no Profile is created and no clock is read)."""
+def from_env(
+    environ: Mapping[str, str] = os.environ, parts: tuple[str, ...] = PARTS, **clocks: Clock
+) -> Profiler:
+    """A Profile of `parts` writing to ENV's value if ENV is set (non-empty) in `environ`,
+    else OFF (no Profile is created and no clock is read)."""
     value = environ.get(ENV, "")
-    return Profile(value, **clocks) if value else OFF
+    return Profile(value, parts=parts, **clocks) if value else OFF

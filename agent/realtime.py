@@ -35,6 +35,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
 
+from fluidswarm.agent import profile
 from fluidswarm.agent.controller import Controller, Heard
 from fluidswarm.agent.fieldcache import FieldCache
 from fluidswarm.agent.lockstep import failure
@@ -50,6 +51,9 @@ IDLE_PERIODS = 10
 """A wait for the next state longer than this many periods counts as an idle loop."""
 ROBOT_NICE = 19
 """How much a real-time robot lowers its own CPU priority (see `yield_to_the_world`)."""
+PROFILE = profile.from_env(parts=profile.REALTIME_PARTS)
+"""Per-part CPU and the times of each step (agent/profile.py): profile.OFF, whose calls do
+nothing, unless FLUIDSWARM_PROFILE is set."""
 
 RADIO_COUNTS = ("received", "out_of_range", "reordered", "lost", "heard", "expired")
 """The radio layer's counts, each since the robot started:
@@ -283,11 +287,13 @@ def serve_realtime(
     )
     transport.send_control(messages.encode_control(ready))
     loop = 0
+    PROFILE.start()
     while True:
         waited = time.monotonic()
         newest = transport.newest_state()
         started = time.monotonic()
         if isinstance(newest, messages.Stop):
+            PROFILE.write(slot=a.slot, pid=os.getpid())
             return newest.reason, robot, field, loop
         if started - waited > IDLE_PERIODS * period:
             robot.idle_loops += 1
@@ -299,16 +305,21 @@ def serve_realtime(
             raise
         if not robot.take(newest):
             continue
+        PROFILE.lap("state")
         robot.radio.receive(transport.drain_beacons(), started, robot.true_x)
+        PROFILE.lap("beacons")
         uses = robot.runtime.uses_field
         robot.steer(field.direction(*newest.x, newest.field_version) if uses else None)
+        PROFILE.lap("field")
         try:
             u, beacon, telemetry = robot.step(time.monotonic())
         except ControllerError as err:
             transport.send_control(failure(newest.tick, a.slot, err, secret))
             raise
+        PROFILE.lap("controller")
         for b in transport.subscribe_around(*robot.true_x):
             robot.radio.receive([b], time.monotonic(), robot.true_x)
+        PROFILE.lap("subscribe")
         if beacon is not None:
             transport.publish_beacon(newest.tick, beacon, robot.true_x)
         counts = robot.counts(transport.counts.malformed)
@@ -316,6 +327,9 @@ def serve_realtime(
             loop, newest.tick, a.slot, u, telemetry, counts, secret, beacon is not None
         )
         transport.send_control(messages.encode_realtime_control(c))
+        PROFILE.lap("publish")
+        PROFILE.tick()
+        PROFILE.mark(newest.tick, waited, started, time.monotonic())
         loop += 1
         # The first step fetches the robot's field tile and meets its neighbours: not
         # what its period is for.

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from procscan import live_children
 
+from fluidswarm.agent import profile
 from fluidswarm.agent.controllers.sph import Sph
 from fluidswarm.agent.controllers.sph_law import control_one
 from fluidswarm.agent.radio import RadioModel
@@ -398,7 +399,10 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     argv = ["run", str(SCENARIO), "--out", str(out), "--engine", "processes", "--realtime"]
     argv += ["--time-scale", "0.25", "--seed", str(SEED), "--record-every", "1", "--quiet"]
     argv += [a for s in LOSSY for a in ("--set", s)]
-    assert cli.main(argv) == 0
+    # Timed as benchmarks/realtime_breakdown.py times a run (the robots inherit it).
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(profile.ENV, str(out / "profile.jsonl"))
+        assert cli.main(argv) == 0
     return out
 
 
@@ -432,6 +436,32 @@ def test_realtime_run_applies_loss_and_reports_counts(lossy_run: Path) -> None:
     assert age["samples"] + age["zero_held"] == 9 * 300
     assert age["samples"] > 0
     assert ledger["schedule"]["ticks"] == 300 and ledger["schedule"]["overruns"] >= 0
+
+
+@pytest.mark.processes
+def test_a_timed_run_records_when_each_state_went_out_and_each_step_ran(
+    lossy_run: Path,
+) -> None:
+    """The world's publications and takes, each robot's parts and step times, on one
+    monotonic clock: what benchmarks/realtime_breakdown.py joins."""
+    rows = [json.loads(s) for s in (lossy_run / "profile.jsonl").read_text().splitlines()]
+    world = [r for r in rows if r.get("role") == "world"]
+    robots = sorted((r for r in rows if "slot" in r), key=lambda r: r["slot"])
+    assert len(world) == 1 and [r["slot"] for r in robots] == list(range(9))
+    published = {k: (t0, t1) for k, t0, t1 in world[0]["published"]}
+    assert published and all(t0 <= t1 for t0, t1 in published.values())
+    steps = 0
+    for r in robots:
+        assert set(r["wall_ns"]) == set(profile.REALTIME_PARTS)
+        assert len(r["steps"]) == r["ticks"] > 0
+        for tick, waited, started, done in r["steps"]:
+            assert waited <= started <= done
+            assert published[tick][0] <= started  # never before its state went out
+        steps += r["ticks"]
+    taken = world[0]["taken"]
+    assert 0 < len(taken) <= steps
+    for slot, tick, t in taken:
+        assert 0 <= slot < 9 and published[tick][0] < t  # a control of a state sent
 
 
 @pytest.mark.processes

@@ -35,6 +35,7 @@ import numpy as np
 
 from fluidswarm.common import messages
 from fluidswarm.common.scenario import Scenario, ScenarioError
+from fluidswarm.orchestrator.emulation import steptimes
 from fluidswarm.orchestrator.emulation.fleet import Fleet
 from fluidswarm.orchestrator.sim.engine import Thought, TickView
 
@@ -166,6 +167,7 @@ class RealtimeRobots:
         self._next_poll = -math.inf  # the first tick polls
         self._skipped_before = 0  # states the robots skipped in warm-ups
         self._overruns_before = 0  # and their overruns then
+        self.times = steptimes.from_env()  # off unless FLUIDSWARM_PROFILE names a file
 
     def notice(self, tick: int, alive: np.ndarray) -> tuple[list[int], list[int]]:
         """Every POLL_S: robots whose token has been away REJOIN_GRACE_S (or whose
@@ -206,6 +208,7 @@ class RealtimeRobots:
                 continue
             self.loop[i] = c.loop
             self.state_tick[i] = c.state_tick
+            self.times.taken(i, c.state_tick)
             self.u[i] = c.u
             self.telemetry[i] = c.telemetry
             self.counts[i] = [c.counts[k] for k in messages.REALTIME_COUNTS]
@@ -224,7 +227,9 @@ class RealtimeRobots:
         if due:
             tick = self.tick0 + view.tick
             version = self.fields.version_at(view.tick) if self.fields is not None else 0
+            self.times.publishing()
             self.fleet.publish_newest(tick, view.x, view.v, view.true_x, view.bodies, version, due)
+            self.times.published(tick)
         self._take()
         self._account(view.tick)
         ones = np.ones(self.n, bool)
@@ -237,6 +242,7 @@ class RealtimeRobots:
         in_range = totals["received"] - totals["out_of_range"] - totals["reordered"]
         totals["loss_fraction"] = totals["lost"] / in_range if in_range else None
         ages = self._age_summary()
+        self.times.write()  # the run is over: its timing, if asked for, goes out now
         return {
             "mode": "realtime",
             "control_age": ages,
