@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -164,13 +165,44 @@ class RealtimeRadio:
         return [make(Heard, (s, tick - held[s].seq, held[s].beacon)) for s in sorted(held)]
 
 
+PACE_STATES = 16
+"""How many of its newest states a robot times to know the world's period (`Pace`)."""
+
+
+class Pace:
+    """The world's control period in wall seconds as this robot sees it: over the newest
+    PACE_STATES states it took, the wall time from the first to the last, per control
+    period between their ticks (a state skipped is a period all the same). The assigned
+    period (the time scale at admission) holds until two states came: `--time-scale
+    auto` changes the scale while the robots run, and a robot's overruns and idle loops
+    are judged against the period of the states it is given, not the one it was told."""
+
+    def __init__(self, assigned: float, steps: int) -> None:
+        """assigned: wall s between two states at admission; steps: ticks between two."""
+        self.assigned = assigned
+        self.steps = steps
+        self._seen: deque[tuple[int, float]] = deque(maxlen=PACE_STATES)
+
+    def saw(self, tick: int, now: float) -> None:
+        """A state of `tick` taken at wall time `now` (s, monotonic)."""
+        self._seen.append((tick, now))
+
+    @property
+    def period(self) -> float:
+        if len(self._seen) < 2:
+            return self.assigned
+        (k0, t0), (k1, t1) = self._seen[0], self._seen[-1]
+        return (t1 - t0) * self.steps / (k1 - k0) if k1 > k0 else self.assigned
+
+
 class RealtimeRobot:
     """A real-time robot's local state: controller, newest state, radio. No zenoh.
 
     Its own counts: field_failures (states without a usable field answer), overruns
-    (control steps that took longer than one period, wall), skipped_states (states that
-    were never used: a newer one came first), idle_loops (waits for a state that took
-    longer than ten periods: the world is behind or stalled)."""
+    (control steps that took longer than one period, wall, the world's as `pace` sees
+    it), skipped_states (states that were never used: a newer one came first),
+    idle_loops (waits for a state that took longer than ten periods: the world is
+    behind or stalled)."""
 
     def __init__(
         self,
@@ -200,6 +232,7 @@ class RealtimeRobot:
             honest_of(config),
         )
         self.programs = Programs(config, cls, slot, secret)
+        self.pace = Pace(config.period * config.dt, config.period)  # scale 1 until told
         self.state: messages.State | None = None
         self.true_x = x0
         self.direction: tuple[float, float] | None = None  # the field answer for `state`
@@ -269,8 +302,8 @@ def serve_realtime(
 ) -> tuple[str, RealtimeRobot, FieldCache, int]:
     """Run a control step of controller `cls` for every new state until the orchestrator
     says stop: (its reason, the robot, its field cache, the controls sent). `period`: the
-    wall seconds between two states at the assigned time scale (for the robot's own
-    counts). Every control carries `secret` (the one of this process's hello). A
+    wall seconds between two states at the assigned time scale (where the robot's
+    `Pace` starts). Every control carries `secret` (the one of this process's hello). A
     ControllerError is sent to the orchestrator as a Failure, then raised."""
     a = assignment
     yield_to_the_world()
@@ -279,6 +312,7 @@ def serve_realtime(
     except ControllerError as err:
         transport.send_control(failure(a.start_tick, a.slot, err, secret))
         raise
+    robot.pace.assigned = period
     field = FieldCache(a.config.field_query, transport.field_point, transport.field_tile)
     transport.subscribe_around(*a.x0)
     telemetry = (0.0,) * len(a.config.controller.telemetry)  # the run's layout
@@ -295,7 +329,7 @@ def serve_realtime(
         if isinstance(newest, messages.Stop):
             PROFILE.write(slot=a.slot, pid=os.getpid())
             return newest.reason, robot, field, loop
-        if started - waited > IDLE_PERIODS * period:
+        if started - waited > IDLE_PERIODS * robot.pace.period:
             robot.idle_loops += 1
         try:
             if transport.switches:
@@ -305,6 +339,7 @@ def serve_realtime(
             raise
         if not robot.take(newest):
             continue
+        robot.pace.saw(newest.tick, started)
         PROFILE.lap("state")
         robot.radio.receive(transport.drain_beacons(), started, robot.true_x)
         PROFILE.lap("beacons")
@@ -333,5 +368,5 @@ def serve_realtime(
         loop += 1
         # The first step fetches the robot's field tile and meets its neighbours: not
         # what its period is for.
-        if loop > 1 and time.monotonic() - started > period:
+        if loop > 1 and time.monotonic() - started > robot.pace.period:
             robot.overruns += 1

@@ -18,7 +18,7 @@ from fluidswarm.agent import profile
 from fluidswarm.agent.controllers.sph import Sph
 from fluidswarm.agent.controllers.sph_law import control_one
 from fluidswarm.agent.radio import RadioModel
-from fluidswarm.agent.realtime import RealtimeRadio, RealtimeRobot
+from fluidswarm.agent.realtime import PACE_STATES, Pace, RealtimeRadio, RealtimeRobot
 from fluidswarm.agent.receiver import RobotRadio
 from fluidswarm.common import messages, streams, wire
 from fluidswarm.common.band import curve_distance
@@ -352,6 +352,23 @@ def test_states_carry_the_sensed_bodies_and_the_robot_reacts_to_them() -> None:
     alone = control_one(law, (5.0, 5.0, 0.0, 0.0), rho, [], (1.0, 0.0))
     with_body = control_one(law, (5.0, 5.0, 0.0, 0.0), rho, [], (1.0, 0.0), ((5.5, 5.0),))
     assert u == with_body[0] and u[0] < alone[0][0]  # pushed back from the body ahead
+
+
+def test_a_robot_times_the_world_period_when_the_time_scale_changes() -> None:
+    """`--time-scale auto` changes the scale under the running robots: each judges its
+    overruns against the period of the states it is given, skipped ones included."""
+    pace = Pace(assigned=0.5, steps=5)
+    assert pace.period == 0.5  # nothing seen: the assigned one
+    now, tick = 100.0, 0
+    for _ in range(PACE_STATES):
+        pace.saw(tick, now)
+        tick, now = tick + 5, now + 0.5
+    assert pace.period == pytest.approx(0.5)
+    for k in range(PACE_STATES):  # the scale goes up 10x; every other state skipped
+        step = 2 if k % 2 else 1
+        tick, now = tick + 5 * step, now + 0.05 * step
+        pace.saw(tick, now)
+    assert pace.period == pytest.approx(0.05)
 
 
 def test_realtime_refuses_what_it_does_not_apply(tmp_path: Path) -> None:
