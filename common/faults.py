@@ -3,12 +3,16 @@
 Times in the scenario are simulated seconds; a fault acts from the first tick at or
 after its `at` (tick = ceil(at / dt)) and, with a duration, up to but not including the
 first tick at or after `at + duration`. Both engines read the schedule through this
-module, so they agree to the tick:
+module, so they agree to the tick. Each fault kind (a class of common/scenario.py, a
+FaultKind) schedules itself through a Placement, into one or more of:
 
-- robot faults (kill, restart, freeze) change who is *active* at a tick: an active robot
-  thinks, sends its beacon and its control, and hears the beacons sent at the previous
-  tick; a frozen or dead robot does none of these and is held at zero acceleration
-  (a dead one also stops: its velocity is set to zero when it dies);
+- robot events (EVENT_KINDS: kill, restart, compromise, restore), which the engine
+  dispatches by kind (orchestrator/sim/engine.py, `Engine.actions`: an unknown kind is an
+  error naming it, never run as another), and freezes change who is *active* at a tick
+  (or, compromise and restore, the software a robot runs): an active robot thinks,
+  sends its beacon and its control, and hears the beacons sent at the previous tick; a
+  frozen or dead robot does none of these and is held at zero acceleration (a dead one
+  also stops: its velocity is set to zero when it dies);
 - a field outage makes every field query of its ticks fail: robots keep the last
   direction they got;
 - channel faults and partitions make the `ChannelState` of a tick, which the receiving
@@ -23,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -116,6 +120,107 @@ class RobotEvent:
     fault: int = -1
 
 
+@dataclass(frozen=True)
+class EventKind:
+    """What a kind of robot event leaves of its robots: alive or dead, switched to a
+    compromise's controller or back to their own (None: as they were)."""
+
+    alive: bool | None
+    compromised: bool | None
+
+
+EVENT_KINDS = {
+    "kill": EventKind(alive=False, compromised=None),
+    "restart": EventKind(alive=True, compromised=None),
+    "compromise": EventKind(alive=None, compromised=True),
+    "restore": EventKind(alive=None, compromised=False),
+}
+"""The kinds of robot events, by name: those the fault kinds make and the engines act on
+(orchestrator/sim/engine.py, `Engine.actions`)."""
+
+
+def event_kind(event: RobotEvent) -> EventKind:
+    """The kind of `event`; ValueError naming it for a kind no engine knows."""
+    try:
+        return EVENT_KINDS[event.kind]
+    except KeyError:
+        raise ValueError(
+            f"unknown robot event kind {event.kind!r} at tick {event.tick}: robot events are "
+            f"{', '.join(EVENT_KINDS)}"
+        ) from None
+
+
+class Selection(Protocol):
+    """A fault on some robots: `robots` (slots) or a `fraction` of the swarm."""
+
+    robots: list[int]
+    fraction: float | None
+
+
+@runtime_checkable
+class FaultKind(Protocol):
+    """A variant of [[faults]] (common/scenario.py): its `kind` and how it goes into the
+    schedule, through a Placement."""
+
+    kind: str
+
+    def schedule(self, place: Placement) -> None: ...
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where fault `index` of a scenario goes in the schedule `into`: what a fault kind's
+    `schedule` calls, with times in simulated seconds as in the file (a duration None:
+    to the end of the run)."""
+
+    into: Schedule
+    scn: Scenario
+    index: int
+
+    def _tick(self, t: float) -> int:
+        return tick_at(t, self.scn.time.dt)
+
+    def _span(self, at: float, duration: float | None) -> tuple[int, int]:
+        stop = self.scn.ticks + 1 if duration is None else self._tick(at + duration)
+        return self._tick(at), stop
+
+    def robots(self, fault: Selection) -> tuple[int, ...]:
+        """The fault's robots as given, or its fraction of the swarm picked by keyed
+        draws for this fault (pick)."""
+        if fault.robots:
+            return tuple(fault.robots)
+        assert fault.fraction is not None  # the model gives one of the two
+        return tuple(pick(self.scn.seed, self.index, self.scn.swarm.count, fault.fraction))
+
+    def slots(self, fault: Selection) -> tuple[int, ...]:
+        """The fault's robots, each once, ascending."""
+        return tuple(sorted(set(self.robots(fault))))
+
+    def event(self, at: float, kind: str, robots: tuple[int, ...], fault: int = -1) -> None:
+        """A robot event of `kind` (EVENT_KINDS) at `at` s."""
+        self.into.events.append(RobotEvent(self._tick(at), kind, robots, fault))
+
+    def freeze(self, at: float, duration: float, robots: tuple[int, ...]) -> None:
+        self.into.freezes.append((*self._span(at, duration), robots))
+
+    def outage(self, at: float, duration: float) -> None:
+        self.into.outages.append(self._span(at, duration))
+
+    def zone(
+        self,
+        at: float,
+        duration: float | None,
+        region: Rect | None,
+        loss: float | None,
+        latency: int | None,
+        jitter: int | None,
+    ) -> None:
+        self.into.zones.append((*self._span(at, duration), Zone(region, loss, latency, jitter)))
+
+    def cut(self, at: float, duration: float | None, line: Segment) -> None:
+        self.into.cuts.append((*self._span(at, duration), line))
+
+
 @dataclass
 class Schedule:
     """The faults of a scenario in ticks."""
@@ -129,31 +234,17 @@ class Schedule:
 
     @classmethod
     def from_scenario(cls, scn: Scenario) -> Schedule:
+        """Each fault schedules itself (its kind's `schedule`); ValueError naming a kind
+        that cannot."""
         net, dt, n = scn.network, scn.time.dt, scn.swarm.count
-        end_of_run = scn.ticks + 1
         sched = cls(ChannelState(net.loss, net.latency, net.jitter))
         for i, f in enumerate(scn.faults):
-            start = tick_at(f.at, dt)
-            duration = getattr(f, "duration", None)
-            stop = end_of_run if duration is None else tick_at(f.at + duration, dt)
-            if f.kind in ("kill", "restart", "freeze", "compromise"):
-                robots = tuple(f.robots) if f.robots else tuple(pick(scn.seed, i, n, f.fraction))
-                slots = tuple(sorted(set(robots)))
-                if f.kind == "freeze":
-                    sched.freezes.append((start, stop, robots))
-                elif f.kind == "compromise":
-                    sched.events.append(RobotEvent(start, "compromise", slots, i))
-                    if f.until is not None:
-                        sched.events.append(RobotEvent(tick_at(f.until, dt), "restore", slots, i))
-                else:
-                    sched.events.append(RobotEvent(start, f.kind, slots))
-            elif f.kind == "field_outage":
-                sched.outages.append((start, stop))
-            elif f.kind == "channel":
-                zone = Zone(f.region, f.loss, f.latency, f.jitter)
-                sched.zones.append((start, stop, zone))
-            elif f.kind == "partition":
-                sched.cuts.append((start, stop, f.line))
+            if not isinstance(f, FaultKind):
+                raise ValueError(
+                    f"faults[{i}]: unknown fault kind {getattr(f, 'kind', None)!r}: it does "
+                    "not say how it schedules itself"
+                )
+            f.schedule(Placement(sched, scn, i))
         if scn.failure.fraction > 0:
             # The [failure] shorthand acts as one more kill fault after the listed ones.
             robots = tuple(pick(scn.seed, len(scn.faults), n, scn.failure.fraction))
@@ -172,8 +263,9 @@ class Schedule:
         for e in self.events:  # in tick order: a later event wins
             if e.tick > tick:
                 break
-            if e.kind in ("compromise", "restore"):
-                out[list(e.robots)] = e.kind == "compromise"
+            switched = event_kind(e).compromised
+            if switched is not None:
+                out[list(e.robots)] = switched
         return out
 
     def events_at(self, tick: int) -> list[RobotEvent]:

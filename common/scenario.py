@@ -21,7 +21,7 @@ import re
 import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, get_args
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -29,6 +29,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from fluidswarm.common import tomlkeys, tomlwrite
 from fluidswarm.common.errors import ScenarioError  # re-exported: the one error type
 from fluidswarm.common.scenario_errors import Problem, problems, shown
+
+if TYPE_CHECKING:
+    from fluidswarm.common.faults import Placement
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_override", "scenario_from_dict"]
 
@@ -273,7 +276,16 @@ class Failure(_Model):
 
 
 class _Fault(_Model):
+    """A fault kind (a variant of `[[faults]]`, common.faults.FaultKind): its keys, and
+    how it goes into the schedule (`schedule`: the robot events, freezes, outages, zones
+    or cuts it makes, through common.faults.Placement). `realtime`: whether real time applies it
+    (orchestrator.emulation.realtime.check_faults refuses the others). A new kind is one
+    more class here, in `Fault`, and a row of docs/scenarios.md; a robot event of a new
+    kind also needs its action in the engine (orchestrator/sim/engine.py, `Engine.actions`)
+    and in the `Robots` if it acts on processes."""
+
     at: NonNegFloat  # s, simulated: the fault acts from the first tick at or after it
+    realtime: ClassVar[bool] = False
 
 
 class _Robots(_Fault):
@@ -294,6 +306,10 @@ class KillFault(_Robots):
     """The robots' processes die at `at` (SIGKILL); they stop where they are."""
 
     kind: Literal["kill"]
+    realtime: ClassVar[bool] = True
+
+    def schedule(self, place: Placement) -> None:
+        place.event(self.at, "kill", place.slots(self))
 
 
 class RestartFault(_Robots):
@@ -301,12 +317,18 @@ class RestartFault(_Robots):
 
     kind: Literal["restart"]
 
+    def schedule(self, place: Placement) -> None:
+        place.event(self.at, "restart", place.slots(self))
+
 
 class FreezeFault(_Robots):
     """The robots compute and send nothing for `duration` s (held at zero acceleration)."""
 
     kind: Literal["freeze"]
     duration: PositiveFloat
+
+    def schedule(self, place: Placement) -> None:
+        place.freeze(self.at, self.duration, place.robots(self))
 
 
 class CompromiseFault(_Robots):
@@ -316,10 +338,17 @@ class CompromiseFault(_Robots):
     velocity (docs/scenarios.md, "Faults")."""
 
     kind: Literal["compromise"]
+    realtime: ClassVar[bool] = True
     until: PositiveFloat | None = None
     use: str | None = Field(None, min_length=1)
     file: str | None = Field(None, min_length=1)
     params: dict[str, Any] = {}
+
+    def schedule(self, place: Placement) -> None:
+        slots = place.slots(self)
+        place.event(self.at, "compromise", slots, place.index)
+        if self.until is not None:
+            place.event(self.until, "restore", slots, place.index)
 
     @model_validator(mode="after")
     def _a_controller(self) -> CompromiseFault:
@@ -336,6 +365,9 @@ class FieldOutageFault(_Fault):
     kind: Literal["field_outage"]
     duration: PositiveFloat
 
+    def schedule(self, place: Placement) -> None:
+        place.outage(self.at, self.duration)
+
 
 class ChannelFault(_Fault):
     """From `at` for `duration` s (default: to the end), links with an end in `region`
@@ -347,6 +379,9 @@ class ChannelFault(_Fault):
     loss: Probability | None = None
     latency: int | None = Field(None, ge=0)
     jitter: int | None = Field(None, ge=0)
+
+    def schedule(self, place: Placement) -> None:
+        place.zone(self.at, self.duration, self.region, self.loss, self.latency, self.jitter)
 
     @model_validator(mode="after")
     def _changes_something(self) -> ChannelFault:
@@ -367,6 +402,9 @@ class PartitionFault(_Fault):
     duration: PositiveFloat | None = None
     line: tuple[FinitePoint, FinitePoint]
 
+    def schedule(self, place: Placement) -> None:
+        place.cut(self.at, self.duration, self.line)
+
     @model_validator(mode="after")
     def _a_segment(self) -> PartitionFault:
         if self.line[0] == self.line[1]:
@@ -384,7 +422,20 @@ Fault = Annotated[
     | PartitionFault,
     Field(discriminator="kind"),
 ]
-FAULT_KINDS = ("kill", "restart", "freeze", "compromise", "field_outage", "channel", "partition")
+FAULT_TYPES: tuple[type[_Fault], ...] = get_args(get_args(Fault)[0])
+"""The fault kinds, each a class (in the order of docs/scenarios.md's table)."""
+
+
+def kind_of(variant: type[_Model]) -> str:
+    """The tag of a variant of a tagged table: the value its `kind` must have."""
+    (tag,) = get_args(variant.model_fields["kind"].annotation)
+    return tag
+
+
+def fault_kinds(realtime: bool = False) -> tuple[str, ...]:
+    """The kinds of `[[faults]]` (realtime: only those real time applies), from the
+    model."""
+    return tuple(kind_of(f) for f in FAULT_TYPES if f.realtime or not realtime)
 
 
 class ControllerGroup(_Model):

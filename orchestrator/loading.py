@@ -22,7 +22,7 @@ from typing import Any
 from fluidswarm.agent import controllers
 from fluidswarm.agent.controller import Controller
 from fluidswarm.common import groups
-from fluidswarm.common.faults import RobotEvent, Schedule, tick_at
+from fluidswarm.common.faults import RobotEvent, Schedule, event_kind, tick_at
 from fluidswarm.common.robotconfig import ControllerConfig, RobotConfig
 from fluidswarm.common.scenario import Resolve, Scenario, load_scenario
 from fluidswarm.common.scenario_errors import NEAR, Problem, shown
@@ -214,10 +214,11 @@ def _survivors(scn: Scenario) -> list[Problem]:
     for event in Schedule.from_scenario(scn).events:
         if event.tick > scn.ticks:
             break
-        if event.kind == "kill":
+        lives = event_kind(event).alive  # ValueError naming a kind it does not know
+        if lives is False:
             alive -= set(event.robots)
             last = event
-        else:
+        elif lives:
             alive |= set(event.robots)
     if alive or last is None:
         return []

@@ -258,3 +258,83 @@ def test_pattern_metrics_count_the_survivors_only() -> None:
     assert m["final_mean_speed"] == pytest.approx(
         np.hypot(*traj["v"][-1][survivors].T).mean(), rel=1e-12
     )
+
+
+def test_the_fault_kinds_are_the_models_variants_each_scheduling_itself() -> None:
+    from fluidswarm.common.faults import FaultKind
+    from fluidswarm.common.scenario import FAULT_TYPES, fault_kinds, kind_of
+
+    kinds = ("kill", "restart", "freeze", "compromise", "field_outage", "channel", "partition")
+    assert fault_kinds() == kinds
+    assert fault_kinds(realtime=True) == ("kill", "compromise")
+    assert [kind_of(f) for f in FAULT_TYPES] == list(kinds)
+    assert all(callable(getattr(f, "schedule", None)) for f in FAULT_TYPES)
+    scn = scenario([{"kind": "freeze", "at": 0.2, "duration": 0.3, "robots": [2, 1]}])
+    assert all(isinstance(f, FaultKind) for f in scn.faults)
+    assert Schedule.from_scenario(scn).freezes == [(20, 50, (2, 1))]
+
+
+def _with_fault(fault: object):
+    """The base scenario with one fault that the model does not know (made in a test)."""
+    return scenario([]).model_copy(update={"faults": [fault]})
+
+
+def test_a_new_fault_kind_is_refused_naming_it_not_run_as_a_restart() -> None:
+    from typing import Literal
+
+    from fluidswarm.common.faults import Placement
+    from fluidswarm.common.scenario import KillFault
+
+    class WobbleFault(KillFault):
+        """A kind made here: it schedules a robot event no engine has an action for."""
+
+        kind: Literal["wobble"]  # type: ignore[assignment]
+
+        def schedule(self, place: Placement) -> None:
+            place.event(self.at, "wobble", place.slots(self))
+
+    scn = _with_fault(WobbleFault(kind="wobble", at=0.5, robots=[3]))
+    assert [e.kind for e in Schedule.from_scenario(scn).events] == ["wobble"]
+    with pytest.raises(ValueError, match=r"unknown robot event kind 'wobble'"):
+        inproc_engine(scn, Toward((20.0, 15.0)))  # refused before the run
+
+    # A run that meets it anyway (a schedule changed under the engine) stops at its tick,
+    # naming it, having restarted nobody.
+    eng = inproc_engine(scenario([]), Toward((20.0, 15.0)))
+    eng.schedule = Schedule.from_scenario(scn)
+    with pytest.raises(ValueError, match=r"unknown robot event kind 'wobble' \(tick 50"):
+        eng.run()
+    assert eng.tick == 50 and eng.faults.restarts.sum() == 0 and eng.alive.all()
+    assert [e["kind"] for e in eng.faults.events] == []
+
+    # Validation refuses it too (no kill, no restart: it does not know what it leaves).
+    from fluidswarm.orchestrator.loading import _survivors
+
+    with pytest.raises(ValueError, match="unknown robot event kind 'wobble'"):
+        _survivors(scn)
+
+
+def test_a_fault_kind_that_does_not_schedule_itself_is_refused_naming_it() -> None:
+    from typing import Literal
+
+    from pydantic import BaseModel
+
+    class Hail(BaseModel):
+        kind: Literal["hail"] = "hail"
+        at: float = 0.5
+
+    with pytest.raises(ValueError, match=r"faults\[0\]: unknown fault kind 'hail'"):
+        Schedule.from_scenario(_with_fault(Hail()))
+    with pytest.raises(ValueError, match="unknown fault kind 'hail'"):
+        inproc_engine(_with_fault(Hail()), Toward((20.0, 15.0)))
+
+
+def test_a_compromise_of_dead_robots_brings_none_back_for_validation() -> None:
+    from fluidswarm.orchestrator.loading import _survivors
+
+    everyone = list(range(16))
+    kill = {"kind": "kill", "at": 0.2, "robots": everyone}
+    switch = {"kind": "compromise", "at": 0.5, "robots": [3], "use": "sph"}
+    (problem,) = _survivors(scenario([kill, switch]))
+    assert "every robot is dead at the end" in problem.text
+    assert _survivors(scenario([kill, {"kind": "restart", "at": 0.5, "robots": [3]}])) == []

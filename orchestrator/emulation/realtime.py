@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from fluidswarm.common import messages
-from fluidswarm.common.scenario import Scenario, ScenarioError
+from fluidswarm.common.scenario import Scenario, ScenarioError, fault_kinds
 from fluidswarm.orchestrator.emulation import steptimes
 from fluidswarm.orchestrator.emulation.fleet import Fleet
 from fluidswarm.orchestrator.sim.engine import Thought, TickView
@@ -101,14 +101,15 @@ most this share of their control steps."""
 
 
 def check_faults(scn: Scenario, time_scale: float) -> None:
-    """ScenarioError for what real time cannot do: a bad time scale, or faults other
-    than kills and compromises."""
+    """ScenarioError for what real time cannot do: a bad time scale, or faults of a kind
+    it does not apply (the kinds' `realtime`, common/scenario.py: kill and compromise)."""
     if not (time_scale > 0.0 and np.isfinite(time_scale)):
         raise ScenarioError(f"--time-scale must be a finite number > 0 or auto, got {time_scale}")
-    other = sorted({f.kind for f in scn.faults} - {"kill", "compromise"})
+    applies = fault_kinds(realtime=True)
+    other = sorted({f.kind for f in scn.faults} - set(applies))
     if other:
         raise ScenarioError(
-            "real-time mode applies kill and compromise faults and [failure] only, not "
+            f"real-time mode applies {' and '.join(applies)} faults and [failure] only, not "
             f"{', '.join(other)}: "
             "use lock-step for those"
         )

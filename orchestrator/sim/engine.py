@@ -35,7 +35,7 @@ import numpy as np
 
 from fluidswarm.agent.batch import Bodies
 from fluidswarm.agent.radio import Radio, squared_distance
-from fluidswarm.common.faults import OWN, ChannelState, Schedule
+from fluidswarm.common.faults import OWN, ChannelState, RobotEvent, Schedule
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.orchestrator.sim.channel import Channel
 from fluidswarm.orchestrator.sim.physics import World
@@ -328,6 +328,17 @@ class Engine:
         self._outbox: Outbox | None = None
         self._heard_x = self.world.x.copy()  # true positions at the last control step
         self._heard_tick = -robots.period  # the last control step
+        # What each kind of robot event does (common.faults.EVENT_KINDS), by kind: a
+        # schedule with a kind that has no action here is refused (ValueError naming it)
+        # before the run, never run as another kind.
+        self.actions: dict[str, Callable[[np.ndarray, RobotEvent], None]] = {
+            "kill": self._kill,
+            "restart": self._restart_event,
+            "compromise": self._compromise,
+            "restore": self._restore,
+        }
+        for event in self.schedule.events:
+            self._action(event)
 
     # -- faults ----------------------------------------------------------------------
 
@@ -344,24 +355,7 @@ class Engine:
             self.active = self.alive.copy()  # e.g. after a deadline miss, or a crash
             return
         for event in self.schedule.events_at(self.tick):
-            robots = np.array(event.robots, np.int64)
-            if event.kind == "kill":
-                robots = robots[self.alive[robots]]
-                self.robots.kill(robots)
-                self._die(robots, "kill")
-            elif event.kind == "restart":
-                self.robots.kill(robots[self.alive[robots]])
-                self._restart(self.robots.restart(robots, self.world.x[robots], self.tick))
-            elif event.kind in ("compromise", "restore"):
-                # New software on a running robot (a dead robot stays dead; a restart
-                # later brings it back with the software it was switched to).
-                robots = robots[self.alive[robots]]
-                fault = event.fault if event.kind == "compromise" else OWN
-                if len(robots):
-                    self.robots.switch(robots, self.tick, fault)
-                    self.faults.log(self.tick, event.kind, robots)
-            else:
-                raise ValueError(f"unknown robot event {event.kind!r}")
+            self._action(event)(np.array(event.robots, np.int64), event)
         frozen = self.schedule.frozen_at(self.tick, self.n)
         self.faults.frozen_ticks += frozen & self.alive
         self.active = self.alive & ~frozen
@@ -370,6 +364,40 @@ class Engine:
             self.robots.set_outage(down)
             self.faults.log(self.tick, "field_outage" if down else "field_back", [])
         self.outage = down
+
+    def _action(self, event: RobotEvent) -> Callable[[np.ndarray, RobotEvent], None]:
+        """What the engine does for `event`; ValueError naming a kind it has no action
+        for."""
+        action = self.actions.get(event.kind)
+        if action is None:
+            raise ValueError(
+                f"unknown robot event kind {event.kind!r} (tick {event.tick}, robots "
+                f"{list(event.robots)}): the engine acts on {', '.join(self.actions)}"
+            )
+        return action
+
+    def _kill(self, robots: np.ndarray, event: RobotEvent) -> None:
+        robots = robots[self.alive[robots]]
+        self.robots.kill(robots)
+        self._die(robots, "kill")
+
+    def _restart_event(self, robots: np.ndarray, event: RobotEvent) -> None:
+        self.robots.kill(robots[self.alive[robots]])
+        self._restart(self.robots.restart(robots, self.world.x[robots], self.tick))
+
+    def _compromise(self, robots: np.ndarray, event: RobotEvent) -> None:
+        self._switch(robots, event.fault, "compromise")
+
+    def _restore(self, robots: np.ndarray, event: RobotEvent) -> None:
+        self._switch(robots, OWN, "restore")
+
+    def _switch(self, robots: np.ndarray, fault: int, kind: str) -> None:
+        """New software on a running robot (a dead robot stays dead; a restart later
+        brings it back with the software it was switched to)."""
+        robots = robots[self.alive[robots]]
+        if len(robots):
+            self.robots.switch(robots, self.tick, fault)
+            self.faults.log(self.tick, kind, robots)
 
     def _die(self, robots: np.ndarray, kind: str) -> None:
         """These robots are dead from now on: their motors stop where they are."""
