@@ -1,6 +1,9 @@
-"""The orchestrator's zenoh side of an emulation: hellos and join tokens, slots and
-their secrets, assignments, states out, controls in, and the faults that act on the
-robot processes (kill, restart, field service down and up).
+"""The orchestrator's zenoh side of an emulation: assignments, states out, controls in,
+and the faults that act on the robot processes (kill, restart, compromise switches,
+field service down and up). It composes what each concern holds: the hellos and secrets
+(orchestrator.emulation.admission), the join tokens (.liveliness), the compromise
+switches (.switches), the processes it owns (.processes) and what the robots report
+(.reports).
 
 Every robot proves its slot on every control with the secret of its hello (agent.process):
 the Fleet binds a slot to the secret of the zid it assigns it to, and refuses (drops and
@@ -10,7 +13,6 @@ control never counts as the robot's for the tick (docs/security.md).
 
 from __future__ import annotations
 
-import hmac
 import math
 import time
 from collections.abc import Callable
@@ -22,19 +24,20 @@ import zenoh
 from fluidswarm.agent.batch import Bodies
 from fluidswarm.common import messages, wire
 from fluidswarm.common.errors import ControllerError
-from fluidswarm.common.faults import OWN, ChannelState
+from fluidswarm.common.faults import ChannelState
 from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.common.zenohconf import PUT, PUT_DROP, Sender
-from fluidswarm.orchestrator.loading import (
-    compromise_controllers,
-    compromise_programs,
-    robot_config,
-    robot_configs,
-    slot_controllers,
-)
+from fluidswarm.orchestrator.emulation.admission import Admission
+from fluidswarm.orchestrator.emulation.liveliness import REJOIN_GRACE_S, Liveliness
+from fluidswarm.orchestrator.emulation.processes import FIELDSVC, Processes
+from fluidswarm.orchestrator.emulation.reports import RobotReports
+from fluidswarm.orchestrator.emulation.switches import Switches
+from fluidswarm.orchestrator.loading import robot_config, robot_configs
 from fluidswarm.orchestrator.sim.engine import TickView
-from fluidswarm.orchestrator.supervision import Children, EmulationError
+from fluidswarm.orchestrator.supervision import EmulationError
+
+__all__ = ["FIELDSVC", "JOIN_TIMEOUT_S", "REJOIN_GRACE_S", "Fleet"]
 
 C = TypeVar("C", messages.Control, messages.RealtimeControl)
 
@@ -42,12 +45,6 @@ JOIN_TIMEOUT_S = 120.0
 """Starting Python, numpy and zenoh in N processes on 2 cores takes a while."""
 TOKEN_WAIT_S = 5.0
 """How long a kill or an outage waits for zenoh to see the process gone."""
-FIELDSVC = "fieldsvc"
-REJOIN_GRACE_S = 5.0
-"""A robot whose liveliness token vanished is dead only if the token has not come back
-this long after: a router restart withdraws every token at once, and the robots'
-sessions re-declare theirs on reconnecting (about 1 s with zenohconf.RETRY). The
-lock-step waits (the world does not advance) while a live robot's token is away."""
 POLL_S = 0.5
 """While waiting for controls: how often to look for dead children and departures."""
 IDLE_S = 0.0001
@@ -62,8 +59,10 @@ are sent, so it only overflows, dropping the oldest, after a long stall)."""
 
 
 class Fleet:
-    """The orchestrator's zenoh side of a run: hello and join, assignment, state out,
-    controls in (refused unless they carry their slot's secret)."""
+    """The orchestrator's zenoh side of a run: hello and join (`admission`,
+    `liveliness`), assignment, state out, controls in (refused unless they carry their
+    slot's secret), and the faults on the processes (`processes`, `switches`); what the
+    robots report in `reports`."""
 
     def __init__(
         self,
@@ -91,45 +90,15 @@ class Fleet:
         self.n = len(self.x0)
         self.configs = robot_configs(scn)  # what each robot is told, by slot
         self.controller = robot_config(scn).controller  # the run's own
-        self.controller_names = [cls.name for cls, _ in slot_controllers(scn)]
-        self._own_names = list(self.controller_names)  # when not compromised
-        self._programs = compromise_programs(scn)  # by fault index
-        self._compromise_names = {i: c.name for i, (c, _) in compromise_controllers(scn).items()}
-        # The switch in force of each slot (None: never switched): its (tick, program),
-        # and the message, authenticated with the slot's secret, that goes before each
-        # of its states (agent/switching.py says why it is repeated).
-        self.switched: list[tuple[int, int] | None] = [None] * self.n
-        self._switch_messages: dict[int, bytes] = {}
         self.m = len(self.controller.telemetry)
         self.uses_field = any(c.controller.uses_field for c in self.configs)
         self.counts = wire.MessageCounts()
         self.unexpected = 0  # well-formed controls for a tick not being waited for
         self.deadline = deadline
-        self.children: Children | None = None  # set when the orchestrator owns the processes
-        self._agent_argv: list[str] = []  # how to start one more robot process
-        self.zids: list[str] = []  # by slot
-        self.pids = np.zeros(self.n, np.int64)
-        self.robot_malformed = np.zeros(self.n, np.int64)
-        self.switches_refused = np.zeros(self.n, np.int64)  # as each robot last reported
-        self.field_failures = np.zeros(self.n, np.int64)
-        self.late = np.zeros(self.n, np.int64)
-        self.late_from: list[tuple[tuple[int, int], ...]] = [()] * self.n  # per receiver
-        self.deadline_misses = np.zeros(self.n, np.int64)
-        # slot -> monotonic time its liveliness token vanished (it has not come back yet)
-        self.gone: dict[int, float] = {}
-        self.rejoins = np.zeros(self.n, np.int64)  # tokens that came back (reconnects)
-        self.rejoined: list[int] = []  # slots back since the engine last looked
-        # Slot secrets: the first hello of a zid binds its secret (a rogue cannot know a
-        # zid before its assignment is published, and a later hello cannot rebind it);
-        # a slot takes the secret of the zid it is assigned to.
-        self.secrets: dict[str, bytes] = {}
-        self.slot_secrets: list[bytes | None] = [None] * self.n
-        self.hello_counts = wire.MessageCounts()
-        self.hellos_refused = 0  # a second, different secret for a zid already known
-        self.refusals: dict[str, str] = {}  # zid -> why it refused its assignment
-        self._hellos = session.declare_subscriber(
-            wire.hello_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE)
-        )
+        self.switches = Switches(scn, self.n)
+        self.processes = Processes()  # its children are set when it owns the processes
+        self.reports = RobotReports(self.n)
+        self.admission = Admission(session, run, self.n)
         # Controls wait in a channel that the main thread polls. Not a Python callback:
         # this process is the router, and a callback would make zenoh's threads wait for
         # the GIL whenever the main thread works. In real time a ring: it never blocks
@@ -140,16 +109,7 @@ class Fleet:
             else zenoh.handlers.RingChannel(CONTROL_RING)
         )
         self._controls = session.declare_subscriber(wire.control_pattern(run), handler)
-        # No Python callback here either: one that waits for the GIL inside zenoh while
-        # the main thread waits inside zenoh deadlocked a 324-robot start-up.
-        # Join tokens are tracked from this subscriber (with the tokens that exist
-        # already: robots may start first), not by repeated liveliness queries, which
-        # cost the router O(N) each and under a 324-robot start-up never all came back
-        # within their timeout.
-        self.joined: set[str] = set()
-        self._liveliness = session.liveliness().declare_subscriber(
-            wire.join_pattern(run), zenoh.handlers.FifoChannel(CONTROL_QUEUE), history=True
-        )
+        self.liveliness = Liveliness(session, run, self.n)
         # Lock-step states and every stop message: blocking, nothing may be dropped.
         self._states = [Sender(session, wire.state_key(run, i), PUT) for i in range(self.n)]
         # Real-time states: dropped rather than blocked (only the newest matters, and a
@@ -166,25 +126,10 @@ class Fleet:
         # real-time robot takes its channel from the scenario: no channel faults there).
         self.channel = ChannelState(net.loss, net.latency, net.jitter)
 
-    def _notice_hellos(self) -> None:
-        """Take the hellos that arrived: the first secret of a zid is its secret."""
-        while (sample := self._hellos.handler.try_recv()) is not None:
-            zid = str(sample.key_expr).rsplit("/", 1)[1]
-            if not wire.is_key_chunk(zid):
-                self.hello_counts.count_malformed(wire.MalformedMessage(f"zenoh id {zid!r}"))
-                continue  # no key can be made for it: it can never be assigned
-            try:
-                hello = messages.decode_hello(sample.payload.to_bytes())
-            except wire.MalformedMessage as err:
-                self.hello_counts.count_malformed(err)
-                continue
-            self.hello_counts.count_ok()
-            if isinstance(hello, messages.Refusal):
-                self.refusals[zid] = hello.reason  # believed once its token is gone too
-                continue
-            known = self.secrets.setdefault(zid, hello.secret)
-            if not hmac.compare_digest(known, hello.secret):
-                self.hellos_refused += 1
+    @property
+    def gone(self) -> dict[int, float]:
+        """The slots whose token is away, with since when (Liveliness.gone)."""
+        return self.liveliness.gone
 
     def _control(
         self, sample: zenoh.Sample, decode: Callable[[bytes, int], C | messages.Failure]
@@ -204,43 +149,26 @@ class Fleet:
         self.counts.count_ok()
         if isinstance(c, messages.Failure):
             raise ControllerError(
-                self.controller_names[c.slot], c.slot, c.tick, c.text, log=self.log_of(c.slot)
+                self.switches.names[c.slot], c.slot, c.tick, c.text, log=self.log_of(c.slot)
             )
         return c
 
     def log_of(self, slot: int) -> str:
         """Where the slot's robot process writes its log ("" when not ours)."""
-        if self.children is None:
-            return ""
-        name = self.children.by_pid(int(self.pids[slot]))
-        return "" if name is None else str(self.children.log_dir / f"{name}.log")
+        return self.processes.log_of(int(self.reports.pids[slot]))
 
     def authentic(self, slot: int, secret: bytes) -> bool:
         """True if `secret` is the slot's; else the control is refused and counted."""
-        expected = self.slot_secrets[slot]
-        if expected is not None and hmac.compare_digest(expected, secret):
+        if self.admission.matches(slot, secret):
             return True
         self.counts.count_refused(slot)
         return False
 
     def _notice_departures(self) -> None:
-        """Track hellos and join tokens: `joined` holds the zids with a token now; slots
-        whose robot's token vanished (crash, kill, lost link) go to `gone`."""
-        self._notice_hellos()
-        while (sample := self._liveliness.handler.try_recv()) is not None:
-            zid = str(sample.key_expr).rsplit("/", 1)[1]
-            if not wire.is_key_chunk(zid):
-                continue  # its hello was refused too (_notice_hellos)
-            slot = self.zids.index(zid) if zid in self.zids else None
-            if sample.kind != zenoh.SampleKind.DELETE:
-                self.joined.add(zid)
-                if slot is not None and self.gone.pop(slot, None) is not None:
-                    self.rejoins[slot] += 1  # its session reconnected (e.g. router restart)
-                    self.rejoined.append(slot)
-                continue
-            self.joined.discard(zid)
-            if slot is not None:
-                self.gone.setdefault(slot, time.monotonic())
+        """Track hellos and join tokens: `liveliness.joined` holds the zids with a token
+        now; slots whose robot's token vanished (crash, kill, lost link) go to `gone`."""
+        self.admission.notice()
+        self.liveliness.notice(self.admission.slot_of)
 
     def wait_rejoin(self, alive: np.ndarray) -> list[int]:
         """Wait until every alive slot's token is back or the slot is dead (`dead`): the
@@ -257,26 +185,15 @@ class Fleet:
     def dead(self, alive: np.ndarray) -> list[int]:
         """The alive slots whose token has been away REJOIN_GRACE_S, or whose process of
         ours has exited, sorted; they leave `gone` (their death is the caller's to act on)."""
-        now = time.monotonic()
-        died = sorted(
-            s
-            for s, since in self.gone.items()
-            if alive[s] and (now - since >= REJOIN_GRACE_S or self.exited(s))
-        )
-        for s in died:
-            del self.gone[s]
-        return died
+        return self.liveliness.dead(alive, self.exited)
 
     def take_rejoined(self) -> list[int]:
         """The slots whose token came back since the last call, sorted."""
-        back = sorted(set(self.rejoined))
-        self.rejoined.clear()
-        return back
+        return self.liveliness.take_rejoined()
 
     def exited(self, slot: int) -> bool:
         """True if the slot's process is a child of ours that has exited."""
-        name = self.children.by_pid(int(self.pids[slot])) if self.children else None
-        return name is not None and self.children.procs[name].poll() is not None
+        return self.processes.exited(int(self.reports.pids[slot]))
 
     def wait_field(self, timeout: float = JOIN_TIMEOUT_S) -> None:
         """Block until the field service answers a query."""
@@ -292,7 +209,7 @@ class Fleet:
 
     def _ready_zids(self) -> list[str]:
         """The zids with a join token and a hello, sorted: those a slot can go to."""
-        return sorted(z for z in self.joined if z in self.secrets)
+        return self.admission.ready(self.liveliness.joined)
 
     def ready(self) -> int:
         """How many robot processes have joined (a token) and said hello so far."""
@@ -315,15 +232,14 @@ class Fleet:
             self.check()
             time.sleep(0.05)
         else:
-            silent = len(self.joined) - len(zids)
+            silent = len(self.liveliness.joined) - len(zids)
             raise EmulationError(
                 f"{len(zids)} of {self.n} robots joined within {timeout:g} s"
                 + (f" ({silent} more without a hello: an older robot program?)" if silent else "")
             )
         zids = zids[: self.n]
-        self.zids = zids
         # Every slot is bound before any assignment (which names its zid) is published.
-        self.slot_secrets = [self.secrets[zid] for zid in zids]
+        self.admission.assign(zids)
         for slot, zid in enumerate(zids):
             self._assign(slot, zid, self.x0[slot])
         self._collect(messages.READY_TICK, timeout)
@@ -351,13 +267,14 @@ class Fleet:
         tick, heard, channel = view.tick, view.heard_tick, view.heard_channel
         x, v, true_x, heard_x = (a.tolist() for a in (view.x, view.v, view.true_x, view.heard_x))
         sensed = view.bodies
+        switching = self.switches.messages
         for i in np.flatnonzero(view.active).tolist():
             bodies = () if sensed is None else sensed.robot(i)
             state = messages.encode_state(
                 tick, heard, x[i], v[i], true_x[i], heard_x[i], channel, bodies, field_version
             )
-            if i in self._switch_messages:
-                self._states[i].put(self._switch_messages[i])
+            if i in switching:
+                self._states[i].put(switching[i])
             self._states[i].put(state)
         return self._collect(tick, self.deadline, view.active)
 
@@ -398,7 +315,7 @@ class Fleet:
                             f"{len(late)} robot(s) never got ready within {timeout:g} s, "
                             f"e.g. slots {late[:10].tolist()}"
                         ) from None
-                    self.deadline_misses[late] += 1
+                    self.reports.deadline_misses[late] += 1
                     break
                 continue
             idle = IDLE_S
@@ -421,13 +338,7 @@ class Fleet:
             u[slots] = [c.u for c in taken]
             telemetry[slots] = [c.telemetry for c in taken]
             sent[slots] = [c.sent for c in taken]
-            self.robot_malformed[slots] = [c.malformed for c in taken]
-            self.switches_refused[slots] = [c.switches_refused for c in taken]
-            self.pids[slots] = [c.pid for c in taken]
-            self.field_failures[slots] = [c.field_failures for c in taken]
-            self.late[slots] = [c.late for c in taken]
-            for c in taken:
-                self.late_from[c.slot] = c.late_from
+            self.reports.take(taken)
         return u, telemetry, got, sent
 
     def publish_newest(
@@ -445,6 +356,7 @@ class Fleet:
         and true x, each (n, 2), the bodies each senses (None: none) and the field
         version of the world's tick."""
         xs, vs, ts = x.tolist(), v.tolist(), true_x.tolist()
+        switching = self.switches.messages
         for i in range(self.n) if slots is None else slots:
             pub = self._newest[i]
             sensed = () if bodies is None else bodies.robot(i)
@@ -453,8 +365,8 @@ class Fleet:
             state = messages.encode_state(
                 tick, tick - 1, xs[i], vs[i], ts[i], ts[i], self.channel, sensed, field_version
             )
-            if i in self._switch_messages:
-                pub.put(self._switch_messages[i])
+            if i in switching:
+                pub.put(switching[i])
             pub.put(state)
 
     def take_newest(self) -> list[messages.RealtimeControl]:
@@ -482,12 +394,13 @@ class Fleet:
             exited = False
         except EmulationError:
             exited = True
+        refusals = self.admission.refusals
         for slot in np.flatnonzero(waiting).tolist():
-            zid = self.zids[slot]
-            if zid in self.refusals and (exited or zid not in self.joined):
+            zid = self.admission.zids[slot]
+            if zid in refusals and (exited or zid not in self.liveliness.joined):
                 raise EmulationError(
                     f"robot slot {slot} (zenoh id {zid}) refused its assignment and exited: "
-                    f"{self.refusals[zid]}"
+                    f"{refusals[zid]}"
                 )
 
     def switch(self, slots: np.ndarray, fault: int, tick: int) -> None:
@@ -495,26 +408,12 @@ class Fleet:
         fault `fault`'s: a Switch before each of their states from now on, authenticated
         with the slot's secret (only the orchestrator may put on state keys, and only it
         and the robot know the secret)."""
-        program = 0 if fault == OWN else self._programs[fault]
-        for s in np.asarray(slots).tolist():
-            self.switched[s] = (tick, program)
-            self._sign(s)
-            own = fault == OWN
-            self.controller_names[s] = self._own_names[s] if own else self._compromise_names[fault]
-
-    def _sign(self, slot: int) -> None:
-        """The message of the slot's switch in force, under its (current) secret."""
-        switched, secret = self.switched[slot], self.slot_secrets[slot]
-        if switched is not None and secret is not None:
-            self._switch_messages[slot] = messages.encode_switch(secret, slot, *switched)
+        self.switches.switch(slots, fault, tick, self.admission.slot_secrets)
 
     def kill(self, slot: int) -> None:
         """The robot's process dies now: SIGKILL if it is our child, else a KILLED stop
         (it exits at once); then wait (briefly) until its token is gone."""
-        name = self.children.by_pid(int(self.pids[slot])) if self.children else None
-        if name is not None:
-            self.children.kill(name)
-        else:
+        if not self.processes.kill(int(self.reports.pids[slot])):
             self._states[slot].put(messages.encode_stop(messages.KILLED))
         deadline = time.monotonic() + TOKEN_WAIT_S
         while slot not in self.gone and time.monotonic() < deadline:
@@ -526,34 +425,34 @@ class Fleet:
         """Start a new robot process and give it `slot` at true position x at tick
         `tick` (it starts with empty state). False if this orchestrator does not own the
         processes."""
-        if self.children is None:
+        if self.processes.children is None:
             return False
-        known = set(self.zids)
-        self.children.start(f"agent-{slot:04d}-restart{restarts}", self._agent_argv)
+        known = set(self.admission.zids)
+        self.processes.start_robot(slot, restarts)
         deadline = time.monotonic() + JOIN_TIMEOUT_S
         while time.monotonic() < deadline:
             self._notice_departures()
-            new = sorted(z for z in self.joined - known if z in self.secrets)
+            new = self.admission.ready(self.liveliness.joined - known)
             if new:
                 break
             self.check()
             time.sleep(0.05)
         else:
             raise EmulationError(f"the restarted robot {slot} did not join in time")
-        self.zids[slot] = new[0]
-        self.slot_secrets[slot] = self.secrets[new[0]]  # the old process's controls: refused
-        self._sign(slot)  # a switch in force goes on in the new process
+        self.admission.reassign(slot, new[0])  # the old process's controls: refused
+        # A switch in force goes on in the new process, signed with its secret.
+        self.switches.sign(slot, self.admission.slot_secrets[slot])
         self._assign(slot, new[0], x, tick)
         only = np.zeros(self.n, bool)
         only[slot] = True
         self._collect(messages.READY_TICK, JOIN_TIMEOUT_S, only)
-        self.children.tolerated.update(self.children.procs)
+        self.processes.tolerate_all()
         return True
 
     def field_down(self) -> None:
         """Stop the field service and wait until the router no longer routes to it, so
         that every query of the outage fails at once (deterministic outage)."""
-        self.children.terminate(FIELDSVC)
+        self.processes.stop_field()
         request = wire.encode_field_request(self.x0[0], batch=False)
         deadline = time.monotonic() + TOKEN_WAIT_S
         while time.monotonic() < deadline:
@@ -563,7 +462,7 @@ class Fleet:
         raise EmulationError("the stopped field service still answers")
 
     def field_up(self) -> None:
-        self.children.restart(FIELDSVC)
+        self.processes.start_field()
         self.wait_field()
 
     def stop(self, reason: str) -> None:
@@ -573,23 +472,24 @@ class Fleet:
     def messages(self) -> dict[str, Any]:
         """What the message layer saw, for the ledger: the orchestrator's own counts and,
         per robot process, what it last reported."""
+        hellos, reports, rejoins = self.admission, self.reports, self.liveliness.rejoins
         return {
             "controls_ok": self.counts.ok,
             "controls_malformed": self.counts.malformed,
             "controls_unexpected": self.unexpected,
             "controls_refused": sum(self.counts.refused.values()),
             "robots_controls_refused": self.counts.refused_by_slot(self.n),
-            "hellos_ok": self.hello_counts.ok,
-            "hellos_malformed": self.hello_counts.malformed,
-            "hellos_refused": self.hellos_refused,
-            "robots_malformed": self.robot_malformed.tolist(),
-            "robots_switches_refused": self.switches_refused.tolist(),
-            "switches_refused": int(self.switches_refused.sum()),
-            "robots_field_failures": self.field_failures.tolist(),
-            "robots_late_beacons": self.late.tolist(),
-            "robots_deadline_misses": self.deadline_misses.tolist(),
-            "robots_rejoins": self.rejoins.tolist(),
-            "rejoins": int(self.rejoins.sum()),
-            "deadline_misses": int(self.deadline_misses.sum()),
+            "hellos_ok": hellos.counts.ok,
+            "hellos_malformed": hellos.counts.malformed,
+            "hellos_refused": hellos.refused,
+            "robots_malformed": reports.malformed.tolist(),
+            "robots_switches_refused": reports.switches_refused.tolist(),
+            "switches_refused": int(reports.switches_refused.sum()),
+            "robots_field_failures": reports.field_failures.tolist(),
+            "robots_late_beacons": reports.late.tolist(),
+            "robots_deadline_misses": reports.deadline_misses.tolist(),
+            "robots_rejoins": rejoins.tolist(),
+            "rejoins": int(rejoins.sum()),
+            "deadline_misses": int(reports.deadline_misses.sum()),
             "last_error": self.counts.last_error,
         }

@@ -87,8 +87,8 @@ def fleet_launched(
         spawn_fieldsvc = spawn_fieldsvc and fleet.uses_field  # no field, no service
         argv_connect = ["--connect", endpoint]
         # Faults act on the processes (None: on robots it does not own, see above).
-        fleet.children = children if spawn_robots else None
-        fleet._agent_argv = ["agent", *argv_connect, "--run", run]
+        fleet.processes.children = children if spawn_robots else None
+        fleet.processes.agent_argv = ["agent", *argv_connect, "--run", run]
         t0 = time.perf_counter()  # from the first spawn: starting N interpreters is most of it
         if spawn_fieldsvc:
             children.start(
@@ -99,7 +99,7 @@ def fleet_launched(
             )
         for i in range(fleet.n if spawn_robots else 0):
             _wait_for_window(fleet, i)
-            children.start(f"agent-{i:04d}", fleet._agent_argv)
+            children.start(f"agent-{i:04d}", fleet.processes.agent_argv)
         if fleet.uses_field:
             fleet.wait_field()
         fleet.admit()

@@ -94,7 +94,7 @@ class LockstepRobots:
     def ledger(self) -> dict[str, Any]:
         late = {
             (sender, receiver): count
-            for receiver, pairs in enumerate(self.fleet.late_from)
+            for receiver, pairs in enumerate(self.fleet.reports.late_from)
             for sender, count in pairs
         }
         messages = self.fleet.messages() | {"fast_ticks": self.fast_ticks}
