@@ -44,8 +44,8 @@ found by rounded arithmetic may lie a rounding error outside the cell's exact bo
 Edge = tuple[float, float, float, float]  # (ax, ay, bx, by)
 
 _EPS = 2.0**-53
-_ERRBOUND = (3.0 + 16.0 * _EPS) * _EPS  # Shewchuk's ccwerrboundA
-_TINY = 1e-290  # below it the products may have lost bits to underflow: decide exactly
+ERRBOUND = (3.0 + 16.0 * _EPS) * _EPS  # Shewchuk's ccwerrboundA
+TINY = 1e-290  # below it the products may have lost bits to underflow: decide exactly
 
 
 def orient(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> int:
@@ -54,8 +54,8 @@ def orient(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> 
     left = (bx - ax) * (cy - ay)
     right = (by - ay) * (cx - ax)
     det = left - right
-    bound = _ERRBOUND * (abs(left) + abs(right))
-    if bound > _TINY:
+    bound = ERRBOUND * (abs(left) + abs(right))
+    if bound > TINY:
         if det > bound:
             return 1
         if -det > bound:

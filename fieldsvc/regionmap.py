@@ -34,7 +34,7 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
-from fluidswarm.common import fieldtile, regionprobe
+from fluidswarm.common import fieldtile, regionprobe, wire
 from fluidswarm.fieldsvc.regions import Regions
 from fluidswarm.fieldsvc.sampler import Grid
 
@@ -54,7 +54,7 @@ class RegionMap:
 
     codes: np.ndarray
     probe: np.ndarray
-    probes: Sequence[regionprobe.Probe]
+    probes: ProbeTable
 
     @classmethod
     def build(cls, regions: Regions, grid: Grid) -> RegionMap:
@@ -82,22 +82,20 @@ class RegionMap:
             per_label = regions.classify(grid.x0 + (i + 0.5) * s, grid.y0 + (j + 0.5) * s)
             codes[flat > 0] = per_label[flat[flat > 0] - 1]
         probe, probes = _probes(regions, grid, codes)
-        return cls(codes, probe, probes)
+        return cls(codes, probe, ProbeTable.of(probes))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The map as plain arrays for the field cache (fieldsvc/cache.py): building it
         costs ~0.2 s of GEOS and Python per field, which a run with mover versions would
         otherwise pay for each version while it runs (fieldsvc/fieldset.py)."""
-        probes = [self.probes[k] for k in range(len(self.probes))]
-        counts = np.array([[len(e) for e in p.edges] for p in probes], np.int32).reshape(-1, 3)
-        edges = [edge for p in probes for g in p.edges for edge in g]
+        t = self.probes
         return {
             "map_codes": self.codes,
             "map_probe": self.probe,
-            "probe_ref": np.array([(p.rx, p.ry) for p in probes], np.float64).reshape(-1, 2),
-            "probe_inside": np.array([p.inside for p in probes], np.int8),
-            "probe_counts": counts,
-            "probe_edges": np.array(edges, np.float64).reshape(-1, 4),
+            "probe_ref": t.ref,
+            "probe_inside": t.inside,
+            "probe_counts": t.counts,
+            "probe_edges": t.edges,
         }
 
     @classmethod
@@ -124,17 +122,19 @@ class RegionMap:
             or not (np.isfinite(ref).all() and np.isfinite(edges).all())
         ):
             raise ValueError("the stored region map does not fit the grid")
-        return cls(codes, probe, _StoredProbes(ref, inside, counts, edges))
+        return cls(codes, probe, ProbeTable(ref, inside, counts, edges))
 
     def local(self, cell: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Region codes (n,) int8 of points xy (n, 2) in grid cells `cell`
         (sampler.locate) from the map and the probes: UNSURE only in the outermost ring
         (what a tile can answer itself)."""
         code = self.codes.take(cell)
-        for k in np.flatnonzero(code < 0).tolist():
-            p = int(self.probe[cell[k]])
-            if p >= 0:
-                code[k] = self.probes[p].region(float(xy[k, 0]), float(xy[k, 1]))
+        unsure = np.flatnonzero(code < 0)
+        if unsure.size:
+            p = self.probe.take(cell[unsure])
+            probed = unsure[p >= 0]
+            if probed.size:
+                code[probed] = self.probes.regions(p[p >= 0], xy[probed, 0], xy[probed, 1])
         return code
 
     def classify(self, regions: Regions, cell: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -155,39 +155,111 @@ class RegionMap:
         return self.probes[p].region(x, y) if p >= 0 else regions.classify_one(x, y)
 
 
-class _StoredProbes(Sequence[regionprobe.Probe]):
-    """The probes of a stored map, each made a `Probe` when first asked for: a run
-    touches a few hundred of fig3's ~9,500, and making all of them costs ~0.1 s of
-    Python per field version, on the run's interpreter lock (fieldsvc/fieldset.py)."""
+class ProbeTable(Sequence[regionprobe.Probe]):
+    """A map's probes as arrays: reference points ref (m, 2), inside bits (m,) int8,
+    edges per geometry counts (m, 3) and the edges (E, 4), probe by probe, geometry by
+    geometry. Indexing gives a `Probe` (made when first asked for: a run touches a few
+    hundred of fig3's ~9,500, and a field tile carries them); `regions` answers a batch
+    of points at once, with the same exact predicates."""
 
     def __init__(
         self, ref: np.ndarray, inside: np.ndarray, counts: np.ndarray, edges: np.ndarray
     ) -> None:
-        self._ref, self._inside, self._counts, self._edges = ref, inside, counts, edges
+        self.ref, self.inside, self.counts, self.edges = ref, inside, counts, edges
         self._start = np.concatenate([[0], np.cumsum(counts.sum(axis=1))]).astype(np.intp)
+        self._geometry = np.repeat(np.tile(np.arange(3, dtype=np.intp), len(ref)), counts.ravel())
         self._made: dict[int, regionprobe.Probe] = {}
 
+    @classmethod
+    def of(cls, probes: list[regionprobe.Probe]) -> ProbeTable:
+        counts = np.array([[len(e) for e in p.edges] for p in probes], np.int32).reshape(-1, 3)
+        edges = [edge for p in probes for g in p.edges for edge in g]
+        return cls(
+            np.array([(p.rx, p.ry) for p in probes], np.float64).reshape(-1, 2),
+            np.array([p.inside for p in probes], np.int8),
+            counts,
+            np.array(edges, np.float64).reshape(-1, 4),
+        )
+
     def __len__(self) -> int:
-        return len(self._ref)
+        return len(self.ref)
 
     def __getitem__(self, k):  # type: ignore[override]  # an index or a slice, as a list's
         if isinstance(k, slice):
-            return [self[i] for i in range(*k.indices(len(self._ref)))]
+            return [self[i] for i in range(*k.indices(len(self.ref)))]
         made = self._made.get(k)
         if made is None:
-            if not 0 <= k < len(self._ref):
-                raise IndexError(f"probe {k}: the map has {len(self._ref)}")
+            if not 0 <= k < len(self.ref):
+                raise IndexError(f"probe {k}: the map has {len(self.ref)}")
             at = int(self._start[k])
             groups = []
-            for n in self._counts[k].tolist():
-                groups.append(tuple(tuple(e) for e in self._edges[at : at + n].tolist()))
+            for n in self.counts[k].tolist():
+                groups.append(tuple(tuple(e) for e in self.edges[at : at + n].tolist()))
                 at += n
-            rx, ry = self._ref[k].tolist()
-            made = regionprobe.Probe(
-                rx, ry, int(self._inside[k]), (groups[0], groups[1], groups[2])
-            )
+            rx, ry = self.ref[k].tolist()
+            made = regionprobe.Probe(rx, ry, int(self.inside[k]), (groups[0], groups[1], groups[2]))
             self._made[k] = made
         return made
+
+    def regions(self, p: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Region codes (n,) int8 of the points (x, y), each (n,), by their cells'
+        probes p (n,): `Probe.region` of each, in numpy over every (point, edge) pair.
+        Each orientation sign passes the same floating-point filter and, where it cannot
+        decide, the same exact arithmetic (common/regionprobe.py): exact signs, so the
+        same codes as the plain-float test of a robot's tile, bit for bit. A converged
+        swarm has nearly every robot in such a cell, every tick: one Python call per
+        robot was ~40% of an in-process run."""
+        n = len(p)
+        first, last = self._start[p], self._start[p + 1]
+        per = last - first
+        point = np.repeat(np.arange(n), per)
+        edge = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per) + first[point]
+        ax, ay, bx, by = self.edges[edge].T
+        px, py = x[point], y[point]
+        rx, ry = self.ref[p, 0][point], self.ref[p, 1][point]
+        on_line = _orient(ax, ay, bx, by, px, py)
+        on_edge = (
+            (on_line == 0)
+            & (np.minimum(ax, bx) <= px)
+            & (px <= np.maximum(ax, bx))
+            & (np.minimum(ay, by) <= py)
+            & (py <= np.maximum(ay, by))
+        )
+        sides = (_orient(px, py, rx, ry, ax, ay) >= 0) != (_orient(px, py, rx, ry, bx, by) >= 0)
+        cross = sides & (on_line * _orient(ax, ay, bx, by, rx, ry) < 0)
+        slot = point * 3 + self._geometry[edge]
+        on = np.bincount(slot, weights=on_edge, minlength=3 * n).reshape(n, 3) > 0
+        odd = np.bincount(slot, weights=cross, minlength=3 * n).reshape(n, 3).astype(np.int64) % 2
+        bits = self.inside[p].astype(np.int64)[:, None] >> np.arange(3)
+        member = (bits & 1) != odd  # the crossing parity; on an edge, closed sets hold it
+        band = on[:, regionprobe.BAND] | member[:, regionprobe.BAND]
+        free = ~on[:, regionprobe.FREE] & member[:, regionprobe.FREE]
+        hit = on[:, regionprobe.OBSTACLES] | member[:, regionprobe.OBSTACLES]
+        code = np.full(n, wire.REGION_OUTSIDE, np.int8)
+        code[hit] = wire.REGION_OBSTACLE
+        code[free] = wire.REGION_FREE
+        code[band] = wire.REGION_BAND
+        return code
+
+
+def _orient(
+    ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, cx: np.ndarray, cy: np.ndarray
+) -> np.ndarray:
+    """regionprobe.orient of each element: the same filter on the same float64 products
+    (elementwise numpy rounds as Python floats do), the exact test where it fails."""
+    left = (bx - ax) * (cy - ay)
+    right = (by - ay) * (cx - ax)
+    det = left - right
+    bound = regionprobe.ERRBOUND * (np.abs(left) + np.abs(right))
+    sign = np.zeros(len(det), np.int64)
+    sure = bound > regionprobe.TINY
+    sign[sure & (det > bound)] = 1
+    sign[sure & (-det > bound)] = -1
+    for i in np.flatnonzero(sign == 0).tolist():
+        sign[i] = regionprobe.orient(
+            float(ax[i]), float(ay[i]), float(bx[i]), float(by[i]), float(cx[i]), float(cy[i])
+        )
+    return sign
 
 
 def _edges(g: shapely.Geometry) -> np.ndarray:

@@ -39,6 +39,9 @@ def test_a_hit_gives_identical_arrays_without_solving(
     _no_solving(monkeypatch)
     second = Field.from_scenario(_small(), cache_dir=tmp_path)
     assert second.info.source == "cache"
+    monkeypatch.setattr(cache, "DIRECT_BYTES", 1000)  # the values read in one call: same
+    direct = Field.from_scenario(_small(), cache_dir=tmp_path)
+    assert direct.grid.values.tobytes() == first.grid.values.tobytes()
     assert second.grid.values.tobytes() == first.grid.values.tobytes()
     assert (second.grid.x0, second.grid.y0, second.grid.spacing) == (
         first.grid.x0,
@@ -72,7 +75,10 @@ def _bad_probe_index(path: Path, other: Path) -> None:
 
 
 @pytest.mark.parametrize("damage", [_garbage, _truncated, _another_geometry, _bad_probe_index])
-def test_a_damaged_or_foreign_file_is_recomputed(tmp_path: Path, damage: object) -> None:
+def test_a_damaged_or_foreign_file_is_recomputed(
+    tmp_path: Path, damage: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(cache, "DIRECT_BYTES", 1000)  # the small grid's values read directly
     good = Field.from_scenario(_small(), cache_dir=tmp_path)
     other = Field.from_scenario(small_scenario(radius=2.5), cache_dir=tmp_path)
     damage(good.info.cache_path, other.info.cache_path)
@@ -151,5 +157,5 @@ def test_the_region_map_comes_from_the_cache_as_it_was_built(
     assert stored._map is not None
     assert stored._map.codes.tobytes() == built.codes.tobytes()
     assert stored._map.probe.tobytes() == built.probe.tobytes()
-    assert list(stored._map.probes) == built.probes and len(built.probes) > 0
+    assert list(stored._map.probes) == list(built.probes) and len(built.probes) > 0
     _probe(stored)  # answers without building one

@@ -116,3 +116,29 @@ def test_every_probe_agrees_with_geos(field) -> None:
                     on_boundary += 1
                     assert region_map.probes[p].region(x, y) == regions.classify_one(x, y)
     assert on_boundary > 100
+
+
+def test_a_batch_of_points_gets_each_probe_s_own_answer(field) -> None:
+    """ProbeTable.regions (the in-process engine's batch) against Probe.region (a
+    robot's tile, plain floats) at points where the exact arithmetic must decide: on
+    the probes' edges, at their vertices, a hair off them, and at random in the cell."""
+    region_map = field._region_map()
+    grid, table = field.grid, field._region_map().probes
+    rng = np.random.default_rng(3)
+    points = []
+    for k in range(0, len(table), max(1, len(table) // 300)):
+        probe = table[k]
+        for ax, ay, bx, by in (e for per in probe.edges for e in per):
+            t = rng.uniform()
+            x, y = ax + t * (bx - ax), ay + t * (by - ay)
+            points += [(ax, ay), (bx, by), (x, y), (x + 1e-12, y), (x, y - 1e-9)]
+        points.append((probe.rx + rng.uniform(-0.3, 0.3), probe.ry + rng.uniform(-0.3, 0.3)))
+    xy = np.array(points)
+    cells = locate(grid, xy)[0]
+    p = region_map.probe[cells]
+    xy, p = xy[p >= 0], p[p >= 0]
+    assert len(p) > 500
+    batch = table.regions(p, xy[:, 0], xy[:, 1])
+    one = [table[int(q)].region(float(x), float(y)) for q, (x, y) in zip(p, xy, strict=True)]
+    assert batch.tolist() == one
+    assert len(set(one)) >= 2  # the points straddle boundaries
