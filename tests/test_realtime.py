@@ -536,7 +536,10 @@ def test_auto_chooses_a_scale_that_the_whole_run_then_keeps_up_with(tmp_path: Pa
     chose ends keeping up."""
     out = tmp_path / "auto"
     argv = ["run", str(SCENARIO), "--out", str(out), "--engine", "processes", "--realtime"]
-    argv += ["--time-scale", "auto", "--quiet", "--allow-unstable"]
+    # Up to 0.5: nine robots keep up there with room to spare, so the test asks whether
+    # the choice is confirmed, not how fast this machine is this minute (at 1.0 a busy
+    # machine decides it).
+    argv += ["--time-scale", "auto:0.5", "--quiet", "--allow-unstable"]
     argv += [a for s in [*SMALL, "control.period=0.05"] for a in ("--set", s)]
     assert cli.main(argv) == 0
     log = (out / "log.txt").read_text()
