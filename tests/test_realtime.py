@@ -549,7 +549,7 @@ def test_auto_chooses_a_scale_that_the_whole_run_then_keeps_up_with(tmp_path: Pa
     assert all(
         "measured control age p95" in line for line in log.splitlines() if "warm-up at" in line
     )
-    chosen = float(re.search(r"--time-scale auto chose ([\d.]+)", log).group(1))
+    chosen = float(re.search(r"--time-scale auto:0.5 chose ([\d.]+)", log).group(1))
     assert chosen == max(float(s) for s, verdict in tried if verdict == "keeps up")
     assert chosen >= 0.5  # nine robots: far from the machine's limit
     ledger = json.loads((out / "ledger.json").read_text())
