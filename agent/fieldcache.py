@@ -4,7 +4,7 @@ only the exact geometry can say (common/fieldtile.py).
 With `field_query = "tile"` the robot keeps the tile of its sensed position's cell and
 asks for a new one only when its position leaves it; inside the tile it interpolates
 itself, with the bits of the service's own answer. With "point" it asks every control
-step (a field outage then hits every robot at once). orchestrator/sim/fieldcache.py
+step (a field outage then hits every robot at once). orchestrator/sim/field_cache_model.py
 models exactly this, so the in-process engine knows which robots get no answer during
 an outage. With movers in the field every state names the field version of its tick
 (common/fieldversions.py): a tile is of one version, and a new version needs a new one.

@@ -23,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from fluidswarm.common.scenario import Scenario, scenario_from_dict
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 SIZES = (81, 324, 1000, 10_000)

@@ -125,7 +125,7 @@ def direction_error(name: str = "fig3_crossing", samples: int = 6) -> dict[str, 
     from shapely import Polygon, contains_xy, distance, points
 
     from fluidswarm.common.fieldversions import FieldVersions
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.electrostatic import Field
 
     scn = fs.load_scenario(name)
     versions = FieldVersions.from_scenario(scn)

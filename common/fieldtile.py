@@ -17,7 +17,7 @@ tile's probe of the cell (common/regionprobe.py) decides the region exactly, as 
 service does. Points in obstacles or outside (whose direction needs the exact geometry
 to the nearest free point), and in the grid's outermost ring, still take a point
 query. Which robot holds which tile is a pure function of its positions, so the
-in-process engine models it (orchestrator/sim/fieldcache.py) and field outages stay
+in-process engine models it (orchestrator/sim/field_cache_model.py) and field outages stay
 bit-identical between the engines.
 
 Units: metres, world frame. Plain Python floats, no numpy: what a robot process runs.
@@ -98,7 +98,7 @@ def interpolate_one(frame: GridFrame, node: Any, x: float, y: float) -> tuple[fl
 
 def unit_direction(code: int, ex: float, ey: float, threshold: float) -> tuple[float, float]:
     """E/|E| of a free point (code REGION_FREE), zero in the band or where |E| is below
-    the field's threshold: fieldsvc.field.Field's rule, for one point."""
+    the field's threshold: fieldsvc.electrostatic.Field's rule, for one point."""
     if code != wire.REGION_FREE:
         return 0.0, 0.0
     magnitude = math.sqrt(ex * ex + ey * ey)

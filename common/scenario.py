@@ -279,7 +279,7 @@ class _Fault(_Model):
     """A fault kind (a variant of `[[faults]]`, common.faults.FaultKind): its keys, and
     how it goes into the schedule (`schedule`: the robot events, freezes, outages, zones
     or cuts it makes, through common.faults.Placement). `realtime`: whether real time applies it
-    (orchestrator.emulation.realtime.check_faults refuses the others). A new kind is one
+    (orchestrator.emulation.realtime_robots.check_faults refuses the others). A new kind is one
     more class here, in `Fault`, and a row of docs/scenarios.md; a robot event of a new
     kind also needs its action in the engine (orchestrator/sim/engine.py, `Engine.actions`)
     and in the `Robots` if it acts on processes."""

@@ -22,7 +22,7 @@
 #   FS_RUN           run name: the zenoh keys fluidswarm/FS_RUN/... (default: fluidswarm)
 #   FS_ARGS          the orchestrator's engine options, more `fluidswarm run` options
 #                    after them (split on spaces; required): `fluidswarm deploy` makes them
-#                    with orchestrator/engines.py EngineSpec(...).argv(); for lock-step
+#                    with orchestrator/engine_factory.py EngineSpec(...).argv(); for lock-step
 #                    "--engine processes --connect tcp/router:7447 --external-robots
 #                    --external-fieldsvc", for real time with "--realtime --time-scale S"
 #   FS_CREDENTIALS   host directory from docker/make-credentials.sh: users.txt for the

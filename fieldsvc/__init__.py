@@ -4,7 +4,7 @@ Importing the package is light (numpy, shapely, the scenario model): meshing, th
 solve and plotting are imported only when used.
 """
 
-from fluidswarm.fieldsvc.field import DIRECTION_THRESHOLD, Field, FieldInfo
+from fluidswarm.fieldsvc.electrostatic import DIRECTION_THRESHOLD, Field, FieldInfo
 from fluidswarm.fieldsvc.regions import (
     REGION_BAND,
     REGION_FREE,

@@ -6,7 +6,7 @@
 
 Every version is the scenario with its movers as static obstacles where they are at the
 version's sample time, so each is solved, checked and cached as any field is
-(fieldsvc/field.py, fieldsvc/cache.py); a second run of the same scenario loads them all
+(fieldsvc/electrostatic.py, fieldsvc/cache.py); a second run of the same scenario loads them all
 from the cache. All share the sampler's grid frame (the domain's bounds and spacing), so
 a field tile or a cache model works alike in every version.
 """
@@ -21,7 +21,7 @@ from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from fluidswarm.common.fieldversions import FieldVersions
 from fluidswarm.common.scenario import Scenario
 from fluidswarm.fieldsvc import cache
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.fieldsvc.sampler import Grid
 
 

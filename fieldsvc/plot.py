@@ -21,7 +21,7 @@ from fluidswarm.fieldsvc.regions import REGION_FREE
 
 if TYPE_CHECKING:
     from fluidswarm.common.scenario import Scenario
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.electrostatic import Field
 
 WALL = "#222222"
 OBSTACLE = "#8c8c8c"

@@ -26,7 +26,7 @@ import time
 import zenoh
 
 from fluidswarm.common import fieldtile, wire
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.fieldsvc.fieldset import FieldSet
 
 MSGPACK = zenoh.Encoding("application/msgpack")

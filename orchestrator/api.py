@@ -12,7 +12,11 @@ from typing import TYPE_CHECKING, Any
 from fluidswarm.common.errors import ScenarioError
 from fluidswarm.common.scenario import Scenario, scenario_from_dict
 from fluidswarm.orchestrator import loading, runner
-from fluidswarm.orchestrator.engines import DEFAULT_DEADLINE_S, DEFAULT_TIME_SCALE, EngineSpec
+from fluidswarm.orchestrator.engine_factory import (
+    DEFAULT_DEADLINE_S,
+    DEFAULT_TIME_SCALE,
+    EngineSpec,
+)
 
 if TYPE_CHECKING:
     from fluidswarm.agent.controller import Controller

@@ -23,7 +23,7 @@ import numpy as np
 from fluidswarm.common.errors import ControllerError, ScenarioError
 from fluidswarm.common.runresult import RunResult
 from fluidswarm.orchestrator.checks import scenario_warnings
-from fluidswarm.orchestrator.engines import EngineSpec, open_engine
+from fluidswarm.orchestrator.engine_factory import EngineSpec, open_engine
 from fluidswarm.orchestrator.lab.metrics import compute_metrics
 from fluidswarm.orchestrator.lab.record import SCENARIO_TOML, RunRecorder
 from fluidswarm.orchestrator.loading import controller_of
@@ -32,7 +32,7 @@ from fluidswarm.orchestrator.sim.engine import Engine, Frames, FrameSink, RunSum
 if TYPE_CHECKING:
     from fluidswarm.agent.controller import Controller
     from fluidswarm.common.scenario import Scenario
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.electrostatic import Field
     from fluidswarm.fieldsvc.fieldset import FieldSet
 
 View = Callable[["Engine", "Field | None"], "contextlib.AbstractContextManager[FrameSink | None]"]

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import fluidswarm
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.orchestrator.lab.record import load_trajectory, read_status
 from fluidswarm.orchestrator.sim.engine import Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine

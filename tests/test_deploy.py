@@ -74,7 +74,7 @@ from fluidswarm.orchestrator.commands import deploy as deploy_command
 from fluidswarm.orchestrator.commands import run as run_command
 from fluidswarm.orchestrator.deploy import folder, image
 from fluidswarm.orchestrator.deploy.compose import PROJECT_LABEL, ROUTER, leftovers
-from fluidswarm.orchestrator.engines import TIMINGS, spec_from_args
+from fluidswarm.orchestrator.engine_factory import TIMINGS, spec_from_args
 from fluidswarm.orchestrator.lab.record import load_trajectory
 from fluidswarm.orchestrator.view.frame import decode_frame
 

@@ -143,7 +143,7 @@ def test_a_tile_decides_unsure_cells_with_the_service_bits(field) -> None:
 
 
 def test_during_an_outage_a_tile_still_answers_on_the_band_edge(field) -> None:
-    from fluidswarm.orchestrator.sim.fieldcache import FieldCacheModel
+    from fluidswarm.orchestrator.sim.field_cache_model import FieldCacheModel
 
     pts = boundary_points(field, 50)
     pts = pts[field.region(pts) != wire.REGION_OBSTACLE]

@@ -13,7 +13,7 @@ import pytest
 
 from fluidswarm.common.fieldversions import FieldVersions
 from fluidswarm.common.scenario import load_scenario, parse_override
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.fieldsvc.fieldset import FieldSet
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab.record import load_trajectory

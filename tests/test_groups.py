@@ -108,7 +108,7 @@ def test_adversaries_keep_the_in_process_bits_in_lock_step() -> None:
 
 def test_a_group_s_count_is_a_key_to_set_and_sweep_down_to_none() -> None:
     from fluidswarm.common.errors import ScenarioError
-    from fluidswarm.orchestrator.lab.sweep import parse_axis
+    from fluidswarm.orchestrator.lab.sweep_grid import parse_axis
 
     scn = fs.load_scenario("consensus_liars", {"controller.groups[0].count": 0})
     assert groups.members(scn) == [()]

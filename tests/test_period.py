@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from fluidswarm.common.scenario import ScenarioError, load_scenario, parse_override
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab.record import load_trajectory
 from fluidswarm.orchestrator.sim.engine import Frames

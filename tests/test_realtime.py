@@ -25,7 +25,7 @@ from fluidswarm.common.band import curve_distance
 from fluidswarm.common.geometry import start_positions
 from fluidswarm.common.scenario import Scenario, load_scenario, parse_override
 from fluidswarm.orchestrator import cli
-from fluidswarm.orchestrator.emulation.realtime import RealtimeRobots
+from fluidswarm.orchestrator.emulation.realtime_robots import RealtimeRobots
 from fluidswarm.orchestrator.lab.record import load_trajectory
 from fluidswarm.orchestrator.loading import robot_config
 from fluidswarm.orchestrator.sim.clock import WallClock
@@ -514,7 +514,7 @@ def test_the_ledger_says_when_the_robots_fall_behind() -> None:
 
 
 def test_auto_tries_the_scales_up_to_its_maximum_and_refuses_a_bad_one() -> None:
-    from fluidswarm.orchestrator.emulation.realtime import auto_scales
+    from fluidswarm.orchestrator.emulation.realtime_robots import auto_scales
 
     assert auto_scales("auto") == (0.1, 0.2, 0.3, 0.5, 0.7, 1.0)
     assert auto_scales("auto:2") == (0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0)

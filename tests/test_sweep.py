@@ -28,7 +28,7 @@ from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab import executors, layout, report_metrics
 from fluidswarm.orchestrator.lab.seed_statistics import is_count, mean_ci
 from fluidswarm.orchestrator.lab.summary_csv import TIMING_KEYS, flatten
-from fluidswarm.orchestrator.lab.sweep import expand, parse_axes, seed_list, split_top_level
+from fluidswarm.orchestrator.lab.sweep_grid import expand, parse_axes, seed_list, split_top_level
 from fluidswarm.orchestrator.lab.sweep_runs import Run, load_runs
 
 ROOT = Path(__file__).resolve().parent.parent

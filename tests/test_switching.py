@@ -170,7 +170,7 @@ def test_real_time_and_deployments_take_compromises_of_the_image_s_controllers(
     from fluidswarm.common.errors import ScenarioError
     from fluidswarm.orchestrator.deploy import folder
     from fluidswarm.orchestrator.deploy.image import DeployError
-    from fluidswarm.orchestrator.emulation.realtime import check_faults
+    from fluidswarm.orchestrator.emulation.realtime_robots import check_faults
 
     scn = fs.load_scenario(SIX)
     folder.check(scn)

@@ -22,7 +22,7 @@ from fluidswarm.common.scenario import load_scenario
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.commands import deploy as deploy_command
 from fluidswarm.orchestrator.commands import validate
-from fluidswarm.orchestrator.lab import sweep
+from fluidswarm.orchestrator.lab import sweep_grid
 
 SHIPPED = ", ".join(scenarios.names())
 
@@ -236,11 +236,11 @@ def test_sweep_refuses_an_unstable_cell_before_any_run(tmp_path: Path) -> None:
 
 
 def test_sweep_and_deploy_pass_allow_unstable_on_to_their_runs(tmp_path: Path) -> None:
-    cell = sweep.expand(sweep.parse_axes(["time.dt=0.5"]), [1])[0]
+    cell = sweep_grid.expand(sweep_grid.parse_axes(["time.dt=0.5"]), [1])[0]
     args = argparse.Namespace(engine="inproc", record_every=10, allow_unstable=True)
-    assert "--allow-unstable" in sweep.cell_args(tmp_path / "s.toml", cell, tmp_path, args)
+    assert "--allow-unstable" in sweep_grid.cell_args(tmp_path / "s.toml", cell, tmp_path, args)
     args.allow_unstable = False
-    assert "--allow-unstable" not in sweep.cell_args(tmp_path / "s.toml", cell, tmp_path, args)
+    assert "--allow-unstable" not in sweep_grid.cell_args(tmp_path / "s.toml", cell, tmp_path, args)
     args = argparse.Namespace(mode="lockstep", deadline=10.0, time_scale=None, allow_unstable=True)
     assert deploy_command.orchestrator_options(args)[-1] == "--allow-unstable"
     args.allow_unstable = False

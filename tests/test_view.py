@@ -232,7 +232,7 @@ def test_a_live_run_streams_frames_and_keeps_its_bits() -> None:
     says it ended; the trajectory is that of the run without a view, bit for bit."""
     scn = load_scenario(SCENARIO, {"swarm.count": 20, "swarm.start.rows": 5,
                                    "swarm.start.cols": 4, "time.duration": 6})  # fmt: skip
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.electrostatic import Field
 
     field = Field.from_scenario(scn)
     plain, alone = Frames(every=10), inproc_engine(scn, field)
@@ -400,7 +400,7 @@ def test_a_lock_step_run_shows_the_links_the_in_process_robots_hear(tmp_path: Pa
     assert all(len(f.links) for f in frames if f.tick >= 10), [len(f.links) for f in frames]
     last = frames[-1]
     scn = load_scenario(SCENARIO, overrides)
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.electrostatic import Field
 
     engine = inproc_engine(scn, Field.from_scenario(scn))
     engine.run()

@@ -16,7 +16,7 @@ containers (docker/compose.impair.yaml). The docker files are package data
    folder (orchestrator/deploy/image.py);
 2. writes the resolved scenario (--set overrides, --robots) to a temporary directory
    mounted read-only, and brings the stack up with `--scale agent=N`; the
-   orchestrator's engine options are EngineSpec's (orchestrator/engines.py);
+   orchestrator's engine options are EngineSpec's (orchestrator/engine_factory.py);
 3. shows progress (the orchestrator's log and the last recorded tick) until the
    orchestrator exits, then copies the run record out of its volume to --out (default
    runs/deploy-NAME in the current folder);
@@ -47,7 +47,7 @@ from fluidswarm.orchestrator.commands.options import SCENARIO_HELP, add_scenario
 from fluidswarm.orchestrator.deploy import compose, folder, hostenv, swarm
 from fluidswarm.orchestrator.deploy.container import OrchestratorContainer
 from fluidswarm.orchestrator.deploy.image import LOCAL_BASE, DeployError, ensure_image, run
-from fluidswarm.orchestrator.engines import (
+from fluidswarm.orchestrator.engine_factory import (
     DEFAULT_DEADLINE_S,
     DEFAULT_TIME_SCALE,
     TIMINGS,

@@ -1,5 +1,5 @@
 """`fluidswarm field SCENARIO`: solve (or load) a scenario's field, plot it, sample it
-(fieldsvc/field.py; the points CSV in fieldsvc/points.py)."""
+(fieldsvc/electrostatic.py; the points CSV in fieldsvc/points.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 from fluidswarm.common.scenario import load_scenario, parse_override
 from fluidswarm.fieldsvc.cache import ENV_VAR
-from fluidswarm.fieldsvc.field import DIRECTION_THRESHOLD, Field
+from fluidswarm.fieldsvc.electrostatic import DIRECTION_THRESHOLD, Field
 from fluidswarm.fieldsvc.points import OUT_COLUMNS, PointsFileError, read_points, write_points
 from fluidswarm.fieldsvc.regions import REGION_NAMES
 

@@ -132,7 +132,7 @@ def _field(scn: Any) -> Any:
     cls = _controller(scn)
     if cls is None or not cls.uses_field:
         return None
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.electrostatic import Field
 
     return Field.from_scenario(scn)
 

@@ -1,5 +1,5 @@
 """`fluidswarm router`: a standalone zenoh router for deployments
-(orchestrator/emulation/router.py): its options and their checks."""
+(orchestrator/emulation/zenoh_router.py): its options and their checks."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from fluidswarm.common import security, zenohconf
-from fluidswarm.orchestrator.emulation import router
+from fluidswarm.orchestrator.emulation import zenoh_router
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -72,7 +72,7 @@ def main(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
-    return router.serve(
+    return zenoh_router.serve(
         listen,
         connect=args.connect,
         max_sessions=args.max_sessions,

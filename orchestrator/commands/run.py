@@ -28,14 +28,14 @@ from fluidswarm.orchestrator.commands.options import (
     add_scenario_options,
     resolve_warned,
 )
-from fluidswarm.orchestrator.engines import EngineSpec, add_engine_options, spec_from_args
+from fluidswarm.orchestrator.engine_factory import EngineSpec, add_engine_options, spec_from_args
 from fluidswarm.orchestrator.lab.metrics import summary_rows
 from fluidswarm.orchestrator.loading import controller_of
 from fluidswarm.orchestrator.sim.engine import Engine, FrameSink
 from fluidswarm.orchestrator.view.address import add_view_options
 
 if TYPE_CHECKING:
-    from fluidswarm.fieldsvc.field import Field
+    from fluidswarm.fieldsvc.electrostatic import Field
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

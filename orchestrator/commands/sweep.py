@@ -1,4 +1,4 @@
-"""`fluidswarm sweep`: a grid of runs over scenario keys and seeds (orchestrator/lab/sweep.py,
+"""`fluidswarm sweep`: a grid of runs over scenario keys and seeds (orchestrator/lab/sweep_grid.py,
 docs/sweeps.md): its options and their checks."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from pathlib import Path
 from fluidswarm.common.errors import ClusterError
 from fluidswarm.common.scenario import ScenarioError
 from fluidswarm.orchestrator.commands.options import SCENARIO_HELP, add_allow_unstable
-from fluidswarm.orchestrator.engines import ENGINES
-from fluidswarm.orchestrator.lab import executors, layout, sweep
+from fluidswarm.orchestrator.engine_factory import ENGINES
+from fluidswarm.orchestrator.lab import executors, layout, sweep_grid
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -69,8 +69,8 @@ def main(args: argparse.Namespace) -> int:
     if args.report_only:
         if not (out / layout.SWEEP_JSON).is_file():
             raise ScenarioError(f"{out}: no {layout.SWEEP_JSON} (not a sweep directory)")
-        paths = sweep.build_report(out)
-        print(sweep.report_note(paths))
+        paths = sweep_grid.build_report(out)
+        print(sweep_grid.report_note(paths))
         return 0
     if args.scenario is None:
         raise ScenarioError("a scenario file is required (or --report-only)")
@@ -83,7 +83,7 @@ def main(args: argparse.Namespace) -> int:
             f"--jobs with --cluster {args.cluster}: the cluster's workers decide how many "
             "runs go at once (--jobs sizes --cluster local only)"
         )
-    jobs = args.jobs if args.jobs is not None else sweep.default_jobs(args.engine)
+    jobs = args.jobs if args.jobs is not None else sweep_grid.default_jobs(args.engine)
     if jobs < 1:
         raise ScenarioError(f"--jobs must be >= 1, got {jobs}")
-    return sweep.run(args, jobs)
+    return sweep_grid.run(args, jobs)

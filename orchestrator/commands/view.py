@@ -75,7 +75,7 @@ def _replay(args: argparse.Namespace) -> Any:
     field = None
     scn = None if args.no_arrows else record_scenario(args.record)
     if scn is not None and scn.pattern is not None:  # no pattern: no field to draw
-        from fluidswarm.fieldsvc.field import Field
+        from fluidswarm.fieldsvc.electrostatic import Field
 
         field = Field.from_scenario(scn)
     source = RecordSource(args.record, field)

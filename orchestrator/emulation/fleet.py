@@ -352,7 +352,7 @@ class Fleet:
         slots: list[int] | None = None,
     ) -> None:
         """Real time: state_tick of the robots in `slots` (default every one; the robots
-        whose phase this tick is, orchestrator.emulation.realtime.phases): sensed x, v
+        whose phase this tick is, orchestrator.emulation.realtime_robots.phases): sensed x, v
         and true x, each (n, 2), the bodies each senses (None: none) and the field
         version of the world's tick."""
         xs, vs, ts = x.tolist(), v.tolist(), true_x.tolist()

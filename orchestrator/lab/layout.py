@@ -1,6 +1,6 @@
 """The layout of a sweep directory (docs/sweeps.md, "The directory"): what its files are
 called, how a cell's directory is named, and when a cell counts as complete. The sweep
-(orchestrator.lab.sweep) writes this layout and the report (orchestrator.lab.report)
+(orchestrator.lab.sweep_grid) writes this layout and the report (orchestrator.lab.report)
 reads it; both take it from here, so they cannot disagree about it.
 
     DIR/
@@ -79,7 +79,7 @@ def heatmap_name(key_a: str, key_b: str) -> str:
 
 
 def load_sweep(out: Path) -> dict[str, Any]:
-    """DIR/sweep.json as orchestrator.lab.sweep wrote it (an error if it is not there:
+    """DIR/sweep.json as orchestrator.lab.sweep_grid wrote it (an error if it is not there:
     without it the cells cannot be read back). Its "controllers" (controller_entry
     each, with the number of its "cells") is absent in a sweep.json written before
     controllers were recorded."""

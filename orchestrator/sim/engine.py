@@ -3,8 +3,8 @@
 Two parts are plugged in (docs/architecture.md, "Engines"):
 - `Robots`: where a tick's controls come from. In-process (orchestrator.sim.inproc:
   every controller and radio of the swarm in this process, one batch), lock-step robot
-  processes (orchestrator.emulation.lockstep) or real-time robot processes
-  (orchestrator.emulation.realtime). Faults that act on robots (kill, restart, field
+  processes (orchestrator.emulation.lockstep_robots) or real-time robot processes
+  (orchestrator.emulation.realtime_robots). Faults that act on robots (kill, restart, field
   outage) go through it, so that in emulation they act on real processes.
 - `Clock`: what drives the ticks. `Unclocked` runs them back to back (lock-step: as
   fast as the robots answer); orchestrator.sim.clock.WallClock runs them on the wall
@@ -14,7 +14,7 @@ One tick k:
 1. the clock lets tick k begin; the fault schedule's changes of tick k act, and robots
    the Robots noticed dead (crashed processes) die;
 2. the beacons sent at the previous tick reach the radios of the robots in range that
-   listen now (true distances; orchestrator.sim.channel over agent.radio);
+   listen now (true distances; orchestrator.sim.radio_channel over agent.radio);
 3. the Robots think: each active robot senses its state (orchestrator.sim.sensing),
    hears what its radio released and computes its control u and beacon;
 4. the frame is recorded, the pairs are accounted (collisions), the beacons of tick k go
@@ -37,9 +37,9 @@ from fluidswarm.agent.batch import Bodies
 from fluidswarm.agent.radio import Radio, squared_distance
 from fluidswarm.common.faults import OWN, ChannelState, RobotEvent, Schedule
 from fluidswarm.common.scenario import Scenario
-from fluidswarm.orchestrator.sim.channel import Channel
 from fluidswarm.orchestrator.sim.physics import World
 from fluidswarm.orchestrator.sim.proximity import PairList, Pairs
+from fluidswarm.orchestrator.sim.radio_channel import Channel
 from fluidswarm.orchestrator.sim.sensing import BodySensor, sense
 
 SKIN = 0.25

@@ -9,7 +9,7 @@ controllers, the same bits:
   numpy evaluation, when the controller has one (the paper's law does).
 The radio's draws are keyed per link and tick and the field sampler is elementwise, so
 either computes the bits that one process per robot computes
-(orchestrator.emulation.lockstep; tests/test_emulation.py, tests/test_controllers.py).
+(orchestrator.emulation.lockstep_robots; tests/test_emulation.py, tests/test_controllers.py).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from fluidswarm.orchestrator.loading import (
     slot_controllers,
 )
 from fluidswarm.orchestrator.sim.engine import Engine, Thought, TickView
-from fluidswarm.orchestrator.sim.fieldcache import FieldCacheModel
+from fluidswarm.orchestrator.sim.field_cache_model import FieldCacheModel
 
 
 class InprocRobots:
@@ -130,7 +130,7 @@ class InprocRobots:
 
     def _directions(self, view: TickView) -> np.ndarray | None:
         """Which active robots got a field answer at their sensed positions (from their
-        tile or a point query, orchestrator.sim.fieldcache), their answers in
+        tile or a point query, orchestrator.sim.field_cache_model), their answers in
         `last_direction` (the last one where none came); None without the field."""
         if self.cache is None:
             return None

@@ -19,7 +19,7 @@ import numpy as np
 
 from fluidswarm.common import wire
 from fluidswarm.common.fieldtile import TILE_CELLS, TILE_MARGIN
-from fluidswarm.fieldsvc.field import Field
+from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.fieldsvc.fieldset import FieldSet
 from fluidswarm.fieldsvc.sampler import locate
 

@@ -46,7 +46,7 @@ from fluidswarm.common.scenario import (
     parse_override,
 )
 from fluidswarm.orchestrator import loading
-from fluidswarm.orchestrator.engines import EngineSpec
+from fluidswarm.orchestrator.engine_factory import EngineSpec
 from fluidswarm.orchestrator.lab.executors import (
     LOCAL_CLUSTER,
     Executor,

@@ -8,7 +8,7 @@ exactly as with in-process robots, so a scenario and seed give the same trajecto
 a new process, an outage stops the field service.
 
 The per-link ledger is accounted here by the same keyed radio model the robots' radio
-layers apply (orchestrator.sim.channel over agent.radio), with beacon contents left out:
+layers apply (orchestrator.sim.radio_channel over agent.radio), with beacon contents left out:
 the draws are keyed per link and tick, so it counts the decisions the robots made.
 """
 
@@ -24,7 +24,7 @@ from fluidswarm.common.scenario import Scenario
 from fluidswarm.fieldsvc.fieldset import FieldSet
 from fluidswarm.orchestrator.emulation.fleet import Fleet
 from fluidswarm.orchestrator.sim.engine import Thought, TickView
-from fluidswarm.orchestrator.sim.fieldcache import FieldCacheModel
+from fluidswarm.orchestrator.sim.field_cache_model import FieldCacheModel
 
 
 class LockstepRobots:

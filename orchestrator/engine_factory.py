@@ -4,9 +4,9 @@ engine of a run (orchestrator.sim.engine with its Robots and Clock plugged in).
 - engine "inproc": every robot in this process (orchestrator.sim.inproc), ticks back to
   back;
 - engine "processes", timing "lockstep": one OS process per robot and one field
-  service over zenoh (orchestrator.emulation.lockstep), the in-process trajectory bits;
+  service over zenoh (orchestrator.emulation.lockstep_robots), the in-process trajectory bits;
 - engine "processes", timing "realtime": the same processes on their own loops, the
-  physics on the wall clock (orchestrator.emulation.realtime, orchestrator.sim.clock).
+  physics on the wall clock (orchestrator.emulation.realtime_robots, orchestrator.sim.clock).
 
 This module imports the engines only when one is opened, so that what only needs the
 names and the options (a sweep passing --engine on, `fluidswarm deploy --help`) loads
@@ -155,7 +155,7 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
 def time_scale(text: str) -> float | str:
     """A --time-scale value: a finite number > 0, or "auto" / "auto:MAX" (checked)."""
     if text.startswith("auto"):
-        from fluidswarm.orchestrator.emulation.realtime import auto_scales
+        from fluidswarm.orchestrator.emulation.realtime_robots import auto_scales
 
         try:
             auto_scales(text)
@@ -210,8 +210,8 @@ def open_engine(
         return
     # Emulation: zenoh and the process machinery, only now.
     from fluidswarm.orchestrator.emulation.launch import fleet_launched
-    from fluidswarm.orchestrator.emulation.lockstep import LockstepRobots
-    from fluidswarm.orchestrator.emulation.realtime import (
+    from fluidswarm.orchestrator.emulation.lockstep_robots import LockstepRobots
+    from fluidswarm.orchestrator.emulation.realtime_robots import (
         RealtimeRobots,
         auto_scales,
         check_faults,
