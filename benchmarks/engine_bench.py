@@ -1,4 +1,4 @@
-"""Ticks per second of the in-process engine (orchestrator/engine.py).
+"""Ticks per second of the in-process engine (orchestrator/sim/engine.py).
 
 A square grid of N robots at spacing h in an open square domain (no obstacle), heading
 for a circle on the other side, perfect network; the field is the real one (fieldsvc),

@@ -55,7 +55,8 @@ FIELD_TIMEOUT_S = 5.0
 READY = messages.READY_TICK
 JOIN_TIMEOUT_S = 120.0
 IDLE_S, IDLE_MAX_S = 0.0001, 0.001
-"""The orchestrator's back-off while its control queue is empty (emulation/fleet.py)."""
+"""The orchestrator's back-off while its control queue is empty
+(orchestrator/emulation/fleet.py)."""
 RUN = "floor"
 
 

@@ -5,7 +5,7 @@
 
 Runs, one after the other on the same machine:
 - "real": `fluidswarm run --engine processes` (fig3 up to 81 robots, fig4's star above,
-  as benchmarks/emulation_bench.py) with FLUIDSWARM_PROFILE set, so that every robot
+  as benchmarks/scale_bench.py) with FLUIDSWARM_PROFILE set, so that every robot
   reports the CPU of its Python thread per part of its lock-step loop at stop
   (agent/profile.py);
 - "floor", "floor+field": benchmarks/floor_robot.py, robots that send and receive the

@@ -28,7 +28,7 @@ import numpy as np
 
 from fluidswarm.orchestrator.lab.record import load_trajectory
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "support"))
 from swarmhost import names, one_node_swarm, swarm_state
 
 ROOT = Path(__file__).resolve().parent.parent

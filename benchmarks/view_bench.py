@@ -1,4 +1,4 @@
-"""The live view's costs (issue 13), in headless chromium (tests/browser.py):
+"""The live view's costs (issue 13), in headless chromium (tests/support/browser.py):
 
 1. overhead (`windows`, the default): one long lock-step emulation of fig3 (81 robot
    processes) with a browser tab on its view (`fluidswarm run --view`, --hz frames/s)
@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "support"))
 
 from browser import chromium, fluidswarm, view_state, wait_for, wait_until_served  # noqa: E402
 from loopback import free_port  # noqa: E402

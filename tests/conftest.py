@@ -1,5 +1,5 @@
 """Shared fixtures, and the test tiers (CONTRIBUTING.md, "Test tiers"; the machinery is
-tests/tiers.py).
+tests/support/tiers.py).
 
 Tiers are markers, registered in pyproject.toml:
 - `processes`: the test starts OS processes (robot processes, the field service, routers,

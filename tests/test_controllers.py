@@ -1,5 +1,5 @@
 """Every shipped controller, and a test-only one that uses every part of the controller
-API (tests/probe_controller.py), gives the same bits robot by robot (the code a robot
+API (tests/support/probe_controller.py), gives the same bits robot by robot (the code a robot
 process runs) and through its batch twin in process, and in lock-step robot processes
 as in process, under loss, bursts, latency, jitter, kill, freeze and restart faults.
 What a broken controller does is said: the controller, the slot, the tick, the problem,
@@ -20,7 +20,7 @@ from fluidswarm.orchestrator.sim.engine import Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 ROOT = Path(__file__).resolve().parent.parent
-PROBE = Path(__file__).resolve().parent / "probe_controller.py"
+PROBE = Path(__file__).resolve().parent / "support" / "probe_controller.py"
 NOISY = {
     "network.loss": 0.2,
     "network.burst": {"p_good_to_bad": 0.05, "p_bad_to_good": 0.3, "loss_bad": 0.8},

@@ -571,7 +571,7 @@ def test_the_scenario_folder_has_a_file_controller_beside_the_scenario(tmp_path:
 
 
 def load_scenario_with(override: str) -> object:
-    """fig3 resolved with one --set (tests/ is on sys.path: probe_controller imports)."""
+    """fig3 resolved with one --set (tests/support/ is on sys.path: probe_controller imports)."""
     key, _, value = override.partition("=")
     return loading.load(SCENARIO, {key: value})
 

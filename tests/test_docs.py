@@ -10,7 +10,8 @@
   the metric registry's (orchestrator/lab/metrics.py METRICS);
 - no file of the repository points outside it (the design notes the project started
   from are not part of it);
-- the repository paths, `fluidswarm` subcommands and Python imports the docs name exist.
+- the repository paths, `fluidswarm` subcommands and Python imports the docs name exist;
+- the module paths the docstrings of the repository's Python files name exist.
 
 How the tables are read: a table whose first header cell is `key` (or `kind`, for the
 kinds of a tagged table) belongs to the nearest heading above it that names a TOML
@@ -22,6 +23,7 @@ table the second cell lists exactly the keys that kind takes.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import re
@@ -363,7 +365,7 @@ GENERAL_SECTIONS = ("The metrics", "Real-time runs only")
 
 
 def test_the_metric_registry_is_what_the_docs_document() -> None:
-    """Every metric of lab/metrics.py METRICS has its row in docs/metrics.md, and every
+    """Every metric of orchestrator/lab/metrics.py METRICS has its row in docs/metrics.md, and every
     general metric documented there is declared once in METRICS."""
     from fluidswarm.orchestrator.lab.metrics import METRICS
 
@@ -440,6 +442,41 @@ def test_repository_paths_in_the_docs_exist() -> None:
             if not ok:
                 missing.append(f"{name}: {path}")
     assert not missing, f"paths the docs name that are not in the repository: {missing}"
+
+
+_DOCSTRING_PATH = re.compile(r"(?<![\w./<-])((?:[\w-]+/)+[\w-]+\.py)(?![\w/])")
+"""A path with a folder, to a Python file, as a docstring writes it: from the repository
+(orchestrator/sim/engine.py) or from a folder the file is in (inside orchestrator/, the
+same path without its first folder)."""
+
+
+def docstrings(path: Path) -> list[tuple[int, str]]:
+    """Every docstring of a Python file (module, class, function, attribute: each string
+    standing as a statement), with its line."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    return [
+        (node.lineno, node.value.value)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Expr)
+        and isinstance(node.value, ast.Constant)
+        and isinstance(node.value.value, str)
+    ]
+
+
+def test_module_paths_in_docstrings_exist() -> None:
+    """A module path a docstring names is a file: of the repository, or of a folder the
+    docstring's file is in (a module of orchestrator/lab/ may name its neighbours from
+    orchestrator/)."""
+    tops = ("api", "common", "agent", "fieldsvc", "orchestrator", "docker", "tests", "benchmarks")
+    missing = []
+    for top in tops:
+        for f in sorted((ROOT / top).rglob("*.py")):
+            bases = [d for d in f.parents if d == ROOT or ROOT in d.parents]
+            for line, text in docstrings(f):
+                for path in _DOCSTRING_PATH.findall(text):
+                    if not any((base / path).is_file() for base in bases):
+                        missing.append(f"{f.relative_to(ROOT)}:{line}: {path}")
+    assert not missing, f"module paths docstrings name that do not exist: {missing}"
 
 
 def test_the_module_table_lists_every_module() -> None:

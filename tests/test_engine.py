@@ -1,4 +1,4 @@
-"""The in-process engine (orchestrator/sim/engine.py, sim/inproc.py): repeatability,
+"""The in-process engine (orchestrator/sim/engine.py, orchestrator/sim/inproc.py): repeatability,
 locality, the lock-step timing of beacons, the ledger, and per-robot evaluation inside a
 running swarm."""
 

@@ -96,7 +96,11 @@ def test_no_top_level_names_but_fluidswarm() -> None:
     bare = set(FOLDERS) | {"scenarios", "docker"}
     offenders = {
         str(p.relative_to(ROOT)): sorted(n for n in imports_of(p) if n.split(".")[0] in bare)
-        for p in [*project_modules().values(), *sorted((ROOT / "tests").glob("*.py"))]
+        for p in [
+            *project_modules().values(),
+            *sorted((ROOT / "tests").glob("*.py")),
+            *sorted((ROOT / "tests" / "support").glob("*.py")),
+        ]
     }
     assert not {k: v for k, v in offenders.items() if v}
 

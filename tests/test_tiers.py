@@ -1,4 +1,4 @@
-"""The test tiers themselves (tests/tiers.py): an unmarked test cannot start a process,
+"""The test tiers themselves (tests/support/tiers.py): an unmarked test cannot start a process,
 a docker test that cannot run says why and how to fix it (skipped, or failed where
 docker is required), and the docker tally is the line .ci/run checks."""
 

@@ -116,7 +116,7 @@ def control_one(
     E/|E| at its sensed position; bodies: the sensed positions of the bodies around it, in
     the order the world gives them (13; read only when params.repulsion is set). Every
     operation is the batch version's, in its order
-    (tests/test_controller.py compares the bits on random neighbourhoods): a robot process
+    (tests/test_sph_law.py compares the bits on random neighbourhoods): a robot process
     computes its one robot without numpy's per-call cost, which at ~18 neighbours is most
     of a batch-of-one evaluation. numpy's maximum(a, b) / minimum(a, b) return b when a
     equals b, which matters only for signed zeros: `a if a > b else b` is the same.

@@ -20,7 +20,7 @@ import pytest
 
 from fluidswarm.orchestrator.lab.record import load_trajectory
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "fig3_circle_obstacle.toml"
 # Fig. 3 with 20 robots (a 4 x 5 grid centred on the obstacle's axis, like the 9 x 9 one):
 # 95 % of them are in the band after 35.5 s (t95), so 40 s is enough to converge.
@@ -35,11 +35,12 @@ FIG3_20_SHORT = [*FIG3_20[:-1], "time.duration=12"]
 are the claim (that run converges: the single-router test checks it on 4,000 ticks)."""
 ROBOTS = 20
 DEPLOY_TIMEOUT_S = 1500
-PROBE_CONTROLLER = ROOT / "tests" / "probe_controller.py"
+PROBE_CONTROLLER = ROOT / "tests" / "support" / "probe_controller.py"
 """The test-only controller that uses every part of the controller API (with the field)."""
 
-DRIFT = '''"""A tiny controller of the deployment tests (tests/deploying.py): each robot drifts
-towards the robots it hears, with a kick of its own drawn once; it uses no field."""
+DRIFT = '''"""A tiny controller of the deployment tests (tests/support/deploying.py): each
+robot drifts towards the robots it hears, with a kick of its own drawn once; it uses no
+field."""
 
 from fluidswarm import Action, Controller, Param
 

@@ -9,7 +9,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-SETUP_HOST = Path(__file__).resolve().parent.parent / "docker" / "setup-host.sh"
+SETUP_HOST = Path(__file__).resolve().parents[2] / "docker" / "setup-host.sh"
 
 
 def swarm_state() -> str:

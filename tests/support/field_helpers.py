@@ -13,7 +13,7 @@ from fluidswarm.common import geometry
 from fluidswarm.common.scenario import Scenario, scenario_from_dict
 from fluidswarm.fieldsvc import REGION_BAND, REGION_FREE, Field
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
 
 ShippedField = Callable[[str], Field]
