@@ -27,7 +27,8 @@ from fluidswarm.orchestrator.engine_factory import EngineSpec, open_engine
 from fluidswarm.orchestrator.lab.metrics import compute_metrics
 from fluidswarm.orchestrator.lab.record import SCENARIO_TOML, RunRecorder
 from fluidswarm.orchestrator.loading import controller_of
-from fluidswarm.orchestrator.sim.engine import Engine, Frames, FrameSink, RunSummary, Tee
+from fluidswarm.orchestrator.sim.engine import Engine, RunSummary
+from fluidswarm.orchestrator.sim.frames import Frames, FrameSink, Tee
 
 if TYPE_CHECKING:
     from fluidswarm.agent.controller import Controller

@@ -16,7 +16,7 @@ import pytest
 import fluidswarm
 from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.orchestrator.lab.record import load_trajectory, read_status
-from fluidswarm.orchestrator.sim.engine import Frames
+from fluidswarm.orchestrator.sim.frames import Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -17,7 +17,7 @@ from fluidswarm.agent.controllers.sph_batch import RobotState, control
 from fluidswarm.agent.controllers.sph_kernel import kernel
 from fluidswarm.common.scenario import scenario_from_dict
 from fluidswarm.orchestrator.commands import run as run_command
-from fluidswarm.orchestrator.sim.engine import Frames
+from fluidswarm.orchestrator.sim.frames import Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 BASE = {

@@ -19,7 +19,8 @@ from fluidswarm.common.faults import (
     tick_at,
 )
 from fluidswarm.common.scenario import ScenarioError, scenario_from_dict
-from fluidswarm.orchestrator.sim.engine import Engine, Frames
+from fluidswarm.orchestrator.sim.engine import Engine
+from fluidswarm.orchestrator.sim.frames import Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 
 BASE = {**SQUARE_16, "time": {"dt": 0.01, "duration": 1.0}}

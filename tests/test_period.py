@@ -16,7 +16,7 @@ from fluidswarm.common.scenario import ScenarioError, load_scenario, parse_overr
 from fluidswarm.fieldsvc.electrostatic import Field
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab.record import load_trajectory
-from fluidswarm.orchestrator.sim.engine import Frames
+from fluidswarm.orchestrator.sim.frames import Frames
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 from fluidswarm.scenarios import path as shipped
 

@@ -29,7 +29,7 @@ from fluidswarm.common.scenario import load_scenario
 from fluidswarm.common.wire import MalformedMessage
 from fluidswarm.orchestrator import cli
 from fluidswarm.orchestrator.lab.record import load_trajectory
-from fluidswarm.orchestrator.sim.engine import Frames, Tee
+from fluidswarm.orchestrator.sim.frames import Frames, Tee
 from fluidswarm.orchestrator.sim.inproc import inproc_engine
 from fluidswarm.orchestrator.view import frame as vf
 from fluidswarm.orchestrator.view.live import attached

@@ -31,7 +31,8 @@ from fluidswarm.orchestrator.commands.options import (
 from fluidswarm.orchestrator.engine_factory import EngineSpec, add_engine_options, spec_from_args
 from fluidswarm.orchestrator.lab.metrics import summary_rows
 from fluidswarm.orchestrator.loading import controller_of
-from fluidswarm.orchestrator.sim.engine import Engine, FrameSink
+from fluidswarm.orchestrator.sim.engine import Engine
+from fluidswarm.orchestrator.sim.frames import FrameSink
 from fluidswarm.orchestrator.view.address import add_view_options
 
 if TYPE_CHECKING:

@@ -17,9 +17,10 @@ One tick k:
    listen now (true distances; orchestrator.sim.radio_channel over agent.radio);
 3. the Robots think: each active robot senses its state (orchestrator.sim.sensing),
    hears what its radio released and computes its control u and beacon;
-4. the frame is recorded, the pairs are accounted (collisions), the beacons of tick k go
-   in the outbox, and the world integrates to k + 1 with the controls (orchestrator.sim.
-   physics; a robot that did not act is held at zero acceleration).
+4. the frame is recorded (to the run's FrameSink: orchestrator.sim.frames), the pairs
+   are accounted (collisions), the beacons of tick k go in the outbox, and the world
+   integrates to k + 1 with the controls (orchestrator.sim.physics; a robot that did not
+   act is held at zero acceleration).
 A scenario with its seed gives the same trajectory bits with in-process and lock-step
 robots (tests/test_emulation.py): every draw is keyed, every batch operation elementwise.
 """
@@ -37,6 +38,7 @@ from fluidswarm.agent.batch import Bodies
 from fluidswarm.agent.radio import Radio, squared_distance
 from fluidswarm.common.faults import OWN, ChannelState, RobotEvent, Schedule
 from fluidswarm.common.scenario import Scenario
+from fluidswarm.orchestrator.sim.frames import FrameSink
 from fluidswarm.orchestrator.sim.physics import World
 from fluidswarm.orchestrator.sim.proximity import PairList, Pairs
 from fluidswarm.orchestrator.sim.radio_channel import Channel
@@ -51,72 +53,6 @@ class DirectionField(Protocol):
     def direction(self, xy: np.ndarray) -> np.ndarray:
         """E/|E| (n, 2) at points (n, 2); 0 where there is no direction (the band)."""
         ...
-
-
-class FrameSink(Protocol):
-    def append(
-        self, tick: int, t: float, x: np.ndarray, v: np.ndarray, telemetry: np.ndarray
-    ) -> None:
-        """One tick: x, v (N, 2) m and m/s, telemetry (N, M) (the controller's, held
-        since each robot's last control step; NaN before its first)."""
-        ...
-
-
-class Tee:
-    """A FrameSink handing every frame to several (a record and a live view)."""
-
-    def __init__(self, *sinks: FrameSink) -> None:
-        self.sinks = sinks
-
-    def append(
-        self, tick: int, t: float, x: np.ndarray, v: np.ndarray, telemetry: np.ndarray
-    ) -> None:
-        for sink in self.sinks:
-            sink.append(tick, t, x, v, telemetry)
-
-
-@dataclass
-class Frames:
-    """An in-memory FrameSink keeping every `every`-th tick and the last one."""
-
-    every: int = 1
-
-    def __post_init__(self) -> None:
-        self.tick: list[int] = []
-        self.x: list[np.ndarray] = []
-        self.v: list[np.ndarray] = []
-        self.telemetry: list[np.ndarray] = []
-        self._last: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
-
-    def append(
-        self, tick: int, t: float, x: np.ndarray, v: np.ndarray, telemetry: np.ndarray
-    ) -> None:
-        frame = (tick, x.copy(), v.copy(), telemetry.copy())
-        if tick % self.every == 0:
-            self._keep(frame)
-            self._last = None
-        else:
-            self._last = frame
-
-    def _keep(self, frame: tuple[int, np.ndarray, np.ndarray, np.ndarray]) -> None:
-        self.tick.append(frame[0])
-        self.x.append(frame[1])
-        self.v.append(frame[2])
-        self.telemetry.append(frame[3])
-
-    def arrays(self, dt: float) -> dict[str, np.ndarray]:
-        """tick (T,), t (T,) s, x, v (T, N, 2), telemetry (T, N, M)."""
-        if self._last is not None:
-            self._keep(self._last)
-            self._last = None
-        tick = np.asarray(self.tick, dtype=np.int64)
-        return {
-            "tick": tick,
-            "t": tick * dt,
-            "x": np.stack(self.x),
-            "v": np.stack(self.v),
-            "telemetry": np.stack(self.telemetry),
-        }
 
 
 class FaultLog:
