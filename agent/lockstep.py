@@ -25,7 +25,7 @@ from fluidswarm.agent import profile
 from fluidswarm.agent.controller import Controller
 from fluidswarm.agent.fieldcache import FieldCache
 from fluidswarm.agent.receiver import RobotRadio
-from fluidswarm.agent.runtime import RobotRuntime, honest_of
+from fluidswarm.agent.runtime import RobotRuntime
 from fluidswarm.agent.switching import Programs
 from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages
@@ -54,19 +54,7 @@ class LockstepRobot:
         self.dt = config.dt
         self.comm2 = config.radio.comm_range * config.radio.comm_range
         self.radio = RobotRadio(config.radio, slot)
-        self.runtime = RobotRuntime(
-            cls,
-            slot,
-            config.radio.seed,
-            config.dt,
-            config.period,
-            config.radio.comm_range,
-            config.sensing_range,
-            config.controller.params,
-            start_tick,
-            (config.controller.beacon, config.controller.telemetry),
-            honest_of(config),
-        )
+        self.runtime = RobotRuntime.of_config(cls, slot, config, start_tick)
         self.programs = Programs(config, cls, slot, secret)
         self.tick = -1  # the last tick computed; -1 before the first
         self.late = 0  # beacons for a step already heard: the ordering claim failed

@@ -41,7 +41,7 @@ from fluidswarm.agent.controller import Controller, Heard
 from fluidswarm.agent.fieldcache import FieldCache
 from fluidswarm.agent.lockstep import failure
 from fluidswarm.agent.receiver import LinkBursts
-from fluidswarm.agent.runtime import RobotRuntime, honest_of
+from fluidswarm.agent.runtime import RobotRuntime
 from fluidswarm.agent.switching import Programs
 from fluidswarm.agent.transport import Transport
 from fluidswarm.common import messages, streams
@@ -218,19 +218,7 @@ class RealtimeRobot:
         self.period = config.period  # ticks between two states
         self.dt = config.dt
         self.radio = RealtimeRadio(config.radio, slot)
-        self.runtime = RobotRuntime(
-            cls,
-            slot,
-            config.radio.seed,
-            config.dt,
-            config.period,
-            config.radio.comm_range,
-            config.sensing_range,
-            config.controller.params,
-            start_tick,
-            (config.controller.beacon, config.controller.telemetry),
-            honest_of(config),
-        )
+        self.runtime = RobotRuntime.of_config(cls, slot, config, start_tick)
         self.programs = Programs(config, cls, slot, secret)
         self.pace = Pace(config.period * config.dt, config.period)  # scale 1 until told
         self.state: messages.State | None = None

@@ -73,6 +73,26 @@ class RobotRuntime:
         self._robot_args = (seed, dt, period_ticks, comm_range, sensing_range)
         self.switch(cls, params, tick, honest)
 
+    @classmethod
+    def of_config(
+        cls, controller: type[Controller], slot: int, config: RobotConfig, start_tick: int
+    ) -> RobotRuntime:
+        """The runtime of a robot process: `controller` with what its assignment's
+        RobotConfig says (the same in lock-step and in real time), from `start_tick`."""
+        return cls(
+            controller,
+            slot,
+            config.radio.seed,
+            config.dt,
+            config.period,
+            config.radio.comm_range,
+            config.sensing_range,
+            config.controller.params,
+            start_tick,
+            (config.controller.beacon, config.controller.telemetry),
+            honest_of(config),
+        )
+
     def switch(
         self,
         cls: type[Controller],

@@ -50,8 +50,3 @@ def laplacian(xy: np.ndarray, radius: float) -> np.ndarray:
     p = pairs_within(xy, radius)
     a[p[:, 0], p[:, 1]] = a[p[:, 1], p[:, 0]] = 1.0
     return np.diag(a.sum(axis=1)) - a
-
-
-def laplacian_spectrum(xy: np.ndarray, radius: float) -> np.ndarray:
-    """The eigenvalues of the Laplacian, ascending (N,): 0 = lambda_1 <= lambda_2 <= ..."""
-    return np.linalg.eigvalsh(laplacian(xy, radius))

@@ -503,11 +503,6 @@ _FLOATS = [struct.Struct(f"<{m}d") for m in range(MAX_TELEMETRY + 1)]
 """m little-endian float64: a control's telemetry (m <= MAX_TELEMETRY, checked first)."""
 
 
-def beacon_size(width: int) -> int:
-    """The bytes of a beacon of `width` floats."""
-    return _beacon_struct(width).size
-
-
 def encode_beacon(tick: int, sender: int, beacon: tuple[float, ...], true_x: Vec) -> bytes:
     return _beacon_struct(len(beacon)).pack(BEACON, tick, sender, *beacon, true_x[0], true_x[1])
 

@@ -126,7 +126,7 @@ class FieldSet:
                 solved = pool.map(_solved, [scenarios[v] for v in missing])
                 for v, done in zip(missing, solved, strict=True):
                     if done is not None:
-                        raise ValueError(_unsolvable(scn, versions, v, done))
+                        raise ValueError(_unsolvable(versions, v, done))
         fields = cls(scenarios, versions, scn.time.dt)
         size = fields.base.grid.values.nbytes
         log(
@@ -153,7 +153,7 @@ def _solved(scn: Scenario) -> str | None:
     return None
 
 
-def _unsolvable(scn: Scenario, versions: FieldVersions, v: int, why: str) -> str:
+def _unsolvable(versions: FieldVersions, v: int, why: str) -> str:
     where = ", ".join(
         f"domain.movers[{i}] at ({x:.3g}, {y:.3g})" for i, (x, y) in enumerate(versions.offsets[v])
     )

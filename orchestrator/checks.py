@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, NamedTuple
 from fluidswarm.common.scenario import cfl_problem
 
 if TYPE_CHECKING:
-    from fluidswarm.agent.controller import Controller
     from fluidswarm.common.scenario import Scenario
 
 CAPACITY_RANGE = (0.5, 1.0)
@@ -31,8 +30,8 @@ class Caution(NamedTuple):
     text: str
 
 
-def scenario_warnings(scn: Scenario, cls: type[Controller], realtime: bool | None) -> list[Caution]:
-    """The warnings of a resolved scenario run by `cls`; realtime: whether the run is on
+def scenario_warnings(scn: Scenario, realtime: bool | None) -> list[Caution]:
+    """The warnings of a resolved scenario; realtime: whether the run is on
     the wall clock (None: not known, as in `validate` without --realtime)."""
     found = [Caution("network.latency", text) for text in scn.network.warnings()]
     found += _ignored(scn, realtime)

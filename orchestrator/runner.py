@@ -100,7 +100,7 @@ def run(
                 say(line)
 
         log(f"scenario {scn.name}, seed {scn.seed}, {n} robots, controller {cls.name}")
-        for caution in scenario_warnings(scn, cls, spec.realtime):
+        for caution in scenario_warnings(scn, spec.realtime):
             log(f"warning: {caution.text}")
         field = field_of(scn, cls, log)
         sink: FrameSink = recorder if recorder is not None else frames

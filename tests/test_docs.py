@@ -584,7 +584,7 @@ def test_the_shipped_controllers_parameters_are_their_declarations(name: str) ->
     assert table == {k: repr(p.default) for k, p in cls.params.items()}
 
 
-def test_the_readme_s_python_example_runs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_the_readme_s_python_example_runs(capsys: pytest.CaptureFixture) -> None:
     (block,) = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S)[:1]
     exec(compile(block, "README.md", "exec"), {"__name__": "readme"})
     start, end, components = capsys.readouterr().out.split()

@@ -105,7 +105,7 @@ def test_resolved_toml_round_trips() -> None:
     assert "mass" in tomllib.loads(scn.to_toml())["sph"]
 
 
-def test_override_sets_nested_key_and_is_validated(tmp_path: Path) -> None:
+def test_override_sets_nested_key_and_is_validated() -> None:
     src = Path(SCENARIOS[0])
     key, value = parse_override("network.loss=0.25")
     assert (key, value) == ("network.loss", 0.25)

@@ -380,7 +380,6 @@ def test_run_warns_about_an_ignored_key_naming_the_engine(
 def test_a_band_the_swarm_cannot_fill_is_a_warning(
     count: int,
     word: str | None,
-    tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:

@@ -82,7 +82,7 @@ def resolve_warned(
         overrides[key], blame[key] = value, f"{key} = {value!r} (set by {command})"
     allow = bool(getattr(args, "allow_unstable", False))
     scn = loading.load(args.scenario, overrides, blame=blame, check_cfl=not allow)
-    found = scenario_warnings(scn, loading.controller_of(scn), realtime)
+    found = scenario_warnings(scn, realtime)
     said = [placed(args.scenario, blame, c.key, c.text) for c in found]
     if said and getattr(args, "strict", False):
         strict = "(a warning; --strict makes it an error)"

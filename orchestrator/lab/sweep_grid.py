@@ -221,11 +221,6 @@ def resolved_scenario(scenario: Path, cell: Cell, check_cfl: bool = False) -> Sc
         raise ScenarioError(f"cell {cell.name}: {err}") from None
 
 
-def resolved_toml(scenario: Path, cell: Cell, check_cfl: bool = False) -> str:
-    """The cell's resolved scenario as `fluidswarm run` will write it (its scenario.toml)."""
-    return resolved_scenario(scenario, cell, check_cfl).to_toml()
-
-
 def load_base(scenario: Path, axes: list[Axis], seed_base: int | None, check_cfl: bool) -> Scenario:
     """The scenario with the first value of each axis (its name and seed, as a sample).
     When those values are what is wrong with it (it loads without the swept ones), the
