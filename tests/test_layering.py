@@ -223,6 +223,7 @@ def test_the_public_api_loads_what_is_used_only() -> None:
         "fluidswarm.agent",
         "fluidswarm.agent.controller",
         "fluidswarm.common",
+        "fluidswarm.common.exports",  # the packages' lazy __all__: importlib only
         "fluidswarm.common.streams",
     }, sorted(ours)
     assert not interface & {"numpy", "scipy", "pydantic", "zenoh", "shapely"}

@@ -25,6 +25,17 @@ from typing import NamedTuple
 from fluidswarm.agent.controller import Controller
 from fluidswarm.common.errors import ScenarioError
 
+__all__ = [
+    "DEFAULT",
+    "SHIPPED",
+    "ControllerLoadError",
+    "Spec",
+    "load",
+    "register",
+    "source_hash",
+    "spec_of",
+]
+
 SHIPPED = {
     "sph": "fluidswarm.agent.controllers.sph:Sph",
     "flocking": "fluidswarm.agent.controllers.flocking:Flocking",

@@ -8,3 +8,22 @@
 - server: the WebSocket and HTTP server, one frame slot per browser tab;
 - page/: the HTML page and its plain JavaScript.
 """
+
+from fluidswarm.common.exports import lazy_exports
+
+__all__, __getattr__, __dir__ = lazy_exports(
+    __name__,
+    {
+        "Frame": "frame",
+        "decode_frame": "frame",
+        "encode_frame": "frame",
+        "build_scene": "scene",
+        "ViewPublisher": "publisher",
+        "LiveSource": "sources",
+        "RecordSource": "sources",
+        "ViewServer": "server",
+        "BackgroundView": "remote",
+        "open_remote": "remote",
+        "DEFAULT_PORT": "address",
+    },
+)
