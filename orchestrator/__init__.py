@@ -14,7 +14,7 @@ __all__, __getattr__, __dir__ = lazy_exports(
         "scenario_warnings": "checks",
         "controller_of": "loading",
         "robot_config": "loading",
-        "EngineSpec": "engines",
-        "open_engine": "engines",
+        "EngineSpec": "engine_factory",
+        "open_engine": "engine_factory",
     },
 )
