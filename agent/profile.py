@@ -112,11 +112,17 @@ class Profile:
         if self.target in ("1", "stderr"):
             print(f"profile {line}", end="", file=sys.stderr, flush=True)
             return
-        fd = os.open(self.target, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            os.write(fd, line.encode())
-        finally:
-            os.close(fd)
+        append_line(self.target, line)
+
+
+def append_line(target: str, line: str) -> None:
+    """Append `line` to the file `target` in one write: the robots and the world share
+    one file, and O_APPEND keeps each line whole."""
+    fd = os.open(target, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, line.encode())
+    finally:
+        os.close(fd)
 
 
 class NullProfile:

@@ -212,15 +212,19 @@ class RealtimeRobot:
         cls: type[Controller],
         start_tick: int = 0,
         secret: bytes = messages.NO_SECRET,
+        wall_period: float | None = None,
     ) -> None:
-        """secret: this process's slot secret, which authenticates switches."""
+        """secret: this process's slot secret, which authenticates switches; wall_period:
+        the wall s between two states at the assigned time scale (default: scale 1),
+        where `pace` starts."""
         self.slot = slot
         self.period = config.period  # ticks between two states
         self.dt = config.dt
         self.radio = RealtimeRadio(config.radio, slot)
         self.runtime = RobotRuntime.of_config(cls, slot, config, start_tick)
         self.programs = Programs(config, cls, slot, secret)
-        self.pace = Pace(config.period * config.dt, config.period)  # scale 1 until told
+        assigned = config.period * config.dt if wall_period is None else wall_period
+        self.pace = Pace(assigned, config.period)
         self.state: messages.State | None = None
         self.true_x = x0
         self.direction: tuple[float, float] | None = None  # the field answer for `state`
@@ -296,11 +300,10 @@ def serve_realtime(
     a = assignment
     yield_to_the_world()
     try:
-        robot = RealtimeRobot(a.config, a.slot, a.x0, cls, a.start_tick, secret)
+        robot = RealtimeRobot(a.config, a.slot, a.x0, cls, a.start_tick, secret, period)
     except ControllerError as err:
         transport.send_control(failure(a.start_tick, a.slot, err, secret))
         raise
-    robot.pace.assigned = period
     field = FieldCache(a.config.field_query, transport.field_point, transport.field_tile)
     transport.subscribe_around(*a.x0)
     telemetry = (0.0,) * len(a.config.controller.telemetry)  # the run's layout

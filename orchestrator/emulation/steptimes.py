@@ -21,7 +21,7 @@ import os
 import time
 from typing import Protocol
 
-from fluidswarm.agent.profile import ENV
+from fluidswarm.agent.profile import ENV, append_line
 
 
 class Times(Protocol):
@@ -69,12 +69,8 @@ class StepTimes:
 
     def write(self) -> None:
         """Append the record as one JSON line (one write: the robots append to it too)."""
-        line = json.dumps({"role": "world", "published": self.published_at, "taken": self.taken_at})
-        fd = os.open(self.target, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            os.write(fd, (line + "\n").encode())
-        finally:
-            os.close(fd)
+        record = {"role": "world", "published": self.published_at, "taken": self.taken_at}
+        append_line(self.target, json.dumps(record) + "\n")
 
 
 def from_env() -> Times:
